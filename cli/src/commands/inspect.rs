@@ -1,0 +1,64 @@
+//! `visor inspect`.
+
+use serde::Serialize;
+use visor_core::Rig;
+use visor_core::camera::Visibility;
+use visor_core::dataset;
+
+use crate::args::{FkArgs, InspectCommand};
+
+pub fn run(c: InspectCommand) -> anyhow::Result<()> {
+    match c {
+        InspectCommand::Fk(a) => fk(a),
+        InspectCommand::Dataset { file, json } => {
+            let ds = dataset::load(&file)?;
+            let s = ds.summary();
+            if json {
+                println!("{}", serde_json::to_string_pretty(&s)?);
+            } else {
+                super::dataset::print_summary(&s);
+            }
+            Ok(())
+        }
+    }
+}
+
+/// The stable JSON of `visor inspect fk`.
+#[derive(Serialize)]
+struct FkOut {
+    arm: String,
+    /// Controlled joints as given (rad).
+    q: Vec<f64>,
+    /// Full joint vector, fixed joints included (rad).
+    q_full: Vec<f64>,
+    /// World-from-flange pose, row-major 4 × 4.
+    pose: [[f64; 4]; 4],
+    /// World position of the tracked tool point (m).
+    tool_point: [f64; 3],
+    /// (u px, v px, depth mm); null entries where not defined (behind the camera).
+    features: [Option<f64>; 3],
+    visible: bool,
+    visibility: Visibility,
+}
+
+fn fk(a: FkArgs) -> anyhow::Result<()> {
+    let rig = Rig::resolve(&a.arm)?;
+    rig.arm
+        .check(&a.q)
+        .map_err(|e| anyhow::anyhow!("--q: {e}"))?;
+    let pose = rig.arm.flange_pose(&a.q);
+    let p = rig.arm.tool_point(&a.q);
+    let proj = rig.camera.project(&p);
+    let out = FkOut {
+        arm: rig.arm.name.clone(),
+        q: a.q.clone(),
+        q_full: rig.arm.full_q(&a.q),
+        pose: std::array::from_fn(|r| std::array::from_fn(|c| pose[(r, c)])),
+        tool_point: [p.x, p.y, p.z],
+        features: proj.features.map(|v| v.is_finite().then_some(v)),
+        visible: proj.visible(),
+        visibility: proj.visibility,
+    };
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}

@@ -1,0 +1,202 @@
+//! The `.visor` dataset file: versioned, self-describing, checksummed.
+//!
+//! Layout (all little-endian):
+//! ```text
+//! magic  b"VISORDS\0"        8 bytes
+//! version u32                 = 1
+//! header_len u32
+//! header  JSON (DatasetMeta)  header_len bytes; lists every field's name, dtype and shape
+//! payload                     the fields, in the header's order, raw
+//! crc32  u32                  CRC-32 (IEEE) of every byte before it
+//! ```
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::recombine::Transitions;
+use super::{Dataset, DatasetMeta};
+use crate::error::{Error, Result};
+use crate::fsutil::atomic_write;
+
+pub const MAGIC: &[u8; 8] = b"VISORDS\0";
+pub const VERSION: u32 = 1;
+
+/// One stored array.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FieldInfo {
+    pub name: String,
+    /// numpy-style type string: `<f4`, `|u1`, `<u2`.
+    pub dtype: String,
+    pub shape: Vec<usize>,
+}
+
+impl FieldInfo {
+    fn bytes(&self) -> usize {
+        let item = match self.dtype.as_str() {
+            "<f4" => 4,
+            "<u2" => 2,
+            _ => 1,
+        };
+        self.shape.iter().product::<usize>() * item
+    }
+}
+
+/// The fields a dataset of `n` transitions stores, in file order.
+pub fn expected_fields(n: usize, s: usize, a: usize) -> Vec<FieldInfo> {
+    let f = |name: &str, dtype: &str, shape: Vec<usize>| FieldInfo {
+        name: name.into(),
+        dtype: dtype.into(),
+        shape,
+    };
+    vec![
+        f("observations", "<f4", vec![n, s]),
+        f("actions", "<f4", vec![n, a]),
+        f("rewards", "<f4", vec![n]),
+        f("next_observations", "<f4", vec![n, s]),
+        f("terminals", "|u1", vec![n]),
+        f("offsets", "<u2", vec![n]),
+    ]
+}
+
+#[derive(Serialize, Deserialize)]
+struct Header {
+    meta: DatasetMeta,
+    fields: Vec<FieldInfo>,
+}
+
+fn f32_bytes(v: &[f32], out: &mut Vec<u8>) {
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+}
+
+/// Serialises a dataset to bytes.
+pub fn to_bytes(ds: &Dataset) -> Result<Vec<u8>> {
+    let t = &ds.transitions;
+    t.check_shapes()?;
+    let header = Header {
+        meta: ds.meta.clone(),
+        fields: expected_fields(t.len(), t.state_dim, t.action_dim),
+    };
+    let json = serde_json::to_vec(&header)
+        .map_err(|e| Error::config("dataset metadata", e.to_string()))?;
+    let mut out = Vec::with_capacity(
+        16 + json.len() + t.len() * (8 * t.state_dim + 4 * t.action_dim + 7) + 4,
+    );
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&VERSION.to_le_bytes());
+    out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+    out.extend_from_slice(&json);
+    f32_bytes(&t.observations, &mut out);
+    f32_bytes(&t.actions, &mut out);
+    f32_bytes(&t.rewards, &mut out);
+    f32_bytes(&t.next_observations, &mut out);
+    out.extend_from_slice(&t.terminals);
+    for k in &t.offsets {
+        out.extend_from_slice(&k.to_le_bytes());
+    }
+    let crc = crc32fast::hash(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    Ok(out)
+}
+
+/// Writes a `.visor` file atomically.
+pub fn save(ds: &Dataset, path: &Path) -> Result<()> {
+    atomic_write(path, &to_bytes(ds)?)
+}
+
+/// Parses and fully validates `.visor` bytes; `path` only names the file in errors.
+pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Dataset> {
+    let bad = |r: String| Error::bad_file(path, r);
+    if bytes.len() < 20 {
+        return Err(bad(format!(
+            "truncated: {} bytes is shorter than any visor dataset",
+            bytes.len()
+        )));
+    }
+    if &bytes[..8] != MAGIC {
+        return Err(bad("not a visor dataset (bad magic bytes)".into()));
+    }
+    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    if version != VERSION {
+        return Err(bad(format!(
+            "unsupported dataset format version {version} (this build reads {VERSION})"
+        )));
+    }
+    let hlen = u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes")) as usize;
+    if 16 + hlen + 4 > bytes.len() {
+        return Err(bad(format!(
+            "truncated: header of {hlen} bytes does not fit in {} bytes",
+            bytes.len()
+        )));
+    }
+    let body_end = bytes.len() - 4;
+    let stored_crc = u32::from_le_bytes(bytes[body_end..].try_into().expect("4 bytes"));
+    let header: Header = serde_json::from_slice(&bytes[16..16 + hlen])
+        .map_err(|e| bad(format!("corrupt header: {e}")))?;
+    let m = &header.meta;
+    let n = m.count;
+    let expected = expected_fields(n, m.state_dim, m.action_dim);
+    if header.fields != expected {
+        return Err(bad(
+            "field list does not match the format (names, dtypes or shapes)".into(),
+        ));
+    }
+    let payload: usize = expected.iter().map(FieldInfo::bytes).sum();
+    let have = body_end - (16 + hlen);
+    if have != payload {
+        return Err(bad(format!(
+            "truncated or padded: payload is {have} bytes, the header says {payload}"
+        )));
+    }
+    let crc = crc32fast::hash(&bytes[..body_end]);
+    if crc != stored_crc {
+        return Err(bad(format!(
+            "checksum mismatch (stored {stored_crc:08x}, computed {crc:08x}): the file is corrupt"
+        )));
+    }
+    let mut off = 16 + hlen;
+    let mut take = |len: usize| {
+        let s = &bytes[off..off + len];
+        off += len;
+        s
+    };
+    let f32s = |b: &[u8]| {
+        b.chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().expect("4")))
+            .collect::<Vec<_>>()
+    };
+    let (s, a) = (m.state_dim, m.action_dim);
+    let observations = f32s(take(n * s * 4));
+    let actions = f32s(take(n * a * 4));
+    let rewards = f32s(take(n * 4));
+    let next_observations = f32s(take(n * s * 4));
+    let terminals = take(n).to_vec();
+    let offsets = take(n * 2)
+        .chunks_exact(2)
+        .map(|c| u16::from_le_bytes([c[0], c[1]]))
+        .collect();
+    let transitions = Transitions {
+        state_dim: s,
+        action_dim: a,
+        observations,
+        actions,
+        rewards,
+        next_observations,
+        terminals,
+        offsets,
+    };
+    let ds = Dataset {
+        meta: header.meta,
+        transitions,
+    };
+    ds.validate().map_err(|e| bad(e.to_string()))?;
+    Ok(ds)
+}
+
+/// Reads and validates a `.visor` file.
+pub fn load(path: &Path) -> Result<Dataset> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    from_bytes(&bytes, path)
+}

@@ -1,0 +1,252 @@
+//! `.npz` export and import with D4RL field names, so numpy and Python offline-RL libraries read
+//! visor datasets directly (`np.load(f)["observations"]`).
+//!
+//! Besides the D4RL arrays (`observations`, `actions`, `rewards`, `next_observations`,
+//! `terminals`) the archive holds `offsets` (uint16, the target offset k) and `visor_meta`, the
+//! JSON metadata as a uint8 array (`json.loads(bytes(z["visor_meta"]))`).
+
+use std::io::{Cursor, Read, Write};
+use std::path::Path;
+
+use super::recombine::Transitions;
+use super::{Dataset, DatasetMeta};
+use crate::error::{Error, Result};
+use crate::fsutil::atomic_write;
+
+/// Encodes one `.npy` (format 1.0) array.
+fn npy(dtype: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
+    let shape_str = match shape {
+        [n] => format!("({n},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(usize::to_string)
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
+    let mut dict =
+        format!("{{'descr': '{dtype}', 'fortran_order': False, 'shape': {shape_str}, }}");
+    // Magic (6) + version (2) + length (2) + dict + '\n' must be a multiple of 64.
+    while (10 + dict.len() + 1) % 64 != 0 {
+        dict.push(' ');
+    }
+    dict.push('\n');
+    let mut out = Vec::with_capacity(10 + dict.len() + data.len());
+    out.extend_from_slice(b"\x93NUMPY\x01\x00");
+    out.extend_from_slice(&(dict.len() as u16).to_le_bytes());
+    out.extend_from_slice(dict.as_bytes());
+    out.extend_from_slice(data);
+    out
+}
+
+fn le_f32(v: &[f32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// Serialises a dataset as an uncompressed `.npz` archive.
+pub fn to_npz_bytes(ds: &Dataset) -> Result<Vec<u8>> {
+    let t = &ds.transitions;
+    t.check_shapes()?;
+    let (n, s, a) = (t.len(), t.state_dim, t.action_dim);
+    let meta = serde_json::to_vec(&ds.meta)
+        .map_err(|e| Error::config("dataset metadata", e.to_string()))?;
+    let arrays: Vec<(&str, Vec<u8>)> = vec![
+        (
+            "observations",
+            npy("<f4", &[n, s], &le_f32(&t.observations)),
+        ),
+        ("actions", npy("<f4", &[n, a], &le_f32(&t.actions))),
+        ("rewards", npy("<f4", &[n], &le_f32(&t.rewards))),
+        (
+            "next_observations",
+            npy("<f4", &[n, s], &le_f32(&t.next_observations)),
+        ),
+        ("terminals", npy("|b1", &[n], &t.terminals)),
+        (
+            "offsets",
+            npy(
+                "<u2",
+                &[n],
+                &t.offsets
+                    .iter()
+                    .flat_map(|k| k.to_le_bytes())
+                    .collect::<Vec<_>>(),
+            ),
+        ),
+        ("visor_meta", npy("|u1", &[meta.len()], &meta)),
+    ];
+    let mut zip = zip::ZipWriter::new(Cursor::new(Vec::new()));
+    let opts = zip::write::SimpleFileOptions::default()
+        .compression_method(zip::CompressionMethod::Stored)
+        .large_file(arrays.iter().map(|(_, b)| b.len()).sum::<usize>() > (1 << 31));
+    let zerr = |e: zip::result::ZipError| Error::config("npz", e.to_string());
+    for (name, bytes) in &arrays {
+        zip.start_file(format!("{name}.npy"), opts).map_err(zerr)?;
+        zip.write_all(bytes)
+            .map_err(|e| Error::config("npz", e.to_string()))?;
+    }
+    Ok(zip.finish().map_err(zerr)?.into_inner())
+}
+
+/// Writes an `.npz` file atomically.
+pub fn save_npz(ds: &Dataset, path: &Path) -> Result<()> {
+    atomic_write(path, &to_npz_bytes(ds)?)
+}
+
+/// A parsed `.npy` array: dtype, shape and raw little-endian data.
+struct Npy {
+    dtype: String,
+    shape: Vec<usize>,
+    data: Vec<u8>,
+}
+
+fn parse_npy(bytes: &[u8]) -> std::result::Result<Npy, String> {
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err("not a .npy array".into());
+    }
+    let (hlen, start) = match bytes[6] {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes(bytes[8..12].try_into().expect("4")) as usize,
+            12,
+        ),
+        v => return Err(format!("unsupported .npy version {v}")),
+    };
+    let dict = std::str::from_utf8(
+        bytes
+            .get(start..start + hlen)
+            .ok_or("truncated .npy header")?,
+    )
+    .map_err(|_| "non-UTF-8 .npy header")?;
+    let field = |key: &str| -> std::result::Result<&str, String> {
+        let i = dict
+            .find(&format!("'{key}':"))
+            .ok_or(format!("header lacks '{key}'"))?;
+        Ok(dict[i + key.len() + 3..].trim_start())
+    };
+    let descr = field("descr")?;
+    let dtype = descr
+        .trim_start_matches('\'')
+        .split('\'')
+        .next()
+        .unwrap_or_default()
+        .to_string();
+    if field("fortran_order")?.starts_with("True") {
+        return Err("Fortran-ordered arrays are not supported".into());
+    }
+    let shape_str = field("shape")?;
+    let inner = shape_str
+        .trim_start_matches('(')
+        .split(')')
+        .next()
+        .unwrap_or_default();
+    let shape = inner
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<usize>()
+                .map_err(|_| format!("bad shape entry `{s}`"))
+        })
+        .collect::<std::result::Result<Vec<_>, _>>()?;
+    Ok(Npy {
+        dtype,
+        shape,
+        data: bytes[start + hlen..].to_vec(),
+    })
+}
+
+impl Npy {
+    fn count(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    fn check_len(&self, item: usize) -> std::result::Result<(), String> {
+        if self.data.len() != self.count() * item {
+            return Err(format!(
+                "data is {} bytes, shape {:?} needs {}",
+                self.data.len(),
+                self.shape,
+                self.count() * item
+            ));
+        }
+        Ok(())
+    }
+
+    /// As f32, converting from f64 where a Python user saved doubles.
+    fn to_f32(&self) -> std::result::Result<Vec<f32>, String> {
+        match self.dtype.as_str() {
+            "<f4" => {
+                self.check_len(4)?;
+                Ok(self
+                    .data
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().expect("4")))
+                    .collect())
+            }
+            "<f8" => {
+                self.check_len(8)?;
+                Ok(self
+                    .data
+                    .chunks_exact(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().expect("8")) as f32)
+                    .collect())
+            }
+            d => Err(format!("dtype {d} where float32 or float64 was expected")),
+        }
+    }
+}
+
+/// Reads a visor `.npz` (one written by [`save_npz`], or built in Python with the same arrays).
+pub fn load_npz(path: &Path) -> Result<Dataset> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bad = |r: String| Error::bad_file(path, r);
+    let mut zip = zip::ZipArchive::new(Cursor::new(bytes))
+        .map_err(|e| bad(format!("not a readable .npz archive: {e}")))?;
+    let mut array = |name: &str| -> Result<Npy> {
+        let mut entry = zip
+            .by_name(&format!("{name}.npy"))
+            .map_err(|_| bad(format!("archive has no `{name}` array")))?;
+        let mut buf = Vec::new();
+        entry
+            .read_to_end(&mut buf)
+            .map_err(|e| bad(format!("`{name}`: {e}")))?;
+        parse_npy(&buf).map_err(|e| bad(format!("`{name}`: {e}")))
+    };
+    let meta_arr = array("visor_meta")?;
+    let meta: DatasetMeta =
+        serde_json::from_slice(&meta_arr.data).map_err(|e| bad(format!("`visor_meta`: {e}")))?;
+    let floats = |a: Npy, name: &str| a.to_f32().map_err(|e| bad(format!("`{name}`: {e}")));
+    let observations = floats(array("observations")?, "observations")?;
+    let actions = floats(array("actions")?, "actions")?;
+    let rewards = floats(array("rewards")?, "rewards")?;
+    let next_observations = floats(array("next_observations")?, "next_observations")?;
+    let term = array("terminals")?;
+    if !matches!(term.dtype.as_str(), "|b1" | "|u1") || term.data.len() != term.count() {
+        return Err(bad("`terminals`: expected bool or uint8".into()));
+    }
+    let offsets = match array("offsets") {
+        Ok(o) if o.dtype == "<u2" && o.data.len() == 2 * o.count() => o
+            .data
+            .chunks_exact(2)
+            .map(|c| u16::from_le_bytes([c[0], c[1]]))
+            .collect(),
+        Ok(_) => return Err(bad("`offsets`: expected uint16".into())),
+        Err(_) => vec![1; rewards.len()],
+    };
+    let transitions = Transitions {
+        state_dim: meta.state_dim,
+        action_dim: meta.action_dim,
+        observations,
+        actions,
+        rewards,
+        next_observations,
+        terminals: term.data,
+        offsets,
+    };
+    let ds = Dataset { meta, transitions };
+    ds.validate().map_err(|e| bad(e.to_string()))?;
+    Ok(ds)
+}

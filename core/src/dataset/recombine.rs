@@ -1,0 +1,166 @@
+//! Reorganisation (paper §4.1.2) and recombination of recorded episodes into transitions.
+//!
+//! For an offset k, the transition at t is
+//! `s = [f_t, f_{t+k}, q_t]`, `a = q_{t+1} − q_t`, `r = eq.14(f_{t+1}, f_{t+k}, a)`,
+//! `s' = [f_{t+1}, f_{t+1+k}, q_{t+1}]`: the target leads the arm by k recorded steps, before and
+//! after the move. k = 1 is the paper's literal recipe, whose distance reward is always zero
+//! (the target *is* the next feature); k = 2..K relabel the same motion with targets further
+//! along the episode (hindsight-style), so the critic also sees non-zero distance rewards while
+//! the action stays the one-step move that was really made.
+
+use serde::{Deserialize, Serialize};
+
+use super::collect::Episode;
+use crate::env::reward;
+use crate::error::{Error, Result};
+
+/// Reorganisation settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecombineConfig {
+    /// Largest target offset K (1 = the paper's literal recipe).
+    pub offsets: usize,
+}
+
+impl Default for RecombineConfig {
+    fn default() -> Self {
+        RecombineConfig { offsets: 8 }
+    }
+}
+
+/// Transitions in flat row-major f32 arrays, D4RL-style.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Transitions {
+    pub state_dim: usize,
+    pub action_dim: usize,
+    pub observations: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub next_observations: Vec<f32>,
+    /// Always 0 here: episodes end by time limit, never by a terminal state.
+    pub terminals: Vec<u8>,
+    /// Target offset k of each transition.
+    pub offsets: Vec<u16>,
+}
+
+impl Transitions {
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+
+    /// Row i of the observations.
+    pub fn obs(&self, i: usize) -> &[f32] {
+        &self.observations[i * self.state_dim..(i + 1) * self.state_dim]
+    }
+
+    pub fn next_obs(&self, i: usize) -> &[f32] {
+        &self.next_observations[i * self.state_dim..(i + 1) * self.state_dim]
+    }
+
+    pub fn action(&self, i: usize) -> &[f32] {
+        &self.actions[i * self.action_dim..(i + 1) * self.action_dim]
+    }
+
+    /// Only the transitions whose offset is at most `k` (used to compare k = 1 with K).
+    pub fn with_max_offset(&self, k: u16) -> Transitions {
+        let mut out = Transitions {
+            state_dim: self.state_dim,
+            action_dim: self.action_dim,
+            ..Default::default()
+        };
+        for i in 0..self.len() {
+            if self.offsets[i] <= k {
+                out.observations.extend_from_slice(self.obs(i));
+                out.actions.extend_from_slice(self.action(i));
+                out.rewards.push(self.rewards[i]);
+                out.next_observations.extend_from_slice(self.next_obs(i));
+                out.terminals.push(self.terminals[i]);
+                out.offsets.push(self.offsets[i]);
+            }
+        }
+        out
+    }
+
+    /// Checks that array lengths agree with the dimensions and the count.
+    pub fn check_shapes(&self) -> Result<()> {
+        let n = self.len();
+        let checks = [
+            ("observations", self.observations.len(), n * self.state_dim),
+            ("actions", self.actions.len(), n * self.action_dim),
+            (
+                "next_observations",
+                self.next_observations.len(),
+                n * self.state_dim,
+            ),
+            ("terminals", self.terminals.len(), n),
+            ("offsets", self.offsets.len(), n),
+        ];
+        for (what, got, expected) in checks {
+            if got != expected {
+                return Err(Error::ShapeMismatch {
+                    what: what.into(),
+                    expected,
+                    got,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Builds transitions from episodes with offsets k = 1..=K.
+pub fn recombine(
+    episodes: &[Episode],
+    cfg: &RecombineConfig,
+    alpha: f64,
+    beta: f64,
+) -> Result<Transitions> {
+    if cfg.offsets == 0 || cfg.offsets > u16::MAX as usize {
+        return Err(Error::config(
+            "offsets",
+            format!("K must be in 1..=65535, got {}", cfg.offsets),
+        ));
+    }
+    let n = episodes
+        .first()
+        .map_or(0, |e| e.q.first().map_or(0, Vec::len));
+    let s_dim = 6 + n;
+    let mut out = Transitions {
+        state_dim: s_dim,
+        action_dim: n,
+        ..Default::default()
+    };
+    let push_state = |dst: &mut Vec<f32>, f: &[f64; 3], target: &[f64; 3], q: &[f64]| {
+        dst.extend(f.iter().chain(target).chain(q).map(|&x| x as f32));
+    };
+    for ep in episodes {
+        let len = ep.f.len();
+        for k in 1..=cfg.offsets {
+            // s' needs f_{t+1+k}, so t + 1 + k <= len - 1.
+            for t in 0..len.saturating_sub(k + 1) {
+                let a: Vec<f64> = ep.q[t + 1]
+                    .iter()
+                    .zip(&ep.q[t])
+                    .map(|(a, b)| a - b)
+                    .collect();
+                push_state(&mut out.observations, &ep.f[t], &ep.f[t + k], &ep.q[t]);
+                out.actions.extend(a.iter().map(|&x| x as f32));
+                out.rewards
+                    .push(reward(alpha, beta, &ep.f[t + 1], &ep.f[t + k], &a) as f32);
+                push_state(
+                    &mut out.next_observations,
+                    &ep.f[t + 1],
+                    &ep.f[t + 1 + k],
+                    &ep.q[t + 1],
+                );
+                out.terminals.push(0);
+                out.offsets.push(k as u16);
+            }
+        }
+    }
+    Ok(out)
+}

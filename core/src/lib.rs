@@ -1,0 +1,17 @@
+//! visor-core: learning-based, uncalibrated visual servoing of robot arms.
+//!
+//! The crate holds everything but the binaries: kinematics and camera models, the servo
+//! environment, the offline dataset recipe of the MN-MD3+BC paper, and (in later modules) the
+//! tensor backend and the learning algorithms.
+
+pub mod camera;
+pub mod dataset;
+pub mod env;
+pub mod error;
+pub mod fsutil;
+pub mod geometry;
+pub mod kinematics;
+pub mod rig;
+
+pub use error::{Error, Result};
+pub use rig::{Rig, RigSpec};

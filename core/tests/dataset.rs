@@ -1,0 +1,160 @@
+//! Dataset invariants, file round-trips, and rejection of damaged files.
+
+use std::path::Path;
+
+use visor_core::Rig;
+use visor_core::dataset::{self, CollectConfig, Dataset, Format, RecombineConfig};
+use visor_core::env::{EnvConfig, reward};
+
+fn small(arm: &str, offsets: usize) -> Dataset {
+    let rig = Rig::preset(arm).unwrap();
+    let collect = CollectConfig {
+        episodes: 4,
+        steps: 150,
+        seed: 7,
+        ..Default::default()
+    };
+    dataset::build(
+        &rig,
+        &EnvConfig::default(),
+        &collect,
+        &RecombineConfig { offsets },
+        |_, _| {},
+    )
+    .unwrap()
+}
+
+#[test]
+fn invariants_hold() {
+    for arm in ["puma560", "wpr1"] {
+        let ds = small(arm, 4);
+        let rig = Rig::from_spec(ds.meta.rig.clone()).unwrap();
+        let env = &ds.meta.env;
+        let t = &ds.transitions;
+        assert!(!t.is_empty());
+        let n = rig.arm.n();
+        for i in 0..t.len() {
+            let (s, s2, a) = (t.obs(i), t.next_obs(i), t.action(i));
+            assert!(
+                a.iter().all(|x| x.abs() < 0.05),
+                "action within the open bound"
+            );
+            let q: Vec<f64> = s[6..].iter().map(|&x| x as f64).collect();
+            let q2: Vec<f64> = s2[6..].iter().map(|&x| x as f64).collect();
+            for (j, (&v, &(lo, hi))) in q.iter().zip(&rig.arm.controlled_limits()).enumerate() {
+                assert!(
+                    v >= lo as f32 as f64 - 1e-6 && v <= hi as f32 as f64 + 1e-6,
+                    "q{j} = {v}"
+                );
+            }
+            for j in 0..n {
+                assert!(
+                    (q2[j] - q[j] - a[j] as f64).abs() < 1e-5,
+                    "a_t = q_(t+1) - q_t"
+                );
+            }
+            let f2: [f64; 3] = std::array::from_fn(|k| s2[k] as f64);
+            let target: [f64; 3] = std::array::from_fn(|k| s[3 + k] as f64);
+            let a64: Vec<f64> = a.iter().map(|&x| x as f64).collect();
+            let r = reward(env.alpha, env.beta, &f2, &target, &a64);
+            assert!(
+                (r - t.rewards[i] as f64).abs() < 1e-3 * r.abs().max(1.0),
+                "reward {i}: {r} vs {}",
+                t.rewards[i]
+            );
+            if t.offsets[i] == 1 {
+                assert_eq!(&s[3..6], &s2[..3], "k = 1: the target is the next features");
+            }
+            assert!(s.iter().chain(s2).all(|x| x.is_finite()));
+        }
+        assert!(t.offsets.iter().any(|&k| k == 4));
+    }
+}
+
+#[test]
+fn literal_recipe_has_zero_distance_reward_and_offsets_add_signal() {
+    let ds = small("puma560", 1);
+    let beta_bound = ds.meta.env.beta * 3.0 * 0.05 * 0.05;
+    assert!(
+        ds.transitions
+            .rewards
+            .iter()
+            .all(|&r| (r as f64) >= -beta_bound - 1e-6)
+    );
+    let ds8 = small("puma560", 8);
+    assert!(ds8.transitions.len() > 7 * ds.transitions.len());
+    assert!(
+        ds8.transitions
+            .rewards
+            .iter()
+            .any(|&r| (r as f64) < -10.0 * beta_bound)
+    );
+    assert_eq!(ds8.transitions.with_max_offset(1), ds.transitions);
+}
+
+#[test]
+fn collection_is_deterministic() {
+    assert_eq!(small("wpr1", 2), small("wpr1", 2));
+}
+
+#[test]
+fn default_collection_keeps_about_the_papers_thirty_thousand_steps() {
+    let rig = Rig::preset("puma560").unwrap();
+    let col = dataset::collect(&rig, &CollectConfig::default(), |_, _| {}).unwrap();
+    let steps: usize = col.episodes.iter().map(|e| e.q.len()).sum();
+    assert_eq!(col.episodes.len() + col.discarded, 16);
+    assert!((24_000..=32_016).contains(&steps), "kept {steps} steps");
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("visor-ds-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn visor_and_npz_round_trip() {
+    let ds = small("wpr1", 3);
+    for (name, fmt) in [("a.visor", Format::Visor), ("a.npz", Format::Npz)] {
+        let p = tmp(name);
+        dataset::save(&ds, &p, fmt).unwrap();
+        assert_eq!(dataset::load(&p).unwrap(), ds, "{name}");
+    }
+}
+
+fn expect_bad(path: &Path, bytes: &[u8], needle: &str) {
+    std::fs::write(path, bytes).unwrap();
+    let err = dataset::load(path).unwrap_err().to_string();
+    assert!(
+        err.contains(path.file_name().unwrap().to_str().unwrap()),
+        "error names the file: {err}"
+    );
+    assert!(err.contains(needle), "expected `{needle}` in: {err}");
+}
+
+#[test]
+fn damaged_files_are_rejected_with_a_reason() {
+    let ds = small("puma560", 2);
+    let bytes = dataset::to_bytes(&ds).unwrap();
+    let p = tmp("bad.visor");
+    expect_bad(&p, &bytes[..bytes.len() / 2], "truncated");
+    expect_bad(&p, &bytes[..10], "truncated");
+    let mut flipped = bytes.clone();
+    let mid = bytes.len() - 100;
+    flipped[mid] ^= 0x40;
+    expect_bad(&p, &flipped, "checksum mismatch");
+    let mut magic = bytes.clone();
+    magic[0] = b'X';
+    expect_bad(&p, &magic, "bad magic");
+    let mut version = bytes.clone();
+    version[8] = 9;
+    expect_bad(&p, &version, "version 9");
+    let mut padded = bytes.clone();
+    padded.extend_from_slice(&[0; 8]);
+    expect_bad(&p, &padded, "payload");
+    expect_bad(&tmp("bad.npz"), b"PK\x03\x04garbage", "not a readable .npz");
+    let err = dataset::load(&tmp("missing.visor"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("missing.visor"), "{err}");
+}

@@ -1,0 +1,47 @@
+//! Helpers shared by the integration tests: they run the real `visor` binary.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+/// The `visor` binary built by the same `cargo test --workspace` run (or `$VISOR_BIN`).
+pub fn visor_bin() -> PathBuf {
+    if let Some(p) = std::env::var_os("VISOR_BIN") {
+        return PathBuf::from(p);
+    }
+    // target/<profile>/deps/<test-exe> -> target/<profile>/visor
+    let exe = std::env::current_exe().expect("current exe");
+    let dir = exe.parent().and_then(|d| d.parent()).expect("target dir");
+    let bin = dir.join(format!("visor{}", std::env::consts::EXE_SUFFIX));
+    assert!(
+        bin.exists(),
+        "{} not built: run `cargo test --workspace` (it builds the binary)",
+        bin.display()
+    );
+    bin
+}
+
+/// Runs `visor ARGS` and returns its output.
+pub fn visor(args: &[&str]) -> Output {
+    Command::new(visor_bin())
+        .args(args)
+        .output()
+        .expect("run visor")
+}
+
+/// A fresh scratch directory for one test.
+pub fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("visor-it-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("scratch dir");
+    d
+}
+
+/// stdout as a string.
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// stderr as a string.
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}

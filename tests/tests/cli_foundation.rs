@@ -1,0 +1,134 @@
+//! `visor dataset` and `visor inspect` end to end, including bad input.
+
+use visor_tests::{scratch, stderr, stdout, visor};
+
+#[test]
+fn inspect_fk_prints_stable_json() {
+    let o = visor(&["inspect", "fk", "--arm", "puma560", "--q", "0,0,0"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["arm"], "puma560");
+    assert_eq!(v["visible"], true);
+    assert!((v["features"][0].as_f64().unwrap() - 856.145355).abs() < 1e-4);
+    assert!((v["pose"][0][3].as_f64().unwrap() - 0.4521).abs() < 1e-9);
+    assert_eq!(v["q_full"].as_array().unwrap().len(), 6);
+    let o = visor(&[
+        "inspect",
+        "fk",
+        "--arm",
+        "wpr1",
+        "--q",
+        "0.1,-0.5,0.3,0,0.2,0",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn dataset_then_inspect() {
+    let d = scratch("ds");
+    let out = d.join("p.visor");
+    let o = visor(&[
+        "dataset",
+        "--arm",
+        "puma560",
+        "--out",
+        out.to_str().unwrap(),
+        "--episodes",
+        "3",
+        "--steps",
+        "100",
+        "--offsets",
+        "2",
+        "--seed",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stdout(&o).contains("episodes"), "{}", stdout(&o));
+    let o = visor(&["inspect", "dataset", out.to_str().unwrap(), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert_eq!(v["arm"], "puma560");
+    assert_eq!(v["max_offset"], 2);
+    assert!(v["transitions"].as_u64().unwrap() > 0);
+    let npz = d.join("w.npz");
+    let o = visor(&[
+        "dataset",
+        "--arm",
+        "wpr1",
+        "--out",
+        npz.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--steps",
+        "60",
+        "--format",
+        "npz",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = visor(&["inspect", "dataset", npz.to_str().unwrap()]);
+    assert!(
+        o.status.success() && stdout(&o).contains("wpr1"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+fn expect_usage_error(args: &[&str], needle: &str) {
+    let o = visor(args);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains(needle),
+        "{args:?}: expected `{needle}` in {err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn bad_input_gives_one_clear_line_and_exit_2() {
+    let d = scratch("bad");
+    expect_usage_error(
+        &["inspect", "fk", "--arm", "ur5", "--q", "0,0,0"],
+        "unknown arm `ur5`",
+    );
+    expect_usage_error(&["inspect", "fk", "--q", "0,0"], "expected 3 values, got 2");
+    expect_usage_error(&["inspect", "fk", "--q", "0,9,0"], "joint 1");
+    expect_usage_error(&["inspect", "fk", "--q", "a,b,c"], "invalid value");
+    let missing = d.join("nope.visor");
+    expect_usage_error(
+        &["inspect", "dataset", missing.to_str().unwrap()],
+        "nope.visor",
+    );
+    let junk = d.join("junk.visor");
+    std::fs::write(&junk, b"VISORDS\0\x01\0\0\0\xff\xff\0\0{}").unwrap();
+    expect_usage_error(&["inspect", "dataset", junk.to_str().unwrap()], "truncated");
+    let out = d.join("x.visor");
+    expect_usage_error(
+        &["dataset", "--out", out.to_str().unwrap(), "--steps", "1"],
+        "at least 2 steps",
+    );
+    assert!(!out.exists(), "nothing written on error");
+}
+
+#[test]
+fn a_failed_run_keeps_the_file_already_saved() {
+    let d = scratch("keep");
+    let out = d.join("keep.visor");
+    let o = visor(&[
+        "dataset",
+        "--out",
+        out.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--steps",
+        "50",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let before = std::fs::read(&out).unwrap();
+    expect_usage_error(
+        &["dataset", "--out", out.to_str().unwrap(), "--episodes", "0"],
+        "at least 1 episode",
+    );
+    assert_eq!(std::fs::read(&out).unwrap(), before);
+}
