@@ -4,8 +4,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Rust is the machine's own toolchain (rustup); nothing else is needed yet.
+# Rust is the machine's own toolchain (rustup).
 command -v cargo >/dev/null || { echo "cargo not found: install Rust with rustup" >&2; exit 1; }
+
+# Python side of the tests: a policy file must load with the `safetensors` package.
+if ! python3 -c "import numpy, safetensors" 2>/dev/null; then
+  python3 -m pip install --quiet --disable-pip-version-check numpy safetensors
+fi
 
 cargo fmt --all -- --check
 cargo test --workspace --no-fail-fast

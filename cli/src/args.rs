@@ -22,6 +22,95 @@ pub enum Command {
     /// Inspect kinematics or a file.
     #[command(subcommand)]
     Inspect(InspectCommand),
+    /// Train MN-MD3+BC or TD3+BC offline on a dataset.
+    Train(TrainArgs),
+    /// Run a policy on one state and print the action as JSON.
+    Act(ActArgs),
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum AlgoArg {
+    Mnmd3bc,
+    Td3bc,
+}
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// Dataset file (.visor or .npz) from `visor dataset`.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    #[arg(long, value_enum)]
+    pub algo: Option<AlgoArg>,
+    /// Number of critics M.
+    #[arg(long)]
+    pub critics: Option<usize>,
+    /// Gradient steps.
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Minibatch size.
+    #[arg(long)]
+    pub batch: Option<usize>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Training config file (JSON or TOML); flags override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Independent agents trained in one stacked pass (seeds seed..seed+K-1).
+    #[arg(long, default_value_t = 1)]
+    pub agents: usize,
+    /// Output policy file (with K > 1 agents: NAME-k.safetensors for each k).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Write a full checkpoint every N steps to --checkpoint.
+    #[arg(long, default_value_t = 0)]
+    pub checkpoint_every: u64,
+    /// Checkpoint file (default: the --out path with `.ckpt.safetensors`).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Resume from a full checkpoint; the run ends with the weights an uninterrupted run would.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// CSV log of the losses (default: the --out path with `.losses.csv`).
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+    /// Read losses back every N steps.
+    #[arg(long, default_value_t = 1000)]
+    pub log_every: u64,
+}
+
+#[derive(Args, Debug)]
+pub struct ActArgs {
+    /// Policy file from `visor train`.
+    #[arg(long)]
+    pub policy: PathBuf,
+    /// State u,v,d,u*,v*,d*,q1,...,qn.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pub state: Vec<f64>,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Training throughput: steps/s and GFLOP/s per configuration.
+    Train(BenchTrainArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct BenchTrainArgs {
+    #[arg(long, value_delimiter = ',', default_value = "8,256")]
+    pub batch: Vec<usize>,
+    #[arg(long, value_delimiter = ',', default_value = "2,3")]
+    pub critics: Vec<usize>,
+    #[arg(long, value_delimiter = ',', default_value = "1")]
+    pub agents: Vec<usize>,
+    /// Timed steps per configuration (after 10% warm-up).
+    #[arg(long, default_value_t = 2000)]
+    pub steps: u64,
+    /// Print JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]

@@ -4,6 +4,7 @@
 //! environment, the offline dataset recipe of the MN-MD3+BC paper, and (in later modules) the
 //! tensor backend and the learning algorithms.
 
+pub mod algo;
 pub mod camera;
 pub mod dataset;
 pub mod env;
@@ -11,7 +12,9 @@ pub mod error;
 pub mod fsutil;
 pub mod geometry;
 pub mod kinematics;
+pub mod nn;
 pub mod rig;
+pub mod tensor;
 
 pub use error::{Error, Result};
 pub use rig::{Rig, RigSpec};

@@ -1,7 +1,10 @@
 //! One module per subcommand.
 
+mod act;
+mod bench;
 mod dataset;
 mod inspect;
+mod train;
 
 use crate::args::{Cli, Command};
 
@@ -9,5 +12,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Dataset(a) => dataset::run(a),
         Command::Inspect(c) => inspect::run(c),
+        Command::Train(a) => train::run(a),
+        Command::Act(a) => act::run(a),
+        Command::Bench(c) => bench::run(c),
     }
 }

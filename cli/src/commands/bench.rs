@@ -1,0 +1,103 @@
+//! `visor bench train`: training throughput on this machine.
+
+use std::time::Instant;
+
+use serde::Serialize;
+use visor_core::Rig;
+use visor_core::algo::{TrainConfig, Trainer};
+use visor_core::dataset::{self, CollectConfig, RecombineConfig};
+use visor_core::env::EnvConfig;
+use visor_core::tensor::{Backend, Cpu};
+
+use crate::args::{BenchCommand, BenchTrainArgs};
+
+#[derive(Serialize)]
+struct Row {
+    backend: String,
+    batch: usize,
+    critics: usize,
+    agents: usize,
+    steps_per_s: f64,
+    steps_per_s_aggregate: f64,
+    mflop_per_step: f64,
+    gflops: f64,
+}
+
+pub fn run(c: BenchCommand) -> anyhow::Result<()> {
+    match c {
+        BenchCommand::Train(a) => train(a),
+    }
+}
+
+fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
+    let rig = Rig::preset("puma560")?;
+    let collect = CollectConfig {
+        episodes: 4,
+        steps: 500,
+        ..Default::default()
+    };
+    let ds = dataset::build(
+        &rig,
+        &EnvConfig::default(),
+        &collect,
+        &RecombineConfig::default(),
+        |_, _| {},
+    )?;
+    let mut rows = Vec::new();
+    for &agents in &a.agents {
+        for &batch in &a.batch {
+            for &critics in &a.critics {
+                let mut be = Cpu::new();
+                let cfg = TrainConfig {
+                    batch,
+                    critics,
+                    steps: u64::MAX,
+                    ..TrainConfig::default()
+                };
+                let mut tr = Trainer::new(&mut be, cfg, agents, &ds.transitions, 0.05)?;
+                let warm = (a.steps / 10).max(1);
+                for _ in 0..warm {
+                    tr.step(&mut be);
+                }
+                be.sync();
+                let t0 = Instant::now();
+                for _ in 0..a.steps {
+                    tr.step(&mut be);
+                }
+                be.sync();
+                let secs = t0.elapsed().as_secs_f64();
+                let sps = a.steps as f64 / secs;
+                let flops = tr.flops_per_step();
+                rows.push(Row {
+                    backend: be.name(),
+                    batch,
+                    critics,
+                    agents,
+                    steps_per_s: sps,
+                    steps_per_s_aggregate: sps * agents as f64,
+                    mflop_per_step: flops / 1e6,
+                    gflops: flops * sps / 1e9,
+                });
+            }
+        }
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else {
+        println!("backend  agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s");
+        for r in &rows {
+            println!(
+                "{:<7}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}",
+                r.backend,
+                r.agents,
+                r.batch,
+                r.critics,
+                r.steps_per_s,
+                r.steps_per_s_aggregate,
+                r.mflop_per_step,
+                r.gflops
+            );
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,636 @@
+//! safetensors files: deployable policies and full training checkpoints.
+//!
+//! Tensor names follow PyTorch's `nn.Sequential(Linear, ReLU, Linear, ReLU, Linear, Tanh)`:
+//! `actor.0.weight` `[out, in]`, `actor.0.bias`, `actor.2.*`, `actor.4.*`. A policy file holds
+//! those plus `obs_mean` and `obs_std`. A checkpoint holds, for every agent k, the same under
+//! `agents.{k}.` plus `critic.{i}.*`, `actor_target.*`, `critic_target.{i}.*`, and Adam's
+//! `exp_avg` / `exp_avg_sq` as `adam.actor.0.weight.exp_avg` etc. Metadata (strings): `format`
+//! = "visor", `format_version`, `kind` ("policy" | "checkpoint"), `config` and `rig` (JSON),
+//! `state_dim`, `action_dim`, `action_bound`, `step`, `agents`.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use super::config::TrainConfig;
+use super::policy::{DenseLayer, Policy};
+use super::trainer::{Normalizer, Trainer};
+use crate::error::{Error, Result};
+use crate::fsutil::atomic_write;
+use crate::nn::StackedMlp;
+use crate::rig::RigSpec;
+use crate::tensor::Backend;
+
+pub const FORMAT_VERSION: &str = "1";
+
+/// A named f32 tensor on the host.
+struct Named {
+    name: String,
+    shape: Vec<usize>,
+    data: Vec<u8>,
+}
+
+fn named(name: String, shape: Vec<usize>, v: &[f32]) -> Named {
+    Named {
+        name,
+        shape,
+        data: v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+    }
+}
+
+fn serialize(tensors: &[Named], meta: HashMap<String, String>) -> Result<Vec<u8>> {
+    let views: Vec<(String, TensorView<'_>)> = tensors
+        .iter()
+        .map(|t| {
+            Ok((
+                t.name.clone(),
+                TensorView::new(Dtype::F32, t.shape.clone(), &t.data)
+                    .map_err(|e| Error::config(&t.name, e.to_string()))?,
+            ))
+        })
+        .collect::<Result<_>>()?;
+    safetensors::serialize(views, Some(meta))
+        .map_err(|e| Error::config("safetensors", e.to_string()))
+}
+
+/// `[in, out]` member g of a stacked weight → PyTorch `[out, in]`.
+fn to_torch(w: &[f32], g: usize, inp: usize, out: usize) -> Vec<f32> {
+    let src = &w[g * inp * out..(g + 1) * inp * out];
+    let mut t = vec![0f32; inp * out];
+    for i in 0..inp {
+        for o in 0..out {
+            t[o * inp + i] = src[i * out + o];
+        }
+    }
+    t
+}
+
+fn from_torch(t: &[f32], inp: usize, out: usize, dst: &mut [f32]) {
+    for i in 0..inp {
+        for o in 0..out {
+            dst[i * out + o] = t[o * inp + i];
+        }
+    }
+}
+
+/// Which stacked buffers of a network to export.
+#[derive(Clone, Copy)]
+enum Part {
+    Param,
+    AdamM,
+    AdamV,
+}
+
+fn export_mlp<B: Backend>(
+    be: &mut B,
+    net: &StackedMlp<B>,
+    g: usize,
+    prefix: &str,
+    part: Part,
+    out: &mut Vec<Named>,
+) {
+    for (l, layer) in net.layers.iter().enumerate() {
+        let (w, b) = match part {
+            Part::Param => (be.read(&layer.w), be.read(&layer.b)),
+            Part::AdamM => {
+                let gr = layer.grads.as_ref().expect("trainable");
+                (be.read(&gr.mw), be.read(&gr.mb))
+            }
+            Part::AdamV => {
+                let gr = layer.grads.as_ref().expect("trainable");
+                (be.read(&gr.vw), be.read(&gr.vb))
+            }
+        };
+        let suffix = match part {
+            Part::Param => "",
+            Part::AdamM => ".exp_avg",
+            Part::AdamV => ".exp_avg_sq",
+        };
+        let idx = 2 * l;
+        out.push(named(
+            format!("{prefix}{idx}.weight{suffix}"),
+            vec![layer.out, layer.inp],
+            &to_torch(&w, g, layer.inp, layer.out),
+        ));
+        out.push(named(
+            format!("{prefix}{idx}.bias{suffix}"),
+            vec![layer.out],
+            &b[g * layer.out..(g + 1) * layer.out],
+        ));
+    }
+}
+
+fn base_meta(
+    kind: &str,
+    cfg: &TrainConfig,
+    rig: &RigSpec,
+    s: usize,
+    a: usize,
+    bound: f32,
+    step: u64,
+    agents: usize,
+) -> Result<HashMap<String, String>> {
+    let js = |v: &dyn erased::Ser| v.json();
+    let mut m = HashMap::new();
+    m.insert("format".into(), "visor".into());
+    m.insert("format_version".into(), FORMAT_VERSION.into());
+    m.insert("kind".into(), kind.into());
+    m.insert("config".into(), js(cfg)?);
+    m.insert("rig".into(), js(rig)?);
+    m.insert("arm".into(), rig.arm.name.clone());
+    m.insert("state_dim".into(), s.to_string());
+    m.insert("action_dim".into(), a.to_string());
+    m.insert("action_bound".into(), bound.to_string());
+    m.insert("step".into(), step.to_string());
+    m.insert("agents".into(), agents.to_string());
+    Ok(m)
+}
+
+mod erased {
+    use crate::error::{Error, Result};
+    pub trait Ser {
+        fn json(&self) -> Result<String>;
+    }
+    impl<T: serde::Serialize> Ser for T {
+        fn json(&self) -> Result<String> {
+            serde_json::to_string(self).map_err(|e| Error::config("metadata", e.to_string()))
+        }
+    }
+}
+
+impl<B: Backend> Trainer<B> {
+    /// The deployable policy of agent `k`.
+    pub fn policy(&self, be: &mut B, k: usize, rig: &RigSpec) -> Policy {
+        let layers = self
+            .actor
+            .layers
+            .iter()
+            .map(|l| {
+                let w = be.read(&l.w);
+                let b = be.read(&l.b);
+                DenseLayer {
+                    inp: l.inp,
+                    out: l.out,
+                    weight: to_torch(&w, k, l.inp, l.out),
+                    bias: b[k * l.out..(k + 1) * l.out].to_vec(),
+                }
+            })
+            .collect();
+        let mut config = self.cfg.clone();
+        config.seed = self.cfg.seed + k as u64;
+        Policy {
+            layers,
+            norm: self.norm.clone(),
+            action_bound: self.action_bound,
+            rig: rig.clone(),
+            config,
+            step: self.step,
+        }
+    }
+
+    /// Writes a full checkpoint (all agents, targets, Adam state) atomically.
+    pub fn save_checkpoint(&self, be: &mut B, rig: &RigSpec, path: &Path) -> Result<()> {
+        let mut t = Vec::new();
+        let m = self.cfg.critics;
+        for k in 0..self.agents {
+            let p = format!("agents.{k}.");
+            export_mlp(
+                be,
+                &self.actor,
+                k,
+                &format!("{p}actor."),
+                Part::Param,
+                &mut t,
+            );
+            export_mlp(
+                be,
+                &self.actor_target,
+                k,
+                &format!("{p}actor_target."),
+                Part::Param,
+                &mut t,
+            );
+            export_mlp(
+                be,
+                &self.actor,
+                k,
+                &format!("{p}adam.actor."),
+                Part::AdamM,
+                &mut t,
+            );
+            export_mlp(
+                be,
+                &self.actor,
+                k,
+                &format!("{p}adam.actor."),
+                Part::AdamV,
+                &mut t,
+            );
+            for i in 0..m {
+                let g = k * m + i;
+                export_mlp(
+                    be,
+                    &self.critic,
+                    g,
+                    &format!("{p}critic.{i}."),
+                    Part::Param,
+                    &mut t,
+                );
+                export_mlp(
+                    be,
+                    &self.critic_target,
+                    g,
+                    &format!("{p}critic_target.{i}."),
+                    Part::Param,
+                    &mut t,
+                );
+                export_mlp(
+                    be,
+                    &self.critic,
+                    g,
+                    &format!("{p}adam.critic.{i}."),
+                    Part::AdamM,
+                    &mut t,
+                );
+                export_mlp(
+                    be,
+                    &self.critic,
+                    g,
+                    &format!("{p}adam.critic.{i}."),
+                    Part::AdamV,
+                    &mut t,
+                );
+            }
+        }
+        t.push(named(
+            "obs_mean".into(),
+            vec![self.state_dim],
+            &self.norm.mean,
+        ));
+        t.push(named(
+            "obs_std".into(),
+            vec![self.state_dim],
+            &self.norm.std,
+        ));
+        let meta = base_meta(
+            "checkpoint",
+            &self.cfg,
+            rig,
+            self.state_dim,
+            self.action_dim,
+            self.action_bound,
+            self.step,
+            self.agents,
+        )?;
+        atomic_write(path, &serialize(&t, meta)?)
+    }
+
+    /// Restores a checkpoint written by [`save_checkpoint`](Self::save_checkpoint) into a trainer
+    /// built with the same config, agent count and dataset; errors name what differs.
+    pub fn load_checkpoint(&mut self, be: &mut B, rig: &RigSpec, path: &Path) -> Result<()> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bad = |r: String| Error::bad_file(path, r);
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| bad(format!("not a readable safetensors file: {e}")))?;
+        let meta = read_meta(&bytes, path)?;
+        expect_meta(&meta, "kind", "checkpoint", path)?;
+        expect_meta(&meta, "arm", &rig.arm.name, path)?;
+        expect_meta(&meta, "state_dim", &self.state_dim.to_string(), path)?;
+        expect_meta(&meta, "action_dim", &self.action_dim.to_string(), path)?;
+        expect_meta(&meta, "agents", &self.agents.to_string(), path)?;
+        let cfg: TrainConfig =
+            serde_json::from_str(meta.get("config").map(String::as_str).unwrap_or(""))
+                .map_err(|e| bad(format!("metadata `config`: {e}")))?;
+        // The step budget may change on resume (to train further); nothing else may.
+        if (TrainConfig {
+            steps: self.cfg.steps,
+            ..cfg.clone()
+        }) != self.cfg
+        {
+            return Err(bad(format!(
+                "was trained with a different configuration; resume with the same flags (checkpoint: {})",
+                serde_json::to_string(&cfg).unwrap_or_default()
+            )));
+        }
+        let step: u64 = meta
+            .get("step")
+            .and_then(|s| s.parse().ok())
+            .ok_or_else(|| bad("metadata `step` missing or not a number".into()))?;
+        let m = self.cfg.critics;
+        for k in 0..self.agents {
+            let p = format!("agents.{k}.");
+            import_mlp(
+                be,
+                &st,
+                &mut self.actor,
+                k,
+                &format!("{p}actor."),
+                Part::Param,
+                path,
+            )?;
+            import_mlp(
+                be,
+                &st,
+                &mut self.actor_target,
+                k,
+                &format!("{p}actor_target."),
+                Part::Param,
+                path,
+            )?;
+            import_mlp(
+                be,
+                &st,
+                &mut self.actor,
+                k,
+                &format!("{p}adam.actor."),
+                Part::AdamM,
+                path,
+            )?;
+            import_mlp(
+                be,
+                &st,
+                &mut self.actor,
+                k,
+                &format!("{p}adam.actor."),
+                Part::AdamV,
+                path,
+            )?;
+            for i in 0..m {
+                let g = k * m + i;
+                import_mlp(
+                    be,
+                    &st,
+                    &mut self.critic,
+                    g,
+                    &format!("{p}critic.{i}."),
+                    Part::Param,
+                    path,
+                )?;
+                import_mlp(
+                    be,
+                    &st,
+                    &mut self.critic_target,
+                    g,
+                    &format!("{p}critic_target.{i}."),
+                    Part::Param,
+                    path,
+                )?;
+                import_mlp(
+                    be,
+                    &st,
+                    &mut self.critic,
+                    g,
+                    &format!("{p}adam.critic.{i}."),
+                    Part::AdamM,
+                    path,
+                )?;
+                import_mlp(
+                    be,
+                    &st,
+                    &mut self.critic,
+                    g,
+                    &format!("{p}adam.critic.{i}."),
+                    Part::AdamV,
+                    path,
+                )?;
+            }
+        }
+        let mean = tensor_f32(&st, "obs_mean", &[self.state_dim], path)?;
+        let std = tensor_f32(&st, "obs_std", &[self.state_dim], path)?;
+        if mean != self.norm.mean || std != self.norm.std {
+            return Err(bad(
+                "normalisation statistics differ: the checkpoint was trained on another dataset"
+                    .into(),
+            ));
+        }
+        self.step = step;
+        Ok(())
+    }
+}
+
+fn import_mlp<B: Backend>(
+    be: &mut B,
+    st: &SafeTensors<'_>,
+    net: &mut StackedMlp<B>,
+    g: usize,
+    prefix: &str,
+    part: Part,
+    path: &Path,
+) -> Result<()> {
+    let suffix = match part {
+        Part::Param => "",
+        Part::AdamM => ".exp_avg",
+        Part::AdamV => ".exp_avg_sq",
+    };
+    for (l, layer) in net.layers.iter_mut().enumerate() {
+        let idx = 2 * l;
+        let w = tensor_f32(
+            st,
+            &format!("{prefix}{idx}.weight{suffix}"),
+            &[layer.out, layer.inp],
+            path,
+        )?;
+        let b = tensor_f32(
+            st,
+            &format!("{prefix}{idx}.bias{suffix}"),
+            &[layer.out],
+            path,
+        )?;
+        let (wbuf, bbuf) = match part {
+            Part::Param => (&mut layer.w, &mut layer.b),
+            Part::AdamM => {
+                let gr = layer.grads.as_mut().expect("trainable");
+                (&mut gr.mw, &mut gr.mb)
+            }
+            Part::AdamV => {
+                let gr = layer.grads.as_mut().expect("trainable");
+                (&mut gr.vw, &mut gr.vb)
+            }
+        };
+        let mut all_w = be.read(wbuf);
+        from_torch(
+            &w,
+            layer.inp,
+            layer.out,
+            &mut all_w[g * layer.inp * layer.out..(g + 1) * layer.inp * layer.out],
+        );
+        be.write(wbuf, &all_w);
+        let mut all_b = be.read(bbuf);
+        all_b[g * layer.out..(g + 1) * layer.out].copy_from_slice(&b);
+        be.write(bbuf, &all_b);
+    }
+    Ok(())
+}
+
+fn read_meta(bytes: &[u8], path: &Path) -> Result<HashMap<String, String>> {
+    let (_, md) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| Error::bad_file(path, format!("not a readable safetensors file: {e}")))?;
+    let meta = md.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some("visor") {
+        return Err(Error::bad_file(
+            path,
+            "safetensors file without visor metadata (format = visor)",
+        ));
+    }
+    if meta.get("format_version").map(String::as_str) != Some(FORMAT_VERSION) {
+        return Err(Error::bad_file(
+            path,
+            format!(
+                "unsupported format_version {:?} (this build reads {FORMAT_VERSION})",
+                meta.get("format_version")
+            ),
+        ));
+    }
+    Ok(meta)
+}
+
+fn expect_meta(meta: &HashMap<String, String>, key: &str, want: &str, path: &Path) -> Result<()> {
+    match meta.get(key) {
+        Some(v) if v == want => Ok(()),
+        Some(v) => Err(Error::bad_file(
+            path,
+            format!("`{key}` is {v}, expected {want}"),
+        )),
+        None => Err(Error::bad_file(path, format!("metadata lacks `{key}`"))),
+    }
+}
+
+fn tensor_f32(st: &SafeTensors<'_>, name: &str, shape: &[usize], path: &Path) -> Result<Vec<f32>> {
+    let t = st
+        .tensor(name)
+        .map_err(|_| Error::bad_file(path, format!("missing tensor `{name}`")))?;
+    if t.dtype() != Dtype::F32 {
+        return Err(Error::bad_file(
+            path,
+            format!("tensor `{name}` is {:?}, expected F32", t.dtype()),
+        ));
+    }
+    if t.shape() != shape {
+        return Err(Error::bad_file(
+            path,
+            format!(
+                "tensor `{name}` has shape {:?}, expected {shape:?}",
+                t.shape()
+            ),
+        ));
+    }
+    let v: Vec<f32> = t
+        .data()
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().expect("4")))
+        .collect();
+    if v.iter().any(|x| !x.is_finite()) {
+        return Err(Error::bad_file(
+            path,
+            format!("tensor `{name}` holds NaN or Inf"),
+        ));
+    }
+    Ok(v)
+}
+
+/// Serialises a policy (actor + normalisation) to safetensors bytes.
+pub fn policy_to_bytes(p: &Policy) -> Result<Vec<u8>> {
+    p.validate()?;
+    let mut t = Vec::new();
+    for (l, layer) in p.layers.iter().enumerate() {
+        t.push(named(
+            format!("actor.{}.weight", 2 * l),
+            vec![layer.out, layer.inp],
+            &layer.weight,
+        ));
+        t.push(named(
+            format!("actor.{}.bias", 2 * l),
+            vec![layer.out],
+            &layer.bias,
+        ));
+    }
+    t.push(named("obs_mean".into(), vec![p.state_dim()], &p.norm.mean));
+    t.push(named("obs_std".into(), vec![p.state_dim()], &p.norm.std));
+    let meta = base_meta(
+        "policy",
+        &p.config,
+        &p.rig,
+        p.state_dim(),
+        p.action_dim(),
+        p.action_bound,
+        p.step,
+        1,
+    )?;
+    serialize(&t, meta)
+}
+
+/// Writes a policy file atomically.
+pub fn save_policy(p: &Policy, path: &Path) -> Result<()> {
+    atomic_write(path, &policy_to_bytes(p)?)
+}
+
+/// Parses a policy from bytes (a policy file, or agent 0's actor of a checkpoint is *not*
+/// accepted: checkpoints are for resuming). `path` names the source in errors.
+pub fn policy_from_bytes(bytes: &[u8], path: &Path) -> Result<Policy> {
+    let bad = |r: String| Error::bad_file(path, r);
+    let st = SafeTensors::deserialize(bytes)
+        .map_err(|e| bad(format!("not a readable safetensors file: {e}")))?;
+    let meta = read_meta(bytes, path)?;
+    expect_meta(&meta, "kind", "policy", path)?;
+    let num = |k: &str| -> Result<usize> {
+        meta.get(k)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| bad(format!("metadata `{k}` missing or not a number")))
+    };
+    let (s, a) = (num("state_dim")?, num("action_dim")?);
+    let bound: f32 = meta
+        .get("action_bound")
+        .and_then(|v| v.parse().ok())
+        .filter(|b: &f32| *b > 0.0)
+        .ok_or_else(|| bad("metadata `action_bound` missing or not positive".into()))?;
+    let config: TrainConfig =
+        serde_json::from_str(meta.get("config").map(String::as_str).unwrap_or(""))
+            .map_err(|e| bad(format!("metadata `config`: {e}")))?;
+    let rig: RigSpec = serde_json::from_str(meta.get("rig").map(String::as_str).unwrap_or(""))
+        .map_err(|e| bad(format!("metadata `rig`: {e}")))?;
+    let step: u64 = meta.get("step").and_then(|v| v.parse().ok()).unwrap_or(0);
+    let mut sizes = vec![s];
+    sizes.extend(&config.hidden);
+    sizes.push(a);
+    let mut layers = Vec::new();
+    for (l, w) in sizes.windows(2).enumerate() {
+        let weight = tensor_f32(&st, &format!("actor.{}.weight", 2 * l), &[w[1], w[0]], path)?;
+        let bias = tensor_f32(&st, &format!("actor.{}.bias", 2 * l), &[w[1]], path)?;
+        layers.push(DenseLayer {
+            inp: w[0],
+            out: w[1],
+            weight,
+            bias,
+        });
+    }
+    let norm = Normalizer {
+        mean: tensor_f32(&st, "obs_mean", &[s], path)?,
+        std: tensor_f32(&st, "obs_std", &[s], path)?,
+    };
+    let p = Policy {
+        layers,
+        norm,
+        action_bound: bound,
+        rig,
+        config,
+        step,
+    };
+    p.validate().map_err(|e| bad(e.to_string()))?;
+    let n = crate::kinematics::Arm::from_spec(p.rig.arm.clone())
+        .map_err(|e| bad(format!("metadata `rig`: {e}")))?
+        .n();
+    if n != a || s != 6 + n {
+        return Err(bad(format!(
+            "dimensions (state {s}, action {a}) do not fit arm `{}` with {n} controlled joints",
+            p.rig.arm.name
+        )));
+    }
+    Ok(p)
+}
+
+/// Reads a policy file.
+pub fn load_policy(path: &Path) -> Result<Policy> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    policy_from_bytes(&bytes, path)
+}

@@ -1,0 +1,12 @@
+//! MN-MD3+BC and TD3+BC: configuration, the trainer, policies and checkpoints.
+
+pub mod checkpoint;
+mod config;
+mod policy;
+pub mod run;
+mod trainer;
+
+pub use checkpoint::{load_policy, policy_from_bytes, policy_to_bytes, save_policy};
+pub use config::{ActorQ, Algo, BcWeight, TargetReduce, TrainConfig};
+pub use policy::{DenseLayer, Policy};
+pub use trainer::{Normalizer, StepStats, Trainer};

@@ -1,0 +1,129 @@
+//! A trained actor on the host: normalisation, the MLP, the action bound. This is what the
+//! controllers, `visor act` and the browser run; it needs no backend.
+
+use super::config::TrainConfig;
+use super::trainer::Normalizer;
+use crate::error::{Error, Result};
+use crate::rig::RigSpec;
+
+/// One dense layer in PyTorch's layout: `weight` is `[out, in]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DenseLayer {
+    pub inp: usize,
+    pub out: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+/// The deployable policy.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Policy {
+    pub layers: Vec<DenseLayer>,
+    pub norm: Normalizer,
+    /// Actions are `action_bound · tanh(·)`.
+    pub action_bound: f32,
+    pub rig: RigSpec,
+    pub config: TrainConfig,
+    /// Training steps behind these weights.
+    pub step: u64,
+}
+
+impl Policy {
+    pub fn state_dim(&self) -> usize {
+        self.layers[0].inp
+    }
+
+    pub fn action_dim(&self) -> usize {
+        self.layers.last().map_or(0, |l| l.out)
+    }
+
+    /// Checks that layer shapes chain and match the normaliser.
+    pub fn validate(&self) -> Result<()> {
+        if self.layers.is_empty() {
+            return Err(Error::config("policy", "has no layers"));
+        }
+        for (i, l) in self.layers.iter().enumerate() {
+            if l.weight.len() != l.inp * l.out || l.bias.len() != l.out {
+                return Err(Error::ShapeMismatch {
+                    what: format!("actor layer {i}"),
+                    expected: l.inp * l.out,
+                    got: l.weight.len(),
+                });
+            }
+            if i > 0 && self.layers[i - 1].out != l.inp {
+                return Err(Error::ShapeMismatch {
+                    what: format!("actor layer {i} input"),
+                    expected: self.layers[i - 1].out,
+                    got: l.inp,
+                });
+            }
+        }
+        let s = self.state_dim();
+        if self.norm.mean.len() != s || self.norm.std.len() != s {
+            return Err(Error::ShapeMismatch {
+                what: "normalisation stats".into(),
+                expected: s,
+                got: self.norm.mean.len(),
+            });
+        }
+        if self.norm.std.iter().any(|&v| !(v > 0.0)) {
+            return Err(Error::config("obs_std", "must be positive"));
+        }
+        Ok(())
+    }
+
+    /// `Δq = bound · π(normalise(s))`, in f32 as trained, into `out`; `scratch` avoids allocation
+    /// (two buffers of the widest layer).
+    pub fn act_into(&self, state: &[f64], out: &mut [f64], scratch: &mut [Vec<f32>; 2]) {
+        let s = self.state_dim();
+        let width = self
+            .layers
+            .iter()
+            .map(|l| l.out.max(l.inp))
+            .max()
+            .unwrap_or(s);
+        for b in scratch.iter_mut() {
+            b.resize(width, 0.0);
+        }
+        let [x, y] = scratch;
+        for j in 0..s {
+            x[j] = (state[j] as f32 - self.norm.mean[j]) / self.norm.std[j];
+        }
+        let last = self.layers.len() - 1;
+        for (li, l) in self.layers.iter().enumerate() {
+            for o in 0..l.out {
+                let w = &l.weight[o * l.inp..(o + 1) * l.inp];
+                let mut acc = l.bias[o];
+                for i in 0..l.inp {
+                    acc += w[i] * x[i];
+                }
+                y[o] = if li == last { acc.tanh() } else { acc.max(0.0) };
+            }
+            std::mem::swap(x, y);
+        }
+        for (o, v) in out.iter_mut().zip(x.iter()) {
+            *o = (*v * self.action_bound) as f64;
+        }
+    }
+
+    /// Convenience wrapper of [`act_into`](Self::act_into) that allocates.
+    pub fn act(&self, state: &[f64]) -> Result<Vec<f64>> {
+        if state.len() != self.state_dim() {
+            return Err(Error::ShapeMismatch {
+                what: "state".into(),
+                expected: self.state_dim(),
+                got: state.len(),
+            });
+        }
+        if let Some(i) = state.iter().position(|v| !v.is_finite()) {
+            return Err(Error::config(
+                "state",
+                format!("component {i} is not finite"),
+            ));
+        }
+        let mut out = vec![0.0; self.action_dim()];
+        let mut scratch = [Vec::new(), Vec::new()];
+        self.act_into(state, &mut out, &mut scratch);
+        Ok(out)
+    }
+}

@@ -1,0 +1,453 @@
+//! MN-MD3+BC (and TD3+BC as its M = 2, min-target, Q1-actor setting), written once over
+//! `B: Backend`, for K independent agents stacked into one pass.
+//!
+//! Shapes: the actor stack has G = K members, the critic stack G = K·M (member `k·M + i` is critic
+//! i of agent k). All buffers are allocated in [`Trainer::new`]; [`Trainer::step`] allocates
+//! nothing and reads nothing back.
+
+use super::config::{ActorQ, BcWeight, TargetReduce, TrainConfig};
+use crate::dataset::Transitions;
+use crate::error::{Error, Result};
+use crate::nn::StackedMlp;
+use crate::tensor::{Act, AdamStep, Backend, StackReduce};
+
+/// Stream tags, so that every kind of draw has its own random sequence.
+const STREAM_INDEX: u64 = 0x1d_0000;
+const STREAM_NOISE: u64 = 0x2e_0000;
+const STREAM_ACTOR: u64 = 1 << 40;
+const STREAM_CRITIC: u64 = 2 << 40;
+const BETA1: f32 = 0.9;
+const BETA2: f32 = 0.999;
+const EPS: f32 = 1e-8;
+
+/// State normalisation statistics (per state dimension).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Normalizer {
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+impl Normalizer {
+    /// Mean and std of the dataset's observations; std + 1e-3 as TD3+BC, so constant
+    /// dimensions do not divide by zero.
+    pub fn from_data(t: &Transitions) -> Self {
+        let s = t.state_dim;
+        let n = t.len().max(1) as f64;
+        let mut mean = vec![0f64; s];
+        let mut sq = vec![0f64; s];
+        for row in t.observations.chunks_exact(s) {
+            for j in 0..s {
+                mean[j] += row[j] as f64;
+            }
+        }
+        mean.iter_mut().for_each(|m| *m /= n);
+        for row in t.observations.chunks_exact(s) {
+            for j in 0..s {
+                let d = row[j] as f64 - mean[j];
+                sq[j] += d * d;
+            }
+        }
+        Normalizer {
+            mean: mean.iter().map(|&m| m as f32).collect(),
+            std: sq.iter().map(|&v| ((v / n).sqrt() + 1e-3) as f32).collect(),
+        }
+    }
+
+    /// The identity (for `normalize = false`).
+    pub fn identity(s: usize) -> Self {
+        Normalizer {
+            mean: vec![0.0; s],
+            std: vec![1.0; s],
+        }
+    }
+
+    pub fn apply(&self, s: &[f32], out: &mut [f32]) {
+        for j in 0..s.len() {
+            out[j] = (s[j] - self.mean[j]) / self.std[j];
+        }
+    }
+}
+
+/// Losses and Q statistics of one logged step, averaged over agents.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StepStats {
+    pub step: u64,
+    /// eq. (7): `1/N Σ_b Σ_i (Q_i − y)²`.
+    pub critic_loss: f32,
+    /// eq. (9) (or TD3+BC's loss) at the last actor update.
+    pub actor_loss: f32,
+    /// Mean Q of the policy's actions at the last actor update.
+    pub mean_q: f32,
+    /// The BC term alone.
+    pub bc_loss: f32,
+    /// Per agent: critic loss.
+    pub critic_loss_per_agent: Vec<f32>,
+}
+
+struct DeviceData<B: Backend> {
+    obs: B::Buf,
+    next_obs: B::Buf,
+    act: B::Buf,
+    rew: B::Buf,
+    term: B::Buf,
+    n: usize,
+}
+
+/// One training run of K agents.
+pub struct Trainer<B: Backend> {
+    pub cfg: TrainConfig,
+    pub agents: usize,
+    pub state_dim: usize,
+    pub action_dim: usize,
+    pub action_bound: f32,
+    pub norm: Normalizer,
+    /// Gradient steps done.
+    pub step: u64,
+    data: DeviceData<B>,
+    pub actor: StackedMlp<B>,
+    pub actor_target: StackedMlp<B>,
+    pub critic: StackedMlp<B>,
+    pub critic_target: StackedMlp<B>,
+    idx: B::Idx,
+    s: B::Buf,
+    a: B::Buf,
+    r: B::Buf,
+    d: B::Buf,
+    s2: B::Buf,
+    noise: B::Buf,
+    x: B::Buf,
+    x2: B::Buf,
+    y: B::Buf,
+    q_sel: B::Buf,
+    q_abs: B::Buf,
+    dq_base: B::Buf,
+    da_all: B::Buf,
+    bc_grad: B::Buf,
+    critic_loss: B::Buf,
+    bc_loss: B::Buf,
+    q_sum: B::Buf,
+}
+
+impl<B: Backend> Trainer<B> {
+    /// Sets up K agents with seeds `cfg.seed + k` on a dataset whose actions are bounded by
+    /// `action_bound` (networks work in actions scaled to [−1, 1], as TD3+BC's D4RL tasks).
+    pub fn new(
+        be: &mut B,
+        cfg: TrainConfig,
+        agents: usize,
+        data: &Transitions,
+        action_bound: f32,
+    ) -> Result<Self> {
+        cfg.validate()?;
+        if agents == 0 {
+            return Err(Error::config("agents", "need at least one agent"));
+        }
+        if data.is_empty() {
+            return Err(Error::config("dataset", "has no transitions"));
+        }
+        data.check_shapes()?;
+        if !(action_bound > 0.0) {
+            return Err(Error::config("action_bound", "must be positive"));
+        }
+        let (s_dim, a_dim, n) = (data.state_dim, data.action_dim, data.len());
+        let (k, m, bsz) = (agents, cfg.critics, cfg.batch);
+        let norm = if cfg.normalize {
+            Normalizer::from_data(data)
+        } else {
+            Normalizer::identity(s_dim)
+        };
+        let mut obs = vec![0f32; n * s_dim];
+        let mut next_obs = vec![0f32; n * s_dim];
+        for i in 0..n {
+            norm.apply(data.obs(i), &mut obs[i * s_dim..(i + 1) * s_dim]);
+            norm.apply(data.next_obs(i), &mut next_obs[i * s_dim..(i + 1) * s_dim]);
+        }
+        let act: Vec<f32> = data
+            .actions
+            .iter()
+            .map(|a| (a / action_bound).clamp(-1.0, 1.0))
+            .collect();
+        let term: Vec<f32> = data.terminals.iter().map(|&t| t as f32).collect();
+        let dev = DeviceData {
+            obs: be.upload(&obs),
+            next_obs: be.upload(&next_obs),
+            act: be.upload(&act),
+            rew: be.upload(&data.rewards),
+            term: be.upload(&term),
+            n,
+        };
+        let mut actor_sizes = vec![s_dim];
+        actor_sizes.extend(&cfg.hidden);
+        actor_sizes.push(a_dim);
+        let mut critic_sizes = vec![s_dim + a_dim];
+        critic_sizes.extend(&cfg.hidden);
+        critic_sizes.push(1);
+        let actor_streams: Vec<_> = (0..k)
+            .map(|j| (cfg.seed + j as u64, STREAM_ACTOR))
+            .collect();
+        let critic_streams: Vec<_> = (0..k * m)
+            .map(|g| {
+                (
+                    cfg.seed + (g / m) as u64,
+                    STREAM_CRITIC + (((g % m) as u64) << 36),
+                )
+            })
+            .collect();
+        let actor = StackedMlp::new(be, bsz, &actor_sizes, Act::Tanh, &actor_streams, true);
+        let mut actor_target =
+            StackedMlp::new(be, bsz, &actor_sizes, Act::Tanh, &actor_streams, false);
+        actor_target.copy_from(be, &actor);
+        let critic = StackedMlp::new(be, bsz, &critic_sizes, Act::Identity, &critic_streams, true);
+        let mut critic_target = StackedMlp::new(
+            be,
+            bsz,
+            &critic_sizes,
+            Act::Identity,
+            &critic_streams,
+            false,
+        );
+        critic_target.copy_from(be, &critic);
+
+        // ∂L/∂Q_i before the 1/mean|Q| scaling: −1/(M·B) on every critic (eq. 9's mean), or −1/B
+        // on the first critic alone (TD3).
+        let mut dq = vec![0f32; k * m * bsz];
+        for g in 0..k * m {
+            let v = match cfg.actor_q {
+                ActorQ::Mean => -1.0 / (m * bsz) as f32,
+                ActorQ::First if g % m == 0 => -1.0 / bsz as f32,
+                ActorQ::First => 0.0,
+            };
+            dq[g * bsz..(g + 1) * bsz].fill(v);
+        }
+        Ok(Trainer {
+            agents,
+            state_dim: s_dim,
+            action_dim: a_dim,
+            action_bound,
+            norm,
+            step: 0,
+            data: dev,
+            actor,
+            actor_target,
+            critic,
+            critic_target,
+            idx: be.idx_zeros(k * bsz),
+            s: be.zeros(k * bsz * s_dim),
+            a: be.zeros(k * bsz * a_dim),
+            r: be.zeros(k * bsz),
+            d: be.zeros(k * bsz),
+            s2: be.zeros(k * bsz * s_dim),
+            noise: be.zeros(k * bsz * a_dim),
+            x: be.zeros(k * bsz * (s_dim + a_dim)),
+            x2: be.zeros(k * bsz * (s_dim + a_dim)),
+            y: be.zeros(k * bsz),
+            q_sel: be.zeros(k * bsz),
+            q_abs: be.zeros(k),
+            dq_base: be.upload(&dq),
+            da_all: be.zeros(k * m * bsz * a_dim),
+            bc_grad: be.zeros(k * bsz * a_dim),
+            critic_loss: be.zeros(k),
+            bc_loss: be.zeros(k),
+            q_sum: be.zeros(1),
+            cfg,
+        })
+    }
+
+    fn concat(
+        be: &mut B,
+        s: &B::Buf,
+        a: &B::Buf,
+        out: &mut B::Buf,
+        rows: usize,
+        sd: usize,
+        ad: usize,
+    ) {
+        be.copy_cols(s, sd, 0, out, sd + ad, 0, sd, rows);
+        be.copy_cols(a, ad, 0, out, sd + ad, sd, ad, rows);
+    }
+
+    /// One gradient step of Algorithm 1 for every agent.
+    pub fn step(&mut self, be: &mut B) {
+        let (k, m, bsz) = (self.agents, self.cfg.critics, self.cfg.batch);
+        let (sd, ad) = (self.state_dim, self.action_dim);
+        let rows = k * bsz;
+        let t = self.step;
+        let seed = self.cfg.seed;
+
+        // Sample a minibatch per agent (uniform with replacement, as TD3+BC).
+        be.fill_indices(
+            &mut self.idx,
+            seed ^ STREAM_INDEX,
+            t << 32,
+            self.data.n as u32,
+        );
+        be.gather_rows(&self.data.obs, sd, &self.idx, &mut self.s);
+        be.gather_rows(&self.data.act, ad, &self.idx, &mut self.a);
+        be.gather_rows(&self.data.rew, 1, &self.idx, &mut self.r);
+        be.gather_rows(&self.data.term, 1, &self.idx, &mut self.d);
+        be.gather_rows(&self.data.next_obs, sd, &self.idx, &mut self.s2);
+
+        // Target: y = r + γ · reduce_i Q'_i(s', clip(π'(s') + clip(ε, −c, c), −1, 1))  (eq. 6).
+        be.fill_normal(
+            &mut self.noise,
+            seed ^ STREAM_NOISE,
+            t << 32,
+            self.cfg.policy_noise,
+        );
+        be.clamp(&mut self.noise, -self.cfg.noise_clip, self.cfg.noise_clip);
+        let a2 = self.actor_target.forward(be, &self.s2, 1);
+        be.axpby(1.0, a2, 1.0, &mut self.noise);
+        be.clamp(&mut self.noise, -1.0, 1.0);
+        Self::concat(be, &self.s2, &self.noise, &mut self.x2, rows, sd, ad);
+        let q2 = self.critic_target.forward(be, &self.x2, m);
+        let red = match self.cfg.target {
+            TargetReduce::Mean => StackReduce::Mean,
+            TargetReduce::Min => StackReduce::Min,
+        };
+        be.reduce_stack(q2, m, bsz, red, &mut self.y);
+        be.td_target(&mut self.y, &self.r, &self.d, self.cfg.gamma);
+
+        // Critics: minimise 1/N Σ_b Σ_i (Q_i(s, a) − y)²  (eq. 7).
+        Self::concat(be, &self.s, &self.a, &mut self.x, rows, sd, ad);
+        self.critic.forward(be, &self.x, m);
+        let scale = 2.0 / bsz as f32;
+        {
+            let q = self.critic.h.last().expect("layers");
+            let dq = self.critic.d.last_mut().expect("layers");
+            be.sq_err_grad(q, &self.y, m, bsz, scale, dq, &mut self.critic_loss);
+        }
+        self.critic.backward(be, &self.x, true, false);
+        let critic_step = AdamStep {
+            lr: self.cfg.critic_lr,
+            beta1: BETA1,
+            beta2: BETA2,
+            eps: EPS,
+            t: (t + 1) as u32,
+        };
+        self.critic.adam(be, &critic_step);
+
+        if t % self.cfg.policy_delay == 0 {
+            self.actor_update(be);
+            let tau = self.cfg.tau;
+            self.actor_target.soft_update_from(be, &self.actor, tau);
+            self.critic_target.soft_update_from(be, &self.critic, tau);
+        }
+        self.step += 1;
+    }
+
+    fn actor_update(&mut self, be: &mut B) {
+        let (k, m, bsz) = (self.agents, self.cfg.critics, self.cfg.batch);
+        let (sd, ad) = (self.state_dim, self.action_dim);
+        let rows = k * bsz;
+        let pi = self.actor.forward(be, &self.s, 1);
+        Self::concat(be, &self.s, pi, &mut self.x2, rows, sd, ad);
+        let q = self.critic.forward(be, &self.x2, m);
+        // The Q the actor maximises, per agent: mean over critics, or critic 1; its mean |·|
+        // (detached) normalises the Q term.
+        match self.cfg.actor_q {
+            ActorQ::Mean => be.reduce_stack(q, m, bsz, StackReduce::Mean, &mut self.q_sel),
+            ActorQ::First => be.copy_cols(q, m * bsz, 0, &mut self.q_sel, bsz, 0, bsz, k),
+        }
+        be.mean_abs(&self.q_sel, k, &mut self.q_abs);
+        be.sum_into(&self.q_sel, &mut self.q_sum, 0, false);
+        let (q_coef, bc_coef) = match self.cfg.bc {
+            BcWeight::Paper { lambda } => (lambda, (1.0 - lambda) / bsz as f32),
+            BcWeight::Td3bc { alpha } => (alpha, 1.0 / (bsz * ad) as f32),
+        };
+        {
+            let dq = self.critic.d.last_mut().expect("layers");
+            be.copy(&self.dq_base, dq);
+            be.scale_by_inv(dq, &self.q_abs, k, q_coef, 1e-6);
+        }
+        self.critic.backward(be, &self.x2, false, true);
+        // ∂L/∂π = Σ_i ∂L/∂Q_i · ∂Q_i/∂a  +  BC gradient.
+        be.copy_cols(
+            &self.critic.dx,
+            sd + ad,
+            sd,
+            &mut self.da_all,
+            ad,
+            0,
+            ad,
+            k * m * bsz,
+        );
+        let pi = self.actor.h.last().expect("layers");
+        be.sq_err_grad(
+            pi,
+            &self.a,
+            1,
+            bsz * ad,
+            2.0 * bc_coef,
+            &mut self.bc_grad,
+            &mut self.bc_loss,
+        );
+        let dpi = self.actor.d.last_mut().expect("layers");
+        be.reduce_stack(&self.da_all, m, bsz * ad, StackReduce::Sum, dpi);
+        be.axpby(1.0, &self.bc_grad, 1.0, dpi);
+        self.actor.backward(be, &self.s, true, false);
+        let st = AdamStep {
+            lr: self.cfg.actor_lr,
+            beta1: BETA1,
+            beta2: BETA2,
+            eps: EPS,
+            t: (self.step / self.cfg.policy_delay + 1) as u32,
+        };
+        self.actor.adam(be, &st);
+    }
+
+    /// Reads back the losses of the last step (the only readback during training).
+    pub fn stats(&mut self, be: &mut B) -> StepStats {
+        let (k, m, bsz) = (self.agents as f32, self.cfg.critics, self.cfg.batch as f32);
+        let cl = be.read(&self.critic_loss);
+        let bc = be.read(&self.bc_loss);
+        let qa = be.read(&self.q_abs);
+        let qs = be.read(&self.q_sum)[0];
+        let mean_q = qs / (k * bsz);
+        let ad = self.action_dim as f32;
+        let per_agent: Vec<f32> = cl.iter().map(|l| l / bsz).collect();
+        let (actor_loss, bc_loss) = match self.cfg.bc {
+            BcWeight::Paper { lambda } => {
+                let bc_mean = bc.iter().sum::<f32>() / (k * bsz);
+                let q_term = qa.iter().map(|a| a.max(1e-6)).sum::<f32>() / k;
+                (
+                    -lambda * mean_q / q_term + (1.0 - lambda) * bc_mean,
+                    bc_mean,
+                )
+            }
+            BcWeight::Td3bc { alpha } => {
+                let bc_mean = bc.iter().sum::<f32>() / (k * bsz * ad);
+                let q_term = qa.iter().map(|a| a.max(1e-6)).sum::<f32>() / k;
+                (-alpha * mean_q / q_term + bc_mean, bc_mean)
+            }
+        };
+        let _ = m;
+        StepStats {
+            step: self.step,
+            critic_loss: per_agent.iter().sum::<f32>() / k,
+            actor_loss,
+            mean_q,
+            bc_loss,
+            critic_loss_per_agent: per_agent,
+        }
+    }
+
+    /// FLOPs of one step (GEMMs only, counted as the code runs them). See README for the formula.
+    pub fn flops_per_step(&self) -> f64 {
+        let fwd_a = self.actor.forward_flops() as f64;
+        let fwd_c = self.critic.forward_flops() as f64;
+        // Backward with weight grads ≈ 2× forward (dW and dX), except the first layer's dX;
+        // approximating it as 2× is within 2% at these sizes, so the exact count is below.
+        let first_c = {
+            let l = &self.critic.layers[0];
+            2.0 * (self.critic.groups * self.critic.rows * l.inp * l.out) as f64
+        };
+        let first_a = {
+            let l = &self.actor.layers[0];
+            2.0 * (self.actor.groups * self.actor.rows * l.inp * l.out) as f64
+        };
+        let critic_update = fwd_a + fwd_c /* target */ + fwd_c + (2.0 * fwd_c - first_c);
+        // Actor: actor fwd, critic fwd, critic input-grad only (dX of every layer), actor bwd.
+        let actor_update = fwd_a + fwd_c + fwd_c + (2.0 * fwd_a - first_a);
+        critic_update + actor_update / self.cfg.policy_delay as f64
+    }
+}

@@ -1,0 +1,168 @@
+//! A stacked MLP with a hand-written backward pass and activation caches allocated once.
+
+use super::linear::StackedLinear;
+use crate::tensor::{Act, Backend, MatMul};
+
+/// `G` stacked MLPs `in → hidden… → out`, ReLU between layers and `out_act` at the end.
+pub struct StackedMlp<B: Backend> {
+    pub groups: usize,
+    pub rows: usize,
+    pub layers: Vec<StackedLinear<B>>,
+    pub out_act: Act,
+    /// Output of every layer, `[G, rows, out_i]`.
+    pub h: Vec<B::Buf>,
+    /// Gradient w.r.t. every layer's output (pre-activation after `act_backward`).
+    pub d: Vec<B::Buf>,
+    /// Gradient w.r.t. the input, `[G, rows, in]`, when asked for.
+    pub dx: B::Buf,
+    /// How many groups share one input block in the last `forward` (kept for `backward`).
+    x_div: usize,
+}
+
+impl<B: Backend> StackedMlp<B> {
+    /// `streams[g]` seeds member g (see [`StackedLinear::new`]); layer l of member g draws from
+    /// `(seed, counter + l · 2³²)`.
+    pub fn new(
+        be: &mut B,
+        rows: usize,
+        sizes: &[usize],
+        out_act: Act,
+        streams: &[(u64, u64)],
+        trainable: bool,
+    ) -> Self {
+        let groups = streams.len();
+        let mut layers = Vec::new();
+        let mut h = Vec::new();
+        let mut d = Vec::new();
+        for (l, w) in sizes.windows(2).enumerate() {
+            let layer_streams: Vec<_> = streams
+                .iter()
+                .map(|&(s, c)| (s, c + ((l as u64) << 32)))
+                .collect();
+            layers.push(StackedLinear::new(
+                be,
+                w[0],
+                w[1],
+                &layer_streams,
+                trainable,
+            ));
+            h.push(be.zeros(groups * rows * w[1]));
+            d.push(be.zeros(groups * rows * w[1]));
+        }
+        let dx = be.zeros(if trainable {
+            groups * rows * sizes[0]
+        } else {
+            0
+        });
+        StackedMlp {
+            groups,
+            rows,
+            layers,
+            out_act,
+            h,
+            d,
+            dx,
+            x_div: 1,
+        }
+    }
+
+    fn act(&self, i: usize) -> Act {
+        if i + 1 == self.layers.len() {
+            self.out_act
+        } else {
+            Act::Relu
+        }
+    }
+
+    /// Forward pass; `x` is `[G / x_div, rows, in]` (one input block shared by `x_div` groups).
+    /// Returns the output buffer `[G, rows, out]`.
+    pub fn forward(&mut self, be: &mut B, x: &B::Buf, x_div: usize) -> &B::Buf {
+        self.x_div = x_div;
+        for i in 0..self.layers.len() {
+            let l = &self.layers[i];
+            let mm = MatMul {
+                a_div: if i == 0 { x_div } else { 1 },
+                ..MatMul::new(self.groups, self.rows, l.out, l.inp)
+            };
+            let act = self.act(i);
+            let (before, after) = self.h.split_at_mut(i);
+            let input = if i == 0 { x } else { &before[i - 1] };
+            be.matmul(&mm, input, &l.w, &mut after[0]);
+            be.bias_act(&mut after[0], &l.b, self.groups, self.rows, l.out, act);
+        }
+        self.h.last().expect("at least one layer")
+    }
+
+    /// The buffer the caller fills with ∂L/∂output before [`backward`](Self::backward).
+    pub fn grad_out(&mut self) -> &mut B::Buf {
+        self.d.last_mut().expect("at least one layer")
+    }
+
+    /// Backward pass from `grad_out()` through the activations of the last `forward(x)`.
+    /// `weights`: compute parameter gradients; `input`: compute `dx`. The actor update needs only
+    /// the critics' input gradients, so it skips their weight gradients.
+    pub fn backward(&mut self, be: &mut B, x: &B::Buf, weights: bool, input: bool) {
+        let n = self.layers.len();
+        for i in (0..n).rev() {
+            let act = self.act(i);
+            be.act_backward(&mut self.d[i], &self.h[i], act);
+            let l = &mut self.layers[i];
+            if weights {
+                let g = l
+                    .grads
+                    .as_mut()
+                    .expect("backward on a non-trainable network");
+                let input_buf = if i == 0 { x } else { &self.h[i - 1] };
+                let a_div = if i == 0 { self.x_div } else { 1 };
+                // gW[g] = in[g]ᵀ · d[g]  (in × rows) · (rows × out)
+                let mm = MatMul {
+                    a_t: true,
+                    a_div,
+                    ..MatMul::new(self.groups, l.inp, l.out, self.rows)
+                };
+                be.matmul(&mm, input_buf, &self.d[i], &mut g.gw);
+                be.bias_grad(&self.d[i], &mut g.gb, self.groups, self.rows, l.out);
+            }
+            if i > 0 || input {
+                // d_in[g] = d[g] · W[g]ᵀ  (rows × out) · (out × in)
+                let mm = MatMul {
+                    b_t: true,
+                    ..MatMul::new(self.groups, self.rows, l.inp, l.out)
+                };
+                let (before, after) = self.d.split_at_mut(i);
+                let dst = if i == 0 {
+                    &mut self.dx
+                } else {
+                    &mut before[i - 1]
+                };
+                be.matmul(&mm, &after[0], &l.w, dst);
+            }
+        }
+    }
+
+    /// FLOPs of one forward pass.
+    pub fn forward_flops(&self) -> u64 {
+        self.layers
+            .iter()
+            .map(|l| 2 * (self.groups * self.rows * l.inp * l.out) as u64)
+            .sum()
+    }
+
+    pub fn adam(&mut self, be: &mut B, st: &crate::tensor::AdamStep) {
+        for l in &mut self.layers {
+            l.adam(be, st);
+        }
+    }
+
+    pub fn soft_update_from(&mut self, be: &mut B, src: &Self, tau: f32) {
+        for (t, s) in self.layers.iter_mut().zip(&src.layers) {
+            t.soft_update_from(be, s, tau);
+        }
+    }
+
+    pub fn copy_from(&mut self, be: &mut B, src: &Self) {
+        for (t, s) in self.layers.iter_mut().zip(&src.layers) {
+            t.copy_from(be, s);
+        }
+    }
+}

@@ -1,0 +1,215 @@
+//! The tensor `Backend` trait: the few ops MLP actor-critic training needs, shaped for *stacked*
+//! networks.
+//!
+//! A stacked linear layer holds `G` independent weight matrices `[G, in, out]`, so M critics, or
+//! K agents × M critics, run as one batched matmul. Buffers are flat `f32` arrays allocated once;
+//! ops take explicit dimensions (BLAS style) and write into caller-owned outputs, so a training
+//! step allocates nothing. The algorithm is written once against this trait; only binaries pick a
+//! backend.
+
+/// Activation fused into [`Backend::bias_act`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Act {
+    Identity,
+    Relu,
+    Tanh,
+}
+
+/// Reduction over the stack axis of `[G, len]` in groups: `out[k, :] = red_{j<per} x[k·per + j, :]`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StackReduce {
+    Mean,
+    Min,
+    Sum,
+}
+
+/// A batched matmul `C[g] (+)= op(A[g / a_div]) · op(B[g / b_div])` for `g < batch`.
+///
+/// After the optional transposes, `op(A)` is `m × k` and `op(B)` is `k × n`, all row-major and
+/// contiguous per group. `a_div`/`b_div` let one input be shared by several groups: the same
+/// minibatch of states feeds the M critics of one agent with `a_div = M`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MatMul {
+    pub batch: usize,
+    pub m: usize,
+    pub n: usize,
+    pub k: usize,
+    pub a_t: bool,
+    pub b_t: bool,
+    pub a_div: usize,
+    pub b_div: usize,
+    /// Add into C instead of overwriting it.
+    pub accumulate: bool,
+}
+
+impl MatMul {
+    /// `C[g] = A[g] · B[g]`, no sharing, no transposes.
+    pub fn new(batch: usize, m: usize, n: usize, k: usize) -> Self {
+        MatMul {
+            batch,
+            m,
+            n,
+            k,
+            a_t: false,
+            b_t: false,
+            a_div: 1,
+            b_div: 1,
+            accumulate: false,
+        }
+    }
+
+    /// Floating-point operations of this call (2·m·n·k per group).
+    pub fn flops(&self) -> u64 {
+        2 * (self.batch * self.m * self.n * self.k) as u64
+    }
+}
+
+/// Adam hyperparameters with `torch.optim.Adam` semantics.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdamStep {
+    pub lr: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+    /// 1-based step count, for the bias corrections.
+    pub t: u32,
+}
+
+/// The tensor backend.
+pub trait Backend {
+    /// A flat f32 buffer living on the backend.
+    type Buf;
+    /// A flat u32 buffer (minibatch indices).
+    type Idx;
+
+    /// Human-readable name (e.g. "cpu", "wgpu: NVIDIA H100").
+    fn name(&self) -> String;
+
+    fn zeros(&mut self, len: usize) -> Self::Buf;
+    fn upload(&mut self, data: &[f32]) -> Self::Buf;
+    fn idx_zeros(&mut self, len: usize) -> Self::Idx;
+    fn write(&mut self, dst: &mut Self::Buf, data: &[f32]);
+    /// Copies a buffer back to the host: the only readback, used for logging and saving.
+    fn read(&mut self, src: &Self::Buf) -> Vec<f32>;
+    fn read_idx(&mut self, src: &Self::Idx) -> Vec<u32>;
+    fn len(&self, buf: &Self::Buf) -> usize;
+
+    /// `dst = src`.
+    fn copy(&mut self, src: &Self::Buf, dst: &mut Self::Buf);
+    /// Sets every element to `value`.
+    fn fill(&mut self, dst: &mut Self::Buf, value: f32);
+
+    /// See [`MatMul`].
+    fn matmul(&mut self, mm: &MatMul, a: &Self::Buf, b: &Self::Buf, c: &mut Self::Buf);
+
+    /// `x[g, r, c] = act(x[g, r, c] + bias[g, c])` over `[groups, rows, cols]`.
+    fn bias_act(
+        &mut self,
+        x: &mut Self::Buf,
+        bias: &Self::Buf,
+        groups: usize,
+        rows: usize,
+        cols: usize,
+        act: Act,
+    );
+    /// `dy *= act'(·)` expressed through the activation's *output* `y`.
+    fn act_backward(&mut self, dy: &mut Self::Buf, y: &Self::Buf, act: Act);
+    /// `db[g, c] = Σ_r dy[g, r, c]`.
+    fn bias_grad(
+        &mut self,
+        dy: &Self::Buf,
+        db: &mut Self::Buf,
+        groups: usize,
+        rows: usize,
+        cols: usize,
+    );
+
+    /// Copies a block of columns: for every row r < rows,
+    /// `dst[r·dst_cols + dst_off + j] = src[r·src_cols + src_off + j]`, j < width.
+    #[allow(clippy::too_many_arguments)]
+    fn copy_cols(
+        &mut self,
+        src: &Self::Buf,
+        src_cols: usize,
+        src_off: usize,
+        dst: &mut Self::Buf,
+        dst_cols: usize,
+        dst_off: usize,
+        width: usize,
+        rows: usize,
+    );
+
+    /// Row gather in groups: `dst[g, i, :] = src[idx[g·rows + i], :]` with `cols` columns, where
+    /// `idx` holds `groups · rows` row numbers of `src`.
+    fn gather_rows(&mut self, src: &Self::Buf, cols: usize, idx: &Self::Idx, dst: &mut Self::Buf);
+
+    /// `y = a·x + b·y`.
+    fn axpby(&mut self, a: f32, x: &Self::Buf, b: f32, y: &mut Self::Buf);
+    /// `x = clamp(x, lo, hi)`.
+    fn clamp(&mut self, x: &mut Self::Buf, lo: f32, hi: f32);
+    /// Stack reduction over groups of `per` (see [`StackReduce`]); `x` is `[G, len]`, `out` is
+    /// `[G / per, len]`.
+    fn reduce_stack(
+        &mut self,
+        x: &Self::Buf,
+        per: usize,
+        len: usize,
+        op: StackReduce,
+        out: &mut Self::Buf,
+    );
+    /// `out[g, i] = scale · (x[g, i] − y[(g / per), i])`: the gradient of a squared error against a
+    /// target shared by `per` stacked predictions; also writes `Σ (x − y)²` per target group into
+    /// `loss[g / per]` (accumulated over its members).
+    #[allow(clippy::too_many_arguments)]
+    fn sq_err_grad(
+        &mut self,
+        x: &Self::Buf,
+        y: &Self::Buf,
+        per: usize,
+        len: usize,
+        scale: f32,
+        out: &mut Self::Buf,
+        loss: &mut Self::Buf,
+    );
+    /// TD target `y = r + γ · (1 − term) · q` in place on `q`; all three are laid out alike.
+    fn td_target(&mut self, q: &mut Self::Buf, r: &Self::Buf, term: &Self::Buf, gamma: f32);
+    /// `out[k] = mean |x[k, :]|` over `[groups, len]`.
+    fn mean_abs(&mut self, x: &Self::Buf, groups: usize, out: &mut Self::Buf);
+    /// `x[k, :] *= coef / max(s[k], floor)` over `[groups, len]`: divides by a per-group scalar
+    /// that lives on the device (TD3+BC's mean |Q|) without reading it back.
+    fn scale_by_inv(
+        &mut self,
+        x: &mut Self::Buf,
+        s: &Self::Buf,
+        groups: usize,
+        coef: f32,
+        floor: f32,
+    );
+    /// `Σ x` into `out[0]` (accumulating when `accumulate`).
+    fn sum_into(&mut self, x: &Self::Buf, out: &mut Self::Buf, slot: usize, accumulate: bool);
+
+    /// Standard normals from the counter-based generator `(seed, counter)`: element i gets
+    /// stream position `counter + i`, so every backend draws the same numbers.
+    fn fill_normal(&mut self, dst: &mut Self::Buf, seed: u64, counter: u64, std: f32);
+    /// Uniform `[lo, hi)` from the same generator.
+    fn fill_uniform(&mut self, dst: &mut Self::Buf, seed: u64, counter: u64, lo: f32, hi: f32);
+    /// Uniform integers in `[0, n)` from the same generator.
+    fn fill_indices(&mut self, dst: &mut Self::Idx, seed: u64, counter: u64, n: u32);
+
+    /// One Adam update of `param` from `grad` with moment buffers `m`, `v`.
+    fn adam(
+        &mut self,
+        param: &mut Self::Buf,
+        grad: &Self::Buf,
+        m: &mut Self::Buf,
+        v: &mut Self::Buf,
+        step: &AdamStep,
+    );
+    /// `target = τ · src + (1 − τ) · target` (eq. 10–11).
+    fn soft_update(&mut self, src: &Self::Buf, target: &mut Self::Buf, tau: f32) {
+        self.axpby(tau, src, 1.0 - tau, target);
+    }
+
+    /// Waits for queued work (a no-op on the CPU).
+    fn sync(&mut self) {}
+}

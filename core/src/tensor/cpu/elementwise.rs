@@ -1,0 +1,139 @@
+//! Elementwise ops, reductions and Adam on slices.
+
+use crate::tensor::backend::{Act, AdamStep, StackReduce};
+
+pub fn bias_act(x: &mut [f32], bias: &[f32], groups: usize, rows: usize, cols: usize, act: Act) {
+    for g in 0..groups {
+        let b = &bias[g * cols..(g + 1) * cols];
+        for row in x[g * rows * cols..(g + 1) * rows * cols].chunks_exact_mut(cols) {
+            match act {
+                Act::Identity => row.iter_mut().zip(b).for_each(|(v, &b)| *v += b),
+                Act::Relu => row
+                    .iter_mut()
+                    .zip(b)
+                    .for_each(|(v, &b)| *v = (*v + b).max(0.0)),
+                Act::Tanh => row
+                    .iter_mut()
+                    .zip(b)
+                    .for_each(|(v, &b)| *v = (*v + b).tanh()),
+            }
+        }
+    }
+}
+
+pub fn act_backward(dy: &mut [f32], y: &[f32], act: Act) {
+    match act {
+        Act::Identity => {}
+        Act::Relu => dy.iter_mut().zip(y).for_each(|(d, &y)| {
+            if y <= 0.0 {
+                *d = 0.0
+            }
+        }),
+        Act::Tanh => dy.iter_mut().zip(y).for_each(|(d, &y)| *d *= 1.0 - y * y),
+    }
+}
+
+pub fn bias_grad(dy: &[f32], db: &mut [f32], groups: usize, rows: usize, cols: usize) {
+    for g in 0..groups {
+        let out = &mut db[g * cols..(g + 1) * cols];
+        out.fill(0.0);
+        for row in dy[g * rows * cols..(g + 1) * rows * cols].chunks_exact(cols) {
+            out.iter_mut().zip(row).for_each(|(o, &v)| *o += v);
+        }
+    }
+}
+
+pub fn reduce_stack(x: &[f32], per: usize, len: usize, op: StackReduce, out: &mut [f32]) {
+    let groups = x.len() / (per * len);
+    for k in 0..groups {
+        let o = &mut out[k * len..(k + 1) * len];
+        o.copy_from_slice(&x[k * per * len..][..len]);
+        for j in 1..per {
+            let src = &x[(k * per + j) * len..][..len];
+            match op {
+                StackReduce::Min => o.iter_mut().zip(src).for_each(|(o, &v)| *o = o.min(v)),
+                StackReduce::Mean | StackReduce::Sum => {
+                    o.iter_mut().zip(src).for_each(|(o, &v)| *o += v)
+                }
+            }
+        }
+        if op == StackReduce::Mean {
+            let inv = 1.0 / per as f32;
+            o.iter_mut().for_each(|v| *v *= inv);
+        }
+    }
+}
+
+pub fn sq_err_grad(
+    x: &[f32],
+    y: &[f32],
+    per: usize,
+    len: usize,
+    scale: f32,
+    out: &mut [f32],
+    loss: &mut [f32],
+) {
+    let g_total = x.len() / len;
+    for k in 0..g_total / per {
+        let mut acc = 0.0f32;
+        let target = &y[k * len..(k + 1) * len];
+        for j in 0..per {
+            let g = k * per + j;
+            let xs = &x[g * len..(g + 1) * len];
+            let os = &mut out[g * len..(g + 1) * len];
+            for ((o, &x), &t) in os.iter_mut().zip(xs).zip(target) {
+                let d = x - t;
+                acc += d * d;
+                *o = scale * d;
+            }
+        }
+        loss[k] = acc;
+    }
+}
+
+/// Runs `$body` compiled for AVX2+FMA when the CPU has them, else for the baseline target:
+/// the same source, vectorised 8-wide where it can be.
+macro_rules! multiversion {
+    ($name:ident, ($($arg:ident : $ty:ty),*), $body:block) => {
+        pub fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn fast($($arg: $ty),*) $body
+                if super::small_gemm::available() {
+                    // SAFETY: the CPU supports the enabled features (checked just above).
+                    return unsafe { fast($($arg),*) };
+                }
+            }
+            $body
+        }
+    };
+}
+
+multiversion!(adam, (p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &AdamStep), {
+    // torch.optim.Adam (amsgrad = False, no weight decay):
+    //   m = β1 m + (1 − β1) g;  v = β2 v + (1 − β2) g²
+    //   p -= lr / (1 − β1^t) · m / (sqrt(v) / sqrt(1 − β2^t) + eps)
+    // Same operation order as torch's single-tensor path; zipped iterators so it vectorises.
+    // Moments below 1e-30 are flushed to zero: a dead unit's m decays by 0.9 a step into
+    // subnormal floats within a few hundred steps, which cost ~100 cycles each on this CPU
+    // (Adam took 70% of a batch-8 step), while their effect on p is below 1e-22·lr.
+    let bc1 = 1.0 - st.beta1.powi(st.t as i32);
+    let bc2_sqrt = (1.0 - st.beta2.powi(st.t as i32)).sqrt();
+    let step = st.lr / bc1;
+    let (b1, b2, eps) = (st.beta1, st.beta2, st.eps);
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        let mn = b1 * *m + (1.0 - b1) * g;
+        let vn = b2 * *v + (1.0 - b2) * g * g;
+        *m = if mn.abs() < 1e-30 { 0.0 } else { mn };
+        *v = if vn < 1e-30 { 0.0 } else { vn };
+        let denom = v.sqrt() / bc2_sqrt + eps;
+        *p -= step * *m / denom;
+    }
+});
+
+multiversion!(axpby, (a: f32, x: &[f32], b: f32, y: &mut [f32]), {
+    for (y, &x) in y.iter_mut().zip(x) {
+        *y = a * x + b * *y;
+    }
+});

@@ -1,0 +1,8 @@
+//! Tensors: the `Backend` trait, its CPU implementation and the shared random generator.
+
+mod backend;
+pub mod cpu;
+pub mod rng;
+
+pub use backend::{Act, AdamStep, Backend, MatMul, StackReduce};
+pub use cpu::Cpu;

@@ -1,0 +1,315 @@
+//! CPU backend ops against plain reference loops, on fresh random inputs.
+
+use visor_core::nn::StackedMlp;
+use visor_core::tensor::{Act, AdamStep, Backend, Cpu, MatMul, StackReduce, rng};
+
+fn rand_vec(len: usize, seed: u32) -> Vec<f32> {
+    let key = rng::pcg(seed ^ 0xabcd);
+    (0..len)
+        .map(|i| rng::unit(rng::words(key, i as u32).0) * 2.0 - 1.0)
+        .collect()
+}
+
+fn naive(mm: &MatMul, a: &[f32], b: &[f32], c0: &[f32]) -> Vec<f32> {
+    let (m, n, k) = (mm.m, mm.n, mm.k);
+    let mut c = c0.to_vec();
+    for g in 0..mm.batch {
+        let ao = (g / mm.a_div) * m * k;
+        let bo = (g / mm.b_div) * k * n;
+        for i in 0..m {
+            for j in 0..n {
+                let mut s = 0f64;
+                for kk in 0..k {
+                    let av = if mm.a_t {
+                        a[ao + kk * m + i]
+                    } else {
+                        a[ao + i * k + kk]
+                    };
+                    let bv = if mm.b_t {
+                        b[bo + j * k + kk]
+                    } else {
+                        b[bo + kk * n + j]
+                    };
+                    s += av as f64 * bv as f64;
+                }
+                let dst = &mut c[g * m * n + i * n + j];
+                *dst = if mm.accumulate {
+                    *dst + s as f32
+                } else {
+                    s as f32
+                };
+            }
+        }
+    }
+    c
+}
+
+#[test]
+fn matmul_matches_reference_in_every_layout() {
+    let mut be = Cpu::new();
+    let mut seed = 1;
+    // Sizes hit the small-batch kernels (with and without remainders) and the packed sgemm.
+    for &(m, n, k) in &[
+        (8, 256, 12),
+        (8, 16, 256),
+        (5, 19, 7),
+        (64, 40, 8),
+        (33, 35, 37),
+        (1, 1, 1),
+        (8, 3, 256),
+    ] {
+        for a_t in [false, true] {
+            for b_t in [false, true] {
+                for (batch, a_div) in [(1, 1), (3, 3), (4, 2)] {
+                    for accumulate in [false, true] {
+                        seed += 1;
+                        let mm = MatMul {
+                            batch,
+                            m,
+                            n,
+                            k,
+                            a_t,
+                            b_t,
+                            a_div,
+                            b_div: 1,
+                            accumulate,
+                        };
+                        let a = rand_vec(batch / a_div * m * k, seed);
+                        let b = rand_vec(batch * k * n, seed + 1000);
+                        let mut c = rand_vec(batch * m * n, seed + 2000);
+                        let want = naive(&mm, &a, &b, &c);
+                        be.matmul(&mm, &a, &b, &mut c);
+                        for (i, (x, y)) in c.iter().zip(&want).enumerate() {
+                            assert!(
+                                (x - y).abs() <= 1e-4 * (1.0 + y.abs()) * (k as f32).sqrt(),
+                                "{mm:?} at {i}: {x} vs {y}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn elementwise_and_reductions() {
+    let mut be = Cpu::new();
+    let (g, r, c) = (3, 4, 5);
+    let x0 = rand_vec(g * r * c, 7);
+    let bias = rand_vec(g * c, 8);
+    for act in [Act::Identity, Act::Relu, Act::Tanh] {
+        let mut x = x0.clone();
+        be.bias_act(&mut x, &bias, g, r, c, act);
+        for i in 0..x.len() {
+            let z = x0[i] + bias[(i / (r * c)) * c + i % c];
+            let want = match act {
+                Act::Identity => z,
+                Act::Relu => z.max(0.0),
+                Act::Tanh => z.tanh(),
+            };
+            assert!((x[i] - want).abs() < 1e-6);
+        }
+    }
+    let mut db = vec![0.0; g * c];
+    be.bias_grad(&x0, &mut db, g, r, c);
+    for gg in 0..g {
+        for cc in 0..c {
+            let want: f32 = (0..r).map(|rr| x0[gg * r * c + rr * c + cc]).sum();
+            assert!((db[gg * c + cc] - want).abs() < 1e-5);
+        }
+    }
+    // Stack reductions over groups of 3 of a [6, 4] buffer.
+    let s = rand_vec(24, 9);
+    for op in [StackReduce::Mean, StackReduce::Min, StackReduce::Sum] {
+        let mut out = vec![0.0; 8];
+        be.reduce_stack(&s, 3, 4, op, &mut out);
+        for k in 0..2 {
+            for i in 0..4 {
+                let vals: Vec<f32> = (0..3).map(|j| s[(k * 3 + j) * 4 + i]).collect();
+                let want = match op {
+                    StackReduce::Mean => vals.iter().sum::<f32>() / 3.0,
+                    StackReduce::Min => vals.iter().cloned().fold(f32::INFINITY, f32::min),
+                    StackReduce::Sum => vals.iter().sum(),
+                };
+                assert!((out[k * 4 + i] - want).abs() < 1e-6, "{op:?}");
+            }
+        }
+    }
+    // Squared-error gradient against a target shared by 2 stacked predictions.
+    let x = rand_vec(12, 10);
+    let y = rand_vec(6, 11);
+    let (mut out, mut loss) = (vec![0.0; 12], vec![0.0; 1]);
+    be.sq_err_grad(&x, &y, 2, 6, 0.5, &mut out, &mut loss);
+    let mut want_loss = 0.0;
+    for gg in 0..2 {
+        for i in 0..6 {
+            let d = x[gg * 6 + i] - y[i];
+            want_loss += d * d;
+            assert!((out[gg * 6 + i] - 0.5 * d).abs() < 1e-6);
+        }
+    }
+    assert!((loss[0] - want_loss).abs() < 1e-5);
+    // Gather and column copies.
+    let src = rand_vec(10 * 3, 12);
+    let idx = vec![4u32, 0, 9, 4];
+    let mut dst = vec![0.0; 12];
+    be.gather_rows(&src, 3, &idx, &mut dst);
+    for (i, &r) in idx.iter().enumerate() {
+        assert_eq!(
+            &dst[i * 3..i * 3 + 3],
+            &src[r as usize * 3..r as usize * 3 + 3]
+        );
+    }
+    let mut wide = vec![0.0; 4 * 5];
+    be.copy_cols(&dst, 3, 1, &mut wide, 5, 2, 2, 4);
+    for r in 0..4 {
+        assert_eq!(&wide[r * 5 + 2..r * 5 + 4], &dst[r * 3 + 1..r * 3 + 3]);
+        assert_eq!(wide[r * 5], 0.0);
+    }
+    let mut q = vec![2.0, 3.0];
+    be.td_target(&mut q, &vec![1.0, 1.0], &vec![0.0, 1.0], 0.5);
+    assert_eq!(q, vec![2.0, 1.0]);
+    let mut ma = vec![0.0; 2];
+    be.mean_abs(&vec![-1.0, 3.0, 2.0, -2.0], 2, &mut ma);
+    assert_eq!(ma, vec![2.0, 2.0]);
+}
+
+#[test]
+fn random_fills_are_seeded_and_distributed() {
+    let mut be = Cpu::new();
+    let mut a = vec![0.0; 20000];
+    let mut b = vec![0.0; 20000];
+    be.fill_normal(&mut a, 5, 7 << 32, 2.0);
+    be.fill_normal(&mut b, 5, 7 << 32, 2.0);
+    assert_eq!(a, b);
+    let mean = a.iter().sum::<f32>() / a.len() as f32;
+    let sd = (a.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / a.len() as f32).sqrt();
+    assert!(
+        mean.abs() < 0.05 && (sd - 2.0).abs() < 0.05,
+        "mean {mean} sd {sd}"
+    );
+    be.fill_normal(&mut b, 6, 7 << 32, 2.0);
+    assert_ne!(a, b);
+    let mut idx = vec![0u32; 10000];
+    be.fill_indices(&mut idx, 1, 0, 7);
+    let mut counts = [0; 7];
+    idx.iter().for_each(|&i| counts[i as usize] += 1);
+    assert!(
+        counts.iter().all(|&c| (1200..1700).contains(&c)),
+        "{counts:?}"
+    );
+    be.fill_uniform(&mut a, 3, 0, -1.0, 1.0);
+    assert!(a.iter().all(|&v| (-1.0..1.0).contains(&v)));
+}
+
+/// Adam against the update computed by hand with torch.optim.Adam's formulas (in f64).
+#[test]
+fn adam_matches_torch_semantics() {
+    let mut be = Cpu::new();
+    let mut p = vec![0.5f32, -1.0, 2.0];
+    let (mut m, mut v) = (vec![0f32; 3], vec![0f32; 3]);
+    let grads = [[0.1f32, -0.2, 0.0], [0.3, 0.1, -0.5], [-0.2, 0.05, 0.4]];
+    let (lr, b1, b2, eps) = (1e-2f64, 0.9f64, 0.999f64, 1e-8f64);
+    let mut pr = [0.5f64, -1.0, 2.0];
+    let (mut mr, mut vr) = ([0f64; 3], [0f64; 3]);
+    for (t, g) in grads.iter().enumerate() {
+        let st = AdamStep {
+            lr: lr as f32,
+            beta1: b1 as f32,
+            beta2: b2 as f32,
+            eps: eps as f32,
+            t: t as u32 + 1,
+        };
+        be.adam(&mut p, &g.to_vec(), &mut m, &mut v, &st);
+        let tt = (t + 1) as i32;
+        for i in 0..3 {
+            let gi = g[i] as f64;
+            mr[i] = b1 * mr[i] + (1.0 - b1) * gi;
+            vr[i] = b2 * vr[i] + (1.0 - b2) * gi * gi;
+            let denom = vr[i].sqrt() / (1.0 - b2.powi(tt)).sqrt() + eps;
+            pr[i] -= lr / (1.0 - b1.powi(tt)) * mr[i] / denom;
+        }
+    }
+    for i in 0..3 {
+        assert!(
+            (p[i] as f64 - pr[i]).abs() < 1e-6,
+            "{i}: {} vs {}",
+            p[i],
+            pr[i]
+        );
+    }
+    // First step moves every parameter with a non-zero gradient by exactly lr.
+    assert!((p[2] as f64 - pr[2]).abs() < 1e-6);
+}
+
+/// The MLP's hand-written backward (weights and inputs) against central finite differences of
+/// `L = Σ c ⊙ out` in f64-accumulated f32.
+#[test]
+fn mlp_backward_matches_finite_differences() {
+    for out_act in [Act::Identity, Act::Tanh] {
+        let mut be = Cpu::new();
+        let (rows, sizes) = (5, [4usize, 7, 6, 3]);
+        let streams = [(1u64, 0u64), (2, 0)];
+        let mut net = StackedMlp::new(&mut be, rows, &sizes, out_act, &streams, true);
+        let x = rand_vec(2 * rows * 4, 21);
+        let c = rand_vec(2 * rows * 3, 22);
+        let loss = |net: &mut StackedMlp<Cpu>, be: &mut Cpu| -> f64 {
+            let out = net.forward(be, &x, 1).clone();
+            out.iter().zip(&c).map(|(o, c)| *o as f64 * *c as f64).sum()
+        };
+        loss(&mut net, &mut be);
+        net.grad_out().copy_from_slice(&c);
+        net.backward(&mut be, &x, true, true);
+        let h = 1e-3f32;
+        for l in 0..3 {
+            let gw = net.layers[l].grads.as_ref().unwrap().gw.clone();
+            let gb = net.layers[l].grads.as_ref().unwrap().gb.clone();
+            for i in (0..gw.len()).step_by(7) {
+                let orig = net.layers[l].w[i];
+                net.layers[l].w[i] = orig + h;
+                let lp = loss(&mut net, &mut be);
+                net.layers[l].w[i] = orig - h;
+                let lm = loss(&mut net, &mut be);
+                net.layers[l].w[i] = orig;
+                let fd = (lp - lm) / (2.0 * h as f64);
+                assert!(
+                    (fd - gw[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()),
+                    "{out_act:?} layer {l} w[{i}]: fd {fd} vs {}",
+                    gw[i]
+                );
+            }
+            for i in 0..gb.len() {
+                let orig = net.layers[l].b[i];
+                net.layers[l].b[i] = orig + h;
+                let lp = loss(&mut net, &mut be);
+                net.layers[l].b[i] = orig - h;
+                let lm = loss(&mut net, &mut be);
+                net.layers[l].b[i] = orig;
+                let fd = (lp - lm) / (2.0 * h as f64);
+                assert!(
+                    (fd - gb[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()),
+                    "layer {l} b[{i}]"
+                );
+            }
+        }
+        let dx = net.dx.clone();
+        let mut xp = x.clone();
+        for i in 0..x.len() {
+            let orig = xp[i];
+            xp[i] = orig + h;
+            let out = net.forward(&mut be, &xp, 1).clone();
+            let lp: f64 = out.iter().zip(&c).map(|(o, c)| *o as f64 * *c as f64).sum();
+            xp[i] = orig - h;
+            let out = net.forward(&mut be, &xp, 1).clone();
+            let lm: f64 = out.iter().zip(&c).map(|(o, c)| *o as f64 * *c as f64).sum();
+            xp[i] = orig;
+            let fd = (lp - lm) / (2.0 * h as f64);
+            assert!(
+                (fd - dx[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()),
+                "dx[{i}]: fd {fd} vs {}",
+                dx[i]
+            );
+        }
+    }
+}

@@ -1,0 +1,311 @@
+//! MN-MD3+BC / TD3+BC training: learning on a toy problem, determinism, options, checkpoints.
+
+use visor_core::algo::{
+    Algo, BcWeight, TargetReduce, TrainConfig, Trainer, load_policy, policy_from_bytes, save_policy,
+};
+use visor_core::dataset::Transitions;
+use visor_core::tensor::{Cpu, rng};
+use visor_core::{Rig, RigSpec};
+
+/// States of the puma560 layout; the data's action is a fixed linear function of the state, and
+/// the reward prefers exactly that action, so Q-learning and BC agree.
+fn toy(n: usize) -> Transitions {
+    let mut t = Transitions {
+        state_dim: 9,
+        action_dim: 3,
+        ..Default::default()
+    };
+    let key = rng::pcg(77);
+    for i in 0..n {
+        let s: Vec<f32> = (0..9)
+            .map(|j| rng::unit(rng::words(key, (i * 9 + j) as u32).0) * 2.0 - 1.0)
+            .collect();
+        let a: Vec<f32> = (0..3).map(|j| 0.04 * s[j]).collect();
+        t.observations.extend(&s);
+        t.actions.extend(&a);
+        t.rewards.push(-0.1);
+        t.next_observations.extend(&s);
+        t.terminals.push(0);
+        t.offsets.push(1);
+    }
+    t
+}
+
+fn small_cfg(algo: Algo, steps: u64) -> TrainConfig {
+    TrainConfig {
+        steps,
+        batch: 32,
+        hidden: vec![32, 32],
+        ..TrainConfig::preset(algo)
+    }
+}
+
+fn weights(tr: &Trainer<Cpu>) -> Vec<Vec<f32>> {
+    let mut out = Vec::new();
+    for net in [&tr.actor, &tr.actor_target, &tr.critic, &tr.critic_target] {
+        for l in &net.layers {
+            out.push(l.w.clone());
+            out.push(l.b.clone());
+        }
+    }
+    out
+}
+
+#[test]
+fn critic_loss_falls_and_the_actor_reproduces_the_data() {
+    let data = toy(2000);
+    for algo in [Algo::Mnmd3bc, Algo::Td3bc] {
+        let mut be = Cpu::new();
+        let mut cfg = small_cfg(algo, 3000);
+        cfg.bc = match algo {
+            Algo::Mnmd3bc => BcWeight::Paper { lambda: 0.1 },
+            Algo::Td3bc => BcWeight::Td3bc { alpha: 0.25 },
+        };
+        let mut tr = Trainer::new(&mut be, cfg, 1, &data, 0.05).unwrap();
+        tr.step(&mut be);
+        let first = tr.stats(&mut be);
+        for _ in 1..3000 {
+            tr.step(&mut be);
+        }
+        let last = tr.stats(&mut be);
+        assert!(
+            last.critic_loss < 0.2 * first.critic_loss,
+            "{algo:?}: {} -> {}",
+            first.critic_loss,
+            last.critic_loss
+        );
+        let pol = tr.policy(&mut be, 0, &RigSpec::preset("puma560").unwrap());
+        let mut err = 0.0;
+        for i in 0..200 {
+            let s: Vec<f64> = data.obs(i).iter().map(|&v| v as f64).collect();
+            let a = pol.act(&s).unwrap();
+            err += a
+                .iter()
+                .zip(data.action(i))
+                .map(|(x, &y)| (x - y as f64).abs())
+                .sum::<f64>()
+                / 3.0;
+        }
+        err /= 200.0;
+        // Actions span ±0.04; a policy that ignored the state would be off by 0.02 on average.
+        assert!(err < 0.004, "{algo:?}: mean |π(s) − a| = {err}");
+    }
+}
+
+#[test]
+fn training_is_deterministic_and_seeds_differ() {
+    let data = toy(500);
+    let run = |seed| {
+        let mut be = Cpu::new();
+        let mut tr = Trainer::new(
+            &mut be,
+            TrainConfig {
+                seed,
+                ..small_cfg(Algo::Mnmd3bc, 50)
+            },
+            1,
+            &data,
+            0.05,
+        )
+        .unwrap();
+        for _ in 0..50 {
+            tr.step(&mut be);
+        }
+        weights(&tr)
+    };
+    assert_eq!(run(3), run(3));
+    assert_ne!(run(3), run(4));
+}
+
+#[test]
+fn mean_and_min_targets_follow_the_config() {
+    let data = toy(500);
+    let run = |target| {
+        let mut be = Cpu::new();
+        let cfg = TrainConfig {
+            target,
+            ..small_cfg(Algo::Mnmd3bc, 20)
+        };
+        let mut tr = Trainer::new(&mut be, cfg, 1, &data, 0.05).unwrap();
+        for _ in 0..20 {
+            tr.step(&mut be);
+        }
+        tr.stats(&mut be).critic_loss
+    };
+    // Same seed and batches: only the target reduction differs, so the runs must diverge.
+    assert_ne!(run(TargetReduce::Mean), run(TargetReduce::Min));
+    assert_eq!(
+        TrainConfig::preset(Algo::Mnmd3bc).target,
+        TargetReduce::Mean
+    );
+    assert_eq!(TrainConfig::preset(Algo::Td3bc).target, TargetReduce::Min);
+    assert_eq!(TrainConfig::preset(Algo::Mnmd3bc).critics, 3);
+    assert_eq!(TrainConfig::preset(Algo::Td3bc).critics, 2);
+}
+
+/// K stacked agents: agent k starts from the weights a lone run with seed `seed + k` has.
+#[test]
+fn stacked_agents_initialise_like_lone_runs() {
+    let data = toy(300);
+    let mut be = Cpu::new();
+    let cfg = small_cfg(Algo::Td3bc, 10);
+    let stacked = Trainer::new(&mut be, cfg.clone(), 3, &data, 0.05).unwrap();
+    let lone = Trainer::new(
+        &mut be,
+        TrainConfig {
+            seed: cfg.seed + 2,
+            ..cfg
+        },
+        1,
+        &data,
+        0.05,
+    )
+    .unwrap();
+    let rig = RigSpec::preset("puma560").unwrap();
+    assert_eq!(
+        stacked.policy(&mut be, 2, &rig).layers,
+        lone.policy(&mut be, 0, &rig).layers
+    );
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("visor-train-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+#[test]
+fn resume_is_bit_identical_to_an_uninterrupted_run() {
+    let data = toy(500);
+    let rig = RigSpec::preset("puma560").unwrap();
+    for agents in [1, 2] {
+        let cfg = small_cfg(Algo::Mnmd3bc, 60);
+        let mut be = Cpu::new();
+        let mut full = Trainer::new(&mut be, cfg.clone(), agents, &data, 0.05).unwrap();
+        for _ in 0..60 {
+            full.step(&mut be);
+        }
+        let mut first = Trainer::new(&mut be, cfg.clone(), agents, &data, 0.05).unwrap();
+        for _ in 0..25 {
+            first.step(&mut be);
+        }
+        let ck = tmp(&format!("ck{agents}.safetensors"));
+        first.save_checkpoint(&mut be, &rig, &ck).unwrap();
+        let mut resumed = Trainer::new(&mut be, cfg, agents, &data, 0.05).unwrap();
+        resumed.load_checkpoint(&mut be, &rig, &ck).unwrap();
+        assert_eq!(resumed.step, 25);
+        assert_eq!(weights(&resumed), weights(&first));
+        for _ in 25..60 {
+            resumed.step(&mut be);
+        }
+        assert_eq!(weights(&resumed), weights(&full), "agents = {agents}");
+    }
+}
+
+#[test]
+fn policy_round_trip_and_bad_files() {
+    let data = toy(300);
+    let rig = RigSpec::preset("puma560").unwrap();
+    let mut be = Cpu::new();
+    let mut tr = Trainer::new(&mut be, small_cfg(Algo::Mnmd3bc, 5), 1, &data, 0.05).unwrap();
+    for _ in 0..5 {
+        tr.step(&mut be);
+    }
+    let pol = tr.policy(&mut be, 0, &rig);
+    let p = tmp("pol.safetensors");
+    save_policy(&pol, &p).unwrap();
+    let back = load_policy(&p).unwrap();
+    assert_eq!(back, pol);
+    let s = [500.0, 500.0, 900.0, 510.0, 505.0, 890.0, 0.1, 1.0, -2.0];
+    assert_eq!(back.act(&s).unwrap(), pol.act(&s).unwrap());
+    assert!(pol.act(&s).unwrap().iter().all(|a| a.abs() <= 0.05 + 1e-6));
+    assert!(
+        pol.act(&s[..8])
+            .unwrap_err()
+            .to_string()
+            .contains("expected 9 values, got 8")
+    );
+
+    let bytes = std::fs::read(&p).unwrap();
+    let err = |b: &[u8]| {
+        policy_from_bytes(b, std::path::Path::new("x.safetensors"))
+            .unwrap_err()
+            .to_string()
+    };
+    assert!(err(&bytes[..bytes.len() / 2]).contains("x.safetensors"));
+    assert!(err(b"garbage").contains("not a readable safetensors"));
+    // A checkpoint is not a policy.
+    let ck = tmp("ck.safetensors");
+    tr.save_checkpoint(&mut be, &rig, &ck).unwrap();
+    assert!(err(&std::fs::read(&ck).unwrap()).contains("`kind` is checkpoint, expected policy"));
+    // A checkpoint for another arm or another config is refused on resume.
+    let wpr1 = RigSpec::preset("wpr1").unwrap();
+    let e = tr
+        .load_checkpoint(&mut be, &wpr1, &ck)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`arm` is puma560, expected wpr1"), "{e}");
+    let mut other = Trainer::new(
+        &mut be,
+        TrainConfig {
+            critics: 4,
+            ..small_cfg(Algo::Mnmd3bc, 5)
+        },
+        1,
+        &data,
+        0.05,
+    )
+    .unwrap();
+    let e = other
+        .load_checkpoint(&mut be, &rig, &ck)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("different configuration"), "{e}");
+    // Flipped bytes in the data region: either rejected or (if only a value changed) still a
+    // valid file; truncation always fails.
+    let ckb = std::fs::read(&ck).unwrap();
+    std::fs::write(&ck, &ckb[..ckb.len() - 10]).unwrap();
+    assert!(tr.load_checkpoint(&mut be, &rig, &ck).is_err());
+    let _ = Rig::preset("puma560").unwrap();
+}
+
+#[test]
+fn bad_configs_are_rejected() {
+    let data = toy(50);
+    let mut be = Cpu::new();
+    for cfg in [
+        TrainConfig {
+            critics: 0,
+            ..TrainConfig::default()
+        },
+        TrainConfig {
+            batch: 0,
+            ..TrainConfig::default()
+        },
+        TrainConfig {
+            gamma: 1.5,
+            ..TrainConfig::default()
+        },
+        TrainConfig {
+            bc: BcWeight::Paper { lambda: 2.0 },
+            ..TrainConfig::default()
+        },
+        TrainConfig {
+            hidden: vec![],
+            ..TrainConfig::default()
+        },
+    ] {
+        assert!(Trainer::new(&mut be, cfg, 1, &data, 0.05).is_err());
+    }
+    let f = tmp("cfg.toml");
+    std::fs::write(&f, "critics = 5\nsteps = 10\n").unwrap();
+    let c = TrainConfig::from_file(&f, Some(Algo::Td3bc)).unwrap();
+    assert_eq!((c.critics, c.steps, c.target), (5, 10, TargetReduce::Min));
+    std::fs::write(&f, "critcs = 5\n").unwrap();
+    assert!(
+        TrainConfig::from_file(&f, None)
+            .unwrap_err()
+            .to_string()
+            .contains("unknown setting `critcs`")
+    );
+}

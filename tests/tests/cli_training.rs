@@ -1,0 +1,239 @@
+//! `visor train`, `visor act`, resume and failure handling, end to end.
+
+use std::path::Path;
+
+use visor_tests::{scratch, stderr, stdout, visor};
+
+fn dataset(dir: &Path) -> String {
+    let out = dir.join("d.visor");
+    let o = visor(&[
+        "dataset",
+        "--out",
+        out.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--steps",
+        "200",
+        "--offsets",
+        "3",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    out.to_str().unwrap().to_string()
+}
+
+#[test]
+fn train_then_act() {
+    let d = scratch("train");
+    let ds = dataset(&d);
+    let pol = d.join("p.safetensors");
+    let o = visor(&[
+        "train",
+        "--dataset",
+        &ds,
+        "--algo",
+        "td3bc",
+        "--steps",
+        "300",
+        "--batch",
+        "16",
+        "--out",
+        pol.to_str().unwrap(),
+        "--log-every",
+        "100",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("\"algo\":\"td3bc\""),
+        "config printed at start: {}",
+        stderr(&o)
+    );
+    assert!(stdout(&o).contains("300 steps"), "{}", stdout(&o));
+    let csv = std::fs::read_to_string(d.join("p.losses.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4, "{csv}");
+    assert!(csv.starts_with("step,critic_loss,actor_loss,mean_q,bc_loss"));
+    let o = visor(&[
+        "act",
+        "--policy",
+        pol.to_str().unwrap(),
+        "--state",
+        "600,600,900,610,600,900,0.1,1.0,-2.5",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let a = v["action"].as_array().unwrap();
+    assert_eq!(a.len(), 3);
+    assert!(a.iter().all(|x| x.as_f64().unwrap().abs() <= 0.05 + 1e-6));
+    let o = visor(&["act", "--policy", pol.to_str().unwrap(), "--state", "1,2,3"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("--state") && stderr(&o).contains("expected 9 values, got 3"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn resumed_cli_run_ends_with_the_same_policy() {
+    let d = scratch("resume");
+    let ds = dataset(&d);
+    let full = d.join("full.safetensors");
+    let args = |out: &str| {
+        vec![
+            "train".to_string(),
+            "--dataset".into(),
+            ds.clone(),
+            "--steps".into(),
+            "200".into(),
+            "--out".into(),
+            out.into(),
+            "--seed".into(),
+            "5".into(),
+        ]
+    };
+    let o = visor(
+        &args(full.to_str().unwrap())
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    // "Interrupted" run: 120 steps with a checkpoint at 120, then resumed to 200.
+    let part = d.join("part.safetensors");
+    let ck = d.join("part.ckpt.safetensors");
+    let mut a = args(part.to_str().unwrap());
+    a[4] = "120".into();
+    a.extend(["--checkpoint-every".into(), "60".into()]);
+    let o = visor(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(ck.exists());
+    let mut b = args(part.to_str().unwrap());
+    b.extend(["--resume".into(), ck.to_str().unwrap().into()]);
+    let o = visor(&b.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("resumed at step 120"), "{}", stderr(&o));
+    // Tensors compared exactly (the metadata's key order is not fixed by safetensors).
+    let a = visor_core::algo::load_policy(&full).unwrap();
+    let b = visor_core::algo::load_policy(&part).unwrap();
+    assert_eq!(a.step, 200);
+    assert_eq!(
+        a, b,
+        "resumed policy equals the uninterrupted one, bit for bit"
+    );
+}
+
+#[test]
+fn divergence_stops_with_the_step_and_keeps_the_last_checkpoint() {
+    let d = scratch("nan");
+    let ds = dataset(&d);
+    let cfg = d.join("bad.toml");
+    std::fs::write(&cfg, "critic_lr = 1e30\nactor_lr = 1e30\n").unwrap();
+    let out = d.join("p.safetensors");
+    let o = visor(&[
+        "train",
+        "--dataset",
+        &ds,
+        "--config",
+        cfg.to_str().unwrap(),
+        "--steps",
+        "400",
+        "--log-every",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(err.contains("non-finite loss at step"), "{err}");
+    assert!(!out.exists(), "no policy written from a diverged run");
+}
+
+#[test]
+fn bad_training_input_is_explained() {
+    let d = scratch("badtrain");
+    let ds = dataset(&d);
+    let out = d.join("p.safetensors");
+    let o = visor(&[
+        "train",
+        "--dataset",
+        &ds,
+        "--critics",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("critics"), "{}", stderr(&o));
+    let o = visor(&[
+        "train",
+        "--dataset",
+        "missing.visor",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("missing.visor"), "{}", stderr(&o));
+    let junk = d.join("junk.safetensors");
+    std::fs::write(&junk, b"\x08\0\0\0\0\0\0\0{}").unwrap();
+    let o = visor(&[
+        "act",
+        "--policy",
+        junk.to_str().unwrap(),
+        "--state",
+        "1,2,3,4,5,6,7,8,9",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("junk.safetensors"), "{}", stderr(&o));
+    let o = visor(&[
+        "train",
+        "--dataset",
+        &ds,
+        "--steps",
+        "10",
+        "--out",
+        out.to_str().unwrap(),
+        "--resume",
+        junk.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--resume"), "{}", stderr(&o));
+}
+
+/// The README's Python recipe: a policy file loads with the `safetensors` package and gives
+/// `visor act`'s action. Runs where python3 has numpy and safetensors (tests/run.sh installs
+/// them; under CI=true their absence is a failure, not a skip).
+#[test]
+fn python_loads_the_policy() {
+    let has = std::process::Command::new("python3")
+        .args(["-c", "import numpy, safetensors"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !has {
+        assert!(
+            std::env::var("CI").is_err(),
+            "CI must have numpy and safetensors for python3"
+        );
+        eprintln!("skipping: python3 lacks numpy/safetensors");
+        return;
+    }
+    let d = scratch("py");
+    let ds = dataset(&d);
+    let pol = d.join("p.safetensors");
+    let o = visor(&[
+        "train",
+        "--dataset",
+        &ds,
+        "--steps",
+        "50",
+        "--out",
+        pol.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/check_policy.py");
+    let o = std::process::Command::new("python3")
+        .arg(script)
+        .arg(visor_tests::visor_bin())
+        .arg(&pol)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+}
