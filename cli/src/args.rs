@@ -29,6 +29,53 @@ pub enum Command {
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Evaluate controllers on the paper's experiments: tables, results.json, CSV and figures.
+    Eval(EvalArgs),
+    /// The whole paper on embedded defaults: datasets, training over seeds, every experiment,
+    /// and a report with our tables beside the paper's.
+    Reproduce(ReproduceArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Policy files (repeat for several training seeds); grouped by their algorithm.
+    #[arg(long = "policy")]
+    pub policies: Vec<PathBuf>,
+    /// Controllers to compare: mnmd3bc, td3bc, mfac, ibvs, zero.
+    #[arg(long, value_delimiter = ',', default_value = "mnmd3bc,td3bc,mfac,ibvs")]
+    pub controllers: Vec<String>,
+    /// Experiments: spiral, circle, static, static-random, tracking-linear, tracking-complex,
+    /// csv:FILE (comma-separated or repeated).
+    #[arg(long = "experiment", value_delimiter = ',', required = true)]
+    pub experiments: Vec<String>,
+    /// Arm preset or rig file (default: the policies' rig; puma560 without policies).
+    #[arg(long)]
+    pub arm: Option<String>,
+    /// Noise seeds per policy for the noisy experiments.
+    #[arg(long, default_value_t = 3)]
+    pub seeds: usize,
+    /// Output directory (results.json, results.csv, figures/).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Print the results as JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct ReproduceArgs {
+    /// Tiny settings (about a minute) instead of the full run (about ten minutes).
+    #[arg(long)]
+    pub quick: bool,
+    /// Report directory.
+    #[arg(long, default_value = "report")]
+    pub out: PathBuf,
+    /// Training seeds per algorithm (default: 5 full, 2 quick).
+    #[arg(long)]
+    pub seeds: Option<usize>,
+    /// Gradient steps per policy (default: 1e5 full, 3,000 quick).
+    #[arg(long)]
+    pub steps: Option<u64>,
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]

@@ -6,9 +6,11 @@
 
 pub mod algo;
 pub mod camera;
+pub mod control;
 pub mod dataset;
 pub mod env;
 pub mod error;
+pub mod eval;
 pub mod fsutil;
 pub mod geometry;
 pub mod kinematics;

@@ -3,7 +3,9 @@
 mod act;
 mod bench;
 mod dataset;
+mod eval;
 mod inspect;
+mod reproduce;
 mod train;
 
 use crate::args::{Cli, Command};
@@ -15,5 +17,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train(a) => train::run(a),
         Command::Act(a) => act::run(a),
         Command::Bench(c) => bench::run(c),
+        Command::Eval(a) => eval::run(a),
+        Command::Reproduce(a) => reproduce::run(a),
     }
 }

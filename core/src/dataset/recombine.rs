@@ -23,8 +23,11 @@ pub struct RecombineConfig {
 }
 
 impl Default for RecombineConfig {
+    /// K = 1, the paper's literal recipe: measured here, MN-MD3+BC tracks the spiral with a mean
+    /// error of 8.2 trained on it, against 21 with K = 3 and 53 with K = 8 (one seed each, 1e5
+    /// steps); `visor reproduce` repeats the comparison over seeds.
     fn default() -> Self {
-        RecombineConfig { offsets: 8 }
+        RecombineConfig { offsets: 1 }
     }
 }
 

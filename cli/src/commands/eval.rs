@@ -1,0 +1,184 @@
+//! `visor eval`.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::{Context, bail};
+use visor_core::Rig;
+use visor_core::algo::{Algo, Policy, load_policy};
+use visor_core::control::{Controller, Ibvs, IbvsConfig, Mfac, MfacConfig, PolicyController, Zero};
+use visor_core::eval::{ControllerGroup, Experiment, ExperimentResult, evaluate};
+use visor_core::fsutil::atomic_write;
+
+use crate::args::EvalArgs;
+use crate::figures::experiment_figures;
+
+/// Builds the controller groups named in `names` from the policies and the rig.
+pub fn groups(
+    names: &[String],
+    policies: &[(String, Policy)],
+    rig: &Rig,
+) -> anyhow::Result<Vec<ControllerGroup>> {
+    let mut out = Vec::new();
+    for name in names {
+        let g = match name.as_str() {
+            "mnmd3bc" | "td3bc" => {
+                let algo = if name == "mnmd3bc" {
+                    Algo::Mnmd3bc
+                } else {
+                    Algo::Td3bc
+                };
+                let insts: Vec<Box<dyn Controller>> = policies
+                    .iter()
+                    .filter(|(_, p)| p.config.algo == algo)
+                    .map(|(_, p)| Box::new(PolicyController::new(p.clone())) as Box<dyn Controller>)
+                    .collect();
+                if insts.is_empty() {
+                    bail!("--controllers {name}: no --policy file was trained with --algo {name}");
+                }
+                ControllerGroup {
+                    label: insts[0].name(),
+                    instances: insts,
+                }
+            }
+            "mfac" => ControllerGroup {
+                label: "MFAC".into(),
+                instances: vec![Box::new(Mfac::new(MfacConfig::default(), rig.arm.n()))],
+            },
+            "ibvs" => ControllerGroup {
+                label: "IBVS (calibrated)".into(),
+                instances: vec![Box::new(Ibvs::new(rig.clone(), IbvsConfig::default()))],
+            },
+            "zero" => ControllerGroup {
+                label: "zero".into(),
+                instances: vec![Box::new(Zero)],
+            },
+            other => bail!(
+                "--controllers: unknown controller `{other}` (known: mnmd3bc, td3bc, mfac, ibvs, zero)"
+            ),
+        };
+        out.push(g);
+    }
+    Ok(out)
+}
+
+/// A Table-4-like text table.
+pub fn table(results: &[ExperimentResult]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<18} {:<20} {:>5} {:>18} {:>20} {:>16} {:>8}",
+        "experiment",
+        "controller",
+        "runs",
+        "mean error ±95%",
+        "variance ±95%",
+        "conv. steps",
+        "MAE@end"
+    );
+    for r in results {
+        for c in &r.controllers {
+            let _ = writeln!(
+                s,
+                "{:<18} {:<20} {:>5} {:>9.3} ± {:<6.3} {:>10.3} ± {:<7.3} {:>7.1} ± {:<6.1} {:>8.3}",
+                r.experiment,
+                c.controller,
+                c.runs,
+                c.mean_error.mean,
+                c.mean_error.ci95,
+                c.error_variance.mean,
+                c.error_variance.ci95,
+                c.convergence_steps.mean,
+                c.convergence_steps.ci95,
+                c.final_mae.mean
+            );
+        }
+    }
+    s
+}
+
+/// results.json, results.csv and the figures.
+pub fn write_outputs(results: &[ExperimentResult], out: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("--out {}", out.display()))?;
+    atomic_write(
+        &out.join("results.json"),
+        serde_json::to_string_pretty(results)?.as_bytes(),
+    )?;
+    let mut csv = String::from(
+        "experiment,arm,controller,runs,mean_error,mean_error_ci95,variance,variance_ci95,convergence_steps,convergence_ci95,err_u,err_v,err_depth,final_mae,feature_losses\n",
+    );
+    for r in results {
+        for c in &r.controllers {
+            let _ = writeln!(
+                csv,
+                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                r.experiment,
+                r.arm,
+                c.controller,
+                c.runs,
+                c.mean_error.mean,
+                c.mean_error.ci95,
+                c.error_variance.mean,
+                c.error_variance.ci95,
+                c.convergence_steps.mean,
+                c.convergence_steps.ci95,
+                c.component_error[0].mean,
+                c.component_error[1].mean,
+                c.component_error[2].mean,
+                c.final_mae.mean,
+                c.feature_losses
+            );
+        }
+    }
+    atomic_write(&out.join("results.csv"), csv.as_bytes())?;
+    for r in results {
+        experiment_figures(r, &out.join("figures"))?;
+    }
+    Ok(())
+}
+
+pub fn run(a: EvalArgs) -> anyhow::Result<()> {
+    let mut policies = Vec::new();
+    for p in &a.policies {
+        policies.push((p.display().to_string(), load_policy(p).context("--policy")?));
+    }
+    let rig = match (&a.arm, policies.first()) {
+        (Some(arm), _) => Rig::resolve(arm).context("--arm")?,
+        (None, Some((_, p))) => Rig::from_spec(p.rig.clone())?,
+        (None, None) => Rig::preset("puma560")?,
+    };
+    for (path, p) in &policies {
+        if p.rig.arm.name != rig.arm.name || p.state_dim() != rig.state_dim() {
+            bail!(
+                "--policy {path}: trained for arm `{}`, but the experiments run on `{}`",
+                p.rig.arm.name,
+                rig.arm.name
+            );
+        }
+    }
+    let exps: Vec<Experiment> = a
+        .experiments
+        .iter()
+        .map(|e| Experiment::parse(e))
+        .collect::<Result<_, _>>()
+        .context("--experiment")?;
+    let mut results = Vec::new();
+    for e in &exps {
+        let mut gs = groups(&a.controllers, &policies, &rig)?;
+        results.push(
+            evaluate(&rig, e, &mut gs, a.seeds, 0)
+                .with_context(|| format!("experiment {}", e.name()))?,
+        );
+    }
+    write_outputs(&results, &a.out)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&results)?);
+    } else {
+        print!("{}", table(&results));
+        println!(
+            "wrote {}/results.json, results.csv and figures/",
+            a.out.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,133 @@
+//! Compact-form dynamic-linearisation model-free adaptive control for MIMO systems (Hou & Jin),
+//! the paper's baseline, with Table 3's parameters.
+//!
+//! Input u = q (controlled joints), output y = f (features). The pseudo-Jacobian Φ (3 × n) is
+//! estimated online from input/output increments only: no camera or arm model.
+//!
+//! The paper does not give the initial estimate Φ(1). Here it comes from what a practitioner can
+//! do without calibration: at the start of an episode the controller makes one small probing
+//! move per joint (`probe` rad) and takes the observed feature change as that joint's column.
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use super::Controller;
+
+/// MFAC parameters (Table 3) and the probing move.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MfacConfig {
+    pub rho: f64,
+    pub eta: f64,
+    pub mu: f64,
+    pub lambda: f64,
+    /// Probing move per joint for Φ(1) (rad).
+    pub probe: f64,
+}
+
+impl Default for MfacConfig {
+    fn default() -> Self {
+        MfacConfig {
+            rho: 0.05,
+            eta: 1.096,
+            mu: 0.92,
+            lambda: 1.56,
+            probe: 0.01,
+        }
+    }
+}
+
+pub struct Mfac {
+    cfg: MfacConfig,
+    n: usize,
+    phi: DMatrix<f64>,
+    phi0: DMatrix<f64>,
+    /// Probing phase: which joint is being probed next (n = done).
+    probing: usize,
+    prev_y: Option<DVector<f64>>,
+    prev_du: DVector<f64>,
+}
+
+impl Mfac {
+    pub fn new(cfg: MfacConfig, n: usize) -> Self {
+        Mfac {
+            cfg,
+            n,
+            phi: DMatrix::zeros(3, n),
+            phi0: DMatrix::zeros(3, n),
+            probing: 0,
+            prev_y: None,
+            prev_du: DVector::zeros(n),
+        }
+    }
+
+    /// The current pseudo-Jacobian estimate.
+    pub fn phi(&self) -> &DMatrix<f64> {
+        &self.phi
+    }
+}
+
+impl Controller for Mfac {
+    fn name(&self) -> String {
+        "MFAC".into()
+    }
+
+    fn reset(&mut self) {
+        self.probing = 0;
+        self.prev_y = None;
+        self.prev_du.fill(0.0);
+        self.phi.fill(0.0);
+        self.phi0.fill(0.0);
+    }
+
+    fn act(&mut self, s: &[f64], dq: &mut [f64]) {
+        let y = DVector::from_column_slice(&s[..3]);
+        let y_star = DVector::from_column_slice(&s[3..6]);
+        // Probing: move joint i by +probe, read the response next step, then move back.
+        if self.probing < 2 * self.n {
+            if let Some(prev) = &self.prev_y
+                && self.probing % 2 == 1
+            {
+                let j = self.probing / 2;
+                let col = (&y - prev) / self.cfg.probe;
+                self.phi0.set_column(j, &col);
+            }
+            dq.fill(0.0);
+            if self.probing % 2 == 0 {
+                dq[self.probing / 2] = self.cfg.probe;
+            } else {
+                dq[self.probing / 2] = -self.cfg.probe;
+            }
+            self.probing += 1;
+            if self.probing == 2 * self.n {
+                self.phi = self.phi0.clone();
+            }
+            self.prev_y = Some(y);
+            self.prev_du = DVector::from_column_slice(dq);
+            return;
+        }
+        // Φ(k) = Φ(k−1) + η (Δy − Φ Δu) Δuᵀ / (μ + ‖Δu‖²)
+        if let Some(prev) = &self.prev_y {
+            let du = &self.prev_du;
+            let dy = &y - prev;
+            let dn = du.norm_squared();
+            if dn > 1e-12 {
+                let innov = &dy - &self.phi * du;
+                self.phi += innov * du.transpose() * (self.cfg.eta / (self.cfg.mu + dn));
+            }
+            // Reset to Φ(1) when the estimate degenerates (vanishes or blows up).
+            let norm = self.phi.norm();
+            let norm0 = self.phi0.norm();
+            if !norm.is_finite() || norm < 0.1 * norm0 || norm > 10.0 * norm0 {
+                self.phi = self.phi0.clone();
+            }
+        }
+        // u(k) = u(k−1) + ρ Φᵀ (y* − y) / (λ + ‖Φ‖²)
+        let e = &y_star - &y;
+        let step =
+            self.phi.transpose() * e * (self.cfg.rho / (self.cfg.lambda + self.phi.norm_squared()));
+        dq.copy_from_slice(step.as_slice());
+        self.prev_y = Some(y);
+        self.prev_du = step;
+    }
+}

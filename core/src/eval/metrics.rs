@@ -1,0 +1,70 @@
+//! Metrics of one run, from its per-step feature errors.
+
+use serde::Serialize;
+
+use crate::camera::Features;
+
+/// Metrics of one run of one controller on one experiment.
+///
+/// The error at step k (k = 1..N) is `e_k = ‖f_k − f*_k‖₂` (eq. 15): the distance between the
+/// features reached after the k-th action and the target for that step.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct RunMetrics {
+    /// Mean of e_k over all steps (Table 4 "Mean Error", Tables 6–7 "Mean Feature Error").
+    pub mean_error: f64,
+    /// Population variance of e_k over all steps (Table 4 "Variance", Table 7).
+    pub error_variance: f64,
+    /// First step k such that e_j < threshold for every j ≥ k; N + 1 if never.
+    pub convergence_steps: usize,
+    /// Mean |u − u*|, |v − v*|, |d − d*| over all steps.
+    pub component_error: [f64; 3],
+    /// Mean |·| over the three components at the last step (Table 5's MAE).
+    pub final_mae: f64,
+    /// Steps at which the feature was lost (not visible).
+    pub feature_losses: usize,
+    pub steps: usize,
+}
+
+/// Computes the metrics from reached features `f[k]` and targets `t[k]` (same length: steps
+/// 1..N), the lost flags, and the convergence threshold.
+pub fn run_metrics(f: &[Features], t: &[Features], lost: &[bool], threshold: f64) -> RunMetrics {
+    let n = f.len().min(t.len());
+    if n == 0 {
+        return RunMetrics::default();
+    }
+    let errs: Vec<f64> = (0..n)
+        .map(|k| {
+            ((f[k][0] - t[k][0]).powi(2)
+                + (f[k][1] - t[k][1]).powi(2)
+                + (f[k][2] - t[k][2]).powi(2))
+            .sqrt()
+        })
+        .collect();
+    let mean = errs.iter().sum::<f64>() / n as f64;
+    let var = errs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n as f64;
+    let mut conv = n + 1;
+    for k in (0..n).rev() {
+        if errs[k] < threshold {
+            conv = k + 1;
+        } else {
+            break;
+        }
+    }
+    let mut comp = [0.0; 3];
+    for k in 0..n {
+        for c in 0..3 {
+            comp[c] += (f[k][c] - t[k][c]).abs() / n as f64;
+        }
+    }
+    let last = n - 1;
+    let final_mae = (0..3).map(|c| (f[last][c] - t[last][c]).abs()).sum::<f64>() / 3.0;
+    RunMetrics {
+        mean_error: mean,
+        error_variance: var,
+        convergence_steps: conv,
+        component_error: comp,
+        final_mae,
+        feature_losses: lost.iter().filter(|&&l| l).count(),
+        steps: n,
+    }
+}

@@ -1,0 +1,276 @@
+//! Controllers, metrics and experiments.
+
+use visor_core::Rig;
+use visor_core::control::{Controller, Ibvs, IbvsConfig, Mfac, MfacConfig, Zero};
+use visor_core::env::EnvConfig;
+use visor_core::eval::{
+    ControllerGroup, Episode, Experiment, estimate, evaluate, experiments, run_episode,
+    run_metrics, t975,
+};
+
+fn static_episode(rig: &Rig, steps: usize) -> Episode {
+    let start_q = rig
+        .joints_for_point(&rig.workspace.to_world(&nalgebra::Vector3::zeros()), 1e-5)
+        .unwrap();
+    let goal_q: Vec<f64> = start_q
+        .iter()
+        .enumerate()
+        .map(|(j, q)| q + if j % 2 == 0 { 0.06 } else { -0.05 })
+        .collect();
+    let goal = rig.observe(&goal_q);
+    assert!(goal.visible());
+    Episode {
+        label: "static".into(),
+        start_q,
+        targets: vec![goal.features; steps],
+        target_points: vec![rig.arm.tool_point(&goal_q); steps],
+    }
+}
+
+fn final_error(rig: &Rig, c: &mut dyn Controller, ep: &Episode) -> f64 {
+    let tr = run_episode(rig, &EnvConfig::default(), c, ep, 0).unwrap();
+    let m = run_metrics(&tr.features, &tr.targets, &tr.lost, 5.0);
+    assert_eq!(m.feature_losses, 0);
+    let f = tr.features.last().unwrap();
+    let t = tr.targets.last().unwrap();
+    ((f[0] - t[0]).powi(2) + (f[1] - t[1]).powi(2) + (f[2] - t[2]).powi(2)).sqrt()
+}
+
+#[test]
+fn mfac_converges_on_a_static_target() {
+    for arm in ["puma560", "wpr1"] {
+        let rig = Rig::preset(arm).unwrap();
+        let ep = static_episode(&rig, 600);
+        let start = {
+            let f = rig.observe(&ep.start_q).features;
+            let t = ep.targets[0];
+            ((f[0] - t[0]).powi(2) + (f[1] - t[1]).powi(2) + (f[2] - t[2]).powi(2)).sqrt()
+        };
+        let mut mfac = Mfac::new(MfacConfig::default(), rig.arm.n());
+        let e = final_error(&rig, &mut mfac, &ep);
+        assert!(
+            start > 20.0 && e < 2.0,
+            "{arm}: MFAC from {start:.1} to {e:.2}"
+        );
+    }
+}
+
+#[test]
+fn ibvs_converges_fast_and_zero_does_not_move() {
+    for arm in ["puma560", "wpr1"] {
+        let rig = Rig::preset(arm).unwrap();
+        let ep = static_episode(&rig, 30);
+        let mut ibvs = Ibvs::new(rig.clone(), IbvsConfig::default());
+        assert!(final_error(&rig, &mut ibvs, &ep) < 0.5, "{arm}");
+        let tr = run_episode(&rig, &EnvConfig::default(), &mut Zero, &ep, 0).unwrap();
+        let f0 = rig.observe(&ep.start_q).features;
+        assert!(tr.features.iter().all(|f| f == &f0));
+    }
+}
+
+#[test]
+fn metrics_on_hand_made_series() {
+    let t = vec![[0.0, 0.0, 0.0]; 5];
+    let f = vec![
+        [3.0, 4.0, 0.0],
+        [0.0, 0.0, 6.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 2.0, 0.0],
+        [0.0, 0.0, 1.0],
+    ];
+    let m = run_metrics(&f, &t, &[false, true, false, false, false], 2.5);
+    // Errors 5, 6, 1, 2, 1.
+    assert!((m.mean_error - 3.0).abs() < 1e-12);
+    assert!((m.error_variance - (4.0 + 9.0 + 4.0 + 1.0 + 4.0) / 5.0).abs() < 1e-12);
+    assert_eq!(m.convergence_steps, 3, "below 2.5 from step 3 on");
+    assert!((m.component_error[0] - 4.0 / 5.0).abs() < 1e-12);
+    assert!((m.component_error[2] - 7.0 / 5.0).abs() < 1e-12);
+    assert!((m.final_mae - 1.0 / 3.0).abs() < 1e-12);
+    assert_eq!(m.feature_losses, 1);
+    let never = run_metrics(&f, &t, &[false; 5], 0.5);
+    assert_eq!(never.convergence_steps, 6);
+    let e = estimate(&[2.0, 4.0, 6.0, 8.0]);
+    assert!((e.mean - 5.0).abs() < 1e-12);
+    assert!((e.ci95 - t975(3) * (20.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-12);
+    assert_eq!(estimate(&[7.0]).ci95, 0.0);
+}
+
+#[test]
+fn every_experiment_builds_with_reachable_visible_targets() {
+    for (arm, exps) in [
+        (
+            "puma560",
+            vec!["spiral", "circle", "static", "static-random"],
+        ),
+        (
+            "wpr1",
+            vec![
+                "spiral",
+                "circle",
+                "static",
+                "static-random",
+                "tracking-linear",
+                "tracking-complex",
+            ],
+        ),
+    ] {
+        let rig = Rig::preset(arm).unwrap();
+        for name in exps {
+            let exp = Experiment::parse(name).unwrap();
+            let eps = experiments::episodes(&rig, &exp, 0)
+                .unwrap_or_else(|e| panic!("{arm} {name}: {e}"));
+            for ep in &eps {
+                rig.arm.check(&ep.start_q).unwrap();
+                assert!(
+                    rig.observe(&ep.start_q).visible(),
+                    "{arm} {name}: start not visible"
+                );
+                for (t, p) in ep.targets.iter().zip(&ep.target_points) {
+                    assert!(
+                        rig.camera.project(p).visible()
+                            && rig.camera.classify(t) == visor_core::camera::Visibility::Visible
+                    );
+                    assert!(
+                        rig.joints_for_point(p, 1e-3).is_some(),
+                        "{arm} {name}: {p} unreachable"
+                    );
+                }
+            }
+        }
+    }
+    let rig = Rig::preset("wpr1").unwrap();
+    let eps = experiments::episodes(&rig, &Experiment::Static, 0).unwrap();
+    assert_eq!(eps.len(), 10);
+    assert_eq!(eps[1].targets[0], [530.0, 213.0, 818.0]);
+    assert_eq!(eps[0].targets.len(), 50);
+}
+
+#[test]
+fn bad_experiments_and_csv_files_are_explained() {
+    assert!(
+        Experiment::parse("helix")
+            .unwrap_err()
+            .to_string()
+            .contains("unknown experiment `helix`")
+    );
+    let rig = Rig::preset("puma560").unwrap();
+    let dir = std::env::temp_dir().join(format!("visor-csv-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let case = |name: &str, text: &str, needle: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        let err = experiments::episodes(
+            &rig,
+            &Experiment::parse(&format!("csv:{}", p.display())).unwrap(),
+            0,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains(name) && err.contains(needle), "{name}: {err}");
+    };
+    case(
+        "cols.csv",
+        "time,x,y,z\n0,0.5,-0.1,0\n1,0.5,-0.1\n",
+        "expected 4 columns",
+    );
+    case("nan.csv", "0,0.5,-0.1,0\n1,abc,-0.1,0\n", "non-numeric");
+    case(
+        "time.csv",
+        "0,0.5,-0.1,0\n0,0.5,-0.1,0.01\n",
+        "does not increase",
+    );
+    case("far.csv", "0,0.5,-0.1,0\n1,3.0,0,0\n", "target 1");
+    case("short.csv", "0,0.5,-0.1,0\n", "at least 2 rows");
+    let ok = dir.join("ok.csv");
+    std::fs::write(
+        &ok,
+        "time,x,y,z\n0,0.5,-0.1,0\n0.05,0.505,-0.1,0\n0.1,0.51,-0.1,0\n",
+    )
+    .unwrap();
+    let eps = experiments::episodes(
+        &rig,
+        &Experiment::parse(&format!("csv:{}", ok.display())).unwrap(),
+        0,
+    )
+    .unwrap();
+    assert_eq!(eps[0].targets.len(), 3);
+}
+
+#[test]
+fn evaluation_aggregates_over_runs() {
+    let rig = Rig::preset("wpr1").unwrap();
+    let mut groups = vec![
+        ControllerGroup {
+            label: "zero".into(),
+            instances: vec![Box::new(Zero)],
+        },
+        ControllerGroup {
+            label: "IBVS".into(),
+            instances: vec![Box::new(Ibvs::new(rig.clone(), IbvsConfig::default()))],
+        },
+    ];
+    let r = evaluate(&rig, &Experiment::TrackingLinear, &mut groups, 3, 0).unwrap();
+    assert!(r.noise);
+    assert_eq!(r.controllers[0].runs, 3);
+    assert!(r.controllers[1].mean_error.mean < 0.1 * r.controllers[0].mean_error.mean);
+    assert!(
+        r.controllers[1].mean_error.ci95 > 0.0,
+        "noise seeds give a spread"
+    );
+}
+
+/// A policy trained (briefly) on the literal dataset must beat standing still.
+#[test]
+fn a_trained_policy_beats_the_zero_controller() {
+    use visor_core::algo::{TrainConfig, Trainer};
+    use visor_core::control::PolicyController;
+    use visor_core::dataset::{self, CollectConfig, RecombineConfig};
+    use visor_core::tensor::Cpu;
+    let rig = Rig::preset("puma560").unwrap();
+    let collect = CollectConfig {
+        episodes: 8,
+        steps: 1000,
+        ..Default::default()
+    };
+    let ds = dataset::build(
+        &rig,
+        &EnvConfig::default(),
+        &collect,
+        &RecombineConfig { offsets: 1 },
+        |_, _| {},
+    )
+    .unwrap();
+    let mut be = Cpu::new();
+    let cfg = TrainConfig {
+        steps: 6000,
+        batch: 32,
+        ..TrainConfig::default()
+    };
+    let mut tr = Trainer::new(&mut be, cfg, 1, &ds.transitions, 0.05).unwrap();
+    for _ in 0..6000 {
+        tr.step(&mut be);
+    }
+    let pol = tr.policy(&mut be, 0, &rig.spec());
+    let mut groups = vec![
+        ControllerGroup {
+            label: "zero".into(),
+            instances: vec![Box::new(Zero)],
+        },
+        ControllerGroup {
+            label: "policy".into(),
+            instances: vec![Box::new(PolicyController::new(pol))],
+        },
+    ];
+    for exp in [Experiment::Static] {
+        let r = evaluate(&rig, &exp, &mut groups, 1, 0).unwrap();
+        let (zero, learned) = (
+            r.controllers[0].mean_error.mean,
+            r.controllers[1].mean_error.mean,
+        );
+        assert!(
+            learned < 0.7 * zero,
+            "{}: policy {learned:.1} vs zero {zero:.1}",
+            exp.name()
+        );
+    }
+}
