@@ -3,6 +3,8 @@
 # README names this script; CI (.ci/run) calls it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+export XDG_RUNTIME_DIR=${XDG_RUNTIME_DIR:-/tmp/xdg}
+mkdir -p "$XDG_RUNTIME_DIR" && chmod 700 "$XDG_RUNTIME_DIR"
 
 # Rust is the machine's own toolchain (rustup).
 command -v cargo >/dev/null || { echo "cargo not found: install Rust with rustup" >&2; exit 1; }
@@ -12,5 +14,20 @@ if ! python3 -c "import numpy, safetensors" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check numpy safetensors
 fi
 
+# Browser tests: Debian's Chromium, the wasm target, a wasm-bindgen-cli matching the pinned crate,
+# and playwright-core from npm.
+if ! command -v chromium >/dev/null; then
+  apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+fi
+rustup target list --installed | grep -q wasm32-unknown-unknown || rustup target add wasm32-unknown-unknown
+WB=$(sed -n 's/^wasm-bindgen = "=\(.*\)"/\1/p' Cargo.toml)
+if [ "$(wasm-bindgen --version 2>/dev/null | awk '{print $2}')" != "$WB" ]; then
+  cargo install wasm-bindgen-cli --version "$WB" --no-default-features
+fi
+(cd web && npm install --no-audit --no-fund --silent)
+
 cargo fmt --all -- --check
+bash web/build.sh
 cargo test --workspace --no-fail-fast
+node --test web/tests/

@@ -31,6 +31,8 @@ pub enum Command {
     Bench(BenchCommand),
     /// Evaluate controllers on the paper's experiments: tables, results.json, CSV and figures.
     Eval(EvalArgs),
+    /// Serve the browser demo (web/) on 127.0.0.1.
+    Serve(ServeArgs),
     /// The whole paper on embedded defaults: datasets, training over seeds, every experiment,
     /// and a report with our tables beside the paper's.
     Reproduce(ReproduceArgs),
@@ -221,4 +223,13 @@ pub struct FkArgs {
     /// Accepted for symmetry with other commands; the output is always JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    #[arg(long, default_value_t = 8080)]
+    pub port: u16,
+    /// Directory to serve (the built demo).
+    #[arg(long, default_value = "web")]
+    pub dir: PathBuf,
 }

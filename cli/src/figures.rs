@@ -151,10 +151,25 @@ fn error_series(r: &ExperimentResult, comp: Option<usize>) -> Vec<(String, Vec<(
         .collect()
 }
 
+/// File-name stem of an experiment's figures: letters, digits and `-` kept, all else `_`, so
+/// that the names work in Markdown links and shells.
+pub fn stem(experiment: &str) -> String {
+    experiment
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
 /// Writes every figure of one experiment into `dir`; returns the files.
 pub fn experiment_figures(r: &ExperimentResult, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let name = r.experiment.replace([':', '/', '\\'], "_");
+    let name = stem(&r.experiment);
     let mut files = Vec::new();
     if r.controllers.is_empty() || r.controllers.iter().any(|c| c.traces.is_empty()) {
         return Ok(files);

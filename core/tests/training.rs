@@ -309,3 +309,27 @@ fn bad_configs_are_rejected() {
             .contains("unknown setting `critcs`")
     );
 }
+
+/// The controller's transposed fast path gives the reference policy's action (up to float
+/// summation order).
+#[test]
+fn policy_controller_matches_the_reference_forward() {
+    use visor_core::control::{Controller, PolicyController};
+    let data = toy(300);
+    let mut be = Cpu::new();
+    let mut tr = Trainer::new(&mut be, small_cfg(Algo::Mnmd3bc, 20), 1, &data, 0.05).unwrap();
+    for _ in 0..20 {
+        tr.step(&mut be);
+    }
+    let pol = tr.policy(&mut be, 0, &RigSpec::preset("puma560").unwrap());
+    let mut c = PolicyController::new(pol.clone());
+    for i in 0..50 {
+        let s: Vec<f64> = data.obs(i).iter().map(|&v| v as f64).collect();
+        let want = pol.act(&s).unwrap();
+        let mut got = vec![0.0; 3];
+        c.act(&s, &mut got);
+        for (a, b) in got.iter().zip(&want) {
+            assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        }
+    }
+}

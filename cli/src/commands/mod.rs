@@ -6,6 +6,7 @@ mod dataset;
 mod eval;
 mod inspect;
 mod reproduce;
+mod serve;
 mod train;
 
 use crate::args::{Cli, Command};
@@ -19,5 +20,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(c) => bench::run(c),
         Command::Eval(a) => eval::run(a),
         Command::Reproduce(a) => reproduce::run(a),
+        Command::Serve(a) => serve::run(a),
     }
 }

@@ -380,10 +380,9 @@ fn report(plan: &Plan, results: &[ExperimentResult], timings: &[(String, f64)]) 
         };
         let _ = writeln!(
             s,
-            "- **{exp}**: MN-MD3+BC's mean error {} is {vs_mfac} MFAC's ({:.3}) and {vs_td} ({}). The calibrated IBVS reference reaches {:.3}: {}.",
+            "- **{exp}**: MN-MD3+BC's mean error {} is {vs_mfac} MFAC's ({:.3}) and {vs_td}. The calibrated IBVS reference reaches {:.3}: {}.",
             fmt(&mn.mean_error),
             mf.mean_error.mean,
-            fmt(&td.mean_error),
             ib.mean_error.mean,
             if ib.mean_error.mean < mn.mean_error.mean {
                 "the learned controllers do not match a controller that knows the true model"
@@ -534,7 +533,7 @@ fn report(plan: &Plan, results: &[ExperimentResult], timings: &[(String, f64)]) 
     );
     let _ = writeln!(s, "## Figures\n");
     for r in results {
-        let name = r.experiment.replace([':', '/', '\\'], "_");
+        let name = crate::figures::stem(&r.experiment);
         let _ = writeln!(
             s,
             "- {}: ![error](figures/{name}_error.png) ![components](figures/{name}_components.png) ![image](figures/{name}_image.png) ![3d](figures/{name}_3d.png)",

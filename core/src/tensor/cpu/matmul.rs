@@ -4,6 +4,7 @@
 use crate::tensor::backend::MatMul;
 
 /// Products whose smallest dimension is at most this go to the unpacked kernels.
+#[cfg(target_arch = "x86_64")]
 const SMALL: usize = 32;
 
 pub fn batched(mm: &MatMul, a: &[f32], b: &[f32], c: &mut [f32]) {
@@ -30,6 +31,7 @@ pub fn batched(mm: &MatMul, a: &[f32], b: &[f32], c: &mut [f32]) {
         (n as isize, 1)
     };
     let beta = if mm.accumulate { 1.0 } else { 0.0 };
+    #[cfg(target_arch = "x86_64")]
     let small = m.min(k) <= SMALL && super::small_gemm::available();
     for g in 0..mm.batch {
         let ap = &a[(g / mm.a_div) * a_sz..][..a_sz];

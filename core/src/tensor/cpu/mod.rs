@@ -3,6 +3,7 @@
 
 mod elementwise;
 mod matmul;
+#[cfg(target_arch = "x86_64")]
 mod small_gemm;
 
 use super::backend::{Act, AdamStep, Backend, MatMul, StackReduce};
