@@ -14,6 +14,13 @@ if ! python3 -c "import numpy, safetensors" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check numpy safetensors
 fi
 
+# GPU conformance runs on Mesa's lavapipe (Vulkan on the CPU) where there is no GPU; under
+# CI=true a missing adapter fails the GPU tests.
+if ! ls /usr/share/vulkan/icd.d/lvp_icd*.json >/dev/null 2>&1; then
+  apt-get update -qq
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null
+fi
+
 # Browser tests: Debian's Chromium, the wasm target, a wasm-bindgen-cli matching the pinned crate,
 # and playwright-core from npm.
 if ! command -v chromium >/dev/null; then

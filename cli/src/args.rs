@@ -86,8 +86,20 @@ pub enum AlgoArg {
     Td3bc,
 }
 
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum BackendArg {
+    Cpu,
+    Gpu,
+    /// A hardware GPU when one exists (software adapters such as lavapipe are slower than the
+    /// CPU backend and are not picked), else the CPU.
+    Auto,
+}
+
 #[derive(Args, Debug)]
 pub struct TrainArgs {
+    /// Tensor backend.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: BackendArg,
     /// Dataset file (.visor or .npz) from `visor dataset`.
     #[arg(long)]
     pub dataset: PathBuf,
@@ -148,6 +160,8 @@ pub enum BenchCommand {
 
 #[derive(Args, Debug)]
 pub struct BenchTrainArgs {
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: BackendArg,
     #[arg(long, value_delimiter = ',', default_value = "8,256")]
     pub batch: Vec<usize>,
     #[arg(long, value_delimiter = ',', default_value = "2,3")]

@@ -1,6 +1,7 @@
 //! `visor`: the command-line front end. Parses arguments, calls visor-core, prints.
 
 mod args;
+mod backend;
 mod commands;
 mod figures;
 mod progress;

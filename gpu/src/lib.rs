@@ -1,5 +1,13 @@
-//! visor-gpu: the wgpu compute-shader implementation of visor-core's tensor `Backend`.
+//! visor-gpu: visor-core's tensor `Backend` on wgpu compute shaders (WGSL), so the same
+//! MN-MD3+BC code trains on a GPU, on Mesa's lavapipe, or (later) on WebGPU.
 //!
-//! Not implemented yet (issue 5): this crate deliberately exports nothing, so that no caller can
-//! mistake it for a working backend. The workspace builds it so that its place in the crate graph
-//! is fixed from the start.
+//! Every kernel's `.wgsl` sits beside the Rust that names it (`kernels/`); device creation,
+//! caches and submission are in `context.rs`; the trait implementation is `backend.rs`.
+
+mod backend;
+mod context;
+mod error;
+mod kernels;
+
+pub use backend::{GpuBackend, GpuBuf};
+pub use error::GpuError;

@@ -237,3 +237,81 @@ fn python_loads_the_policy() {
         .unwrap();
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
 }
+
+/// `--backend gpu` trains K stacked agents on wgpu (lavapipe here); without an adapter it fails
+/// with the driver hint. Under CI=true the adapter must exist.
+#[test]
+fn gpu_backend_trains_stacked_agents_or_explains() {
+    let d = scratch("gpu");
+    let ds = dataset(&d);
+    let out = d.join("g.safetensors");
+    let o = std::process::Command::new(visor_tests::visor_bin())
+        .args([
+            "train",
+            "--dataset",
+            &ds,
+            "--backend",
+            "gpu",
+            "--agents",
+            "2",
+            "--steps",
+            "30",
+            "--batch",
+            "8",
+            "--log-every",
+            "10",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .unwrap();
+    if o.status.success() {
+        assert!(stderr(&o).contains("backend: wgpu"), "{}", stderr(&o));
+        for k in 0..2 {
+            let p = d.join(format!("g-{k}.safetensors"));
+            let pol = visor_core::algo::load_policy(&p).unwrap();
+            assert_eq!(pol.step, 30);
+            assert_eq!(pol.config.seed, k);
+        }
+        assert!(
+            stdout(&o).contains("agent  seed  critic_loss  policy"),
+            "{}",
+            stdout(&o)
+        );
+    } else {
+        assert!(
+            std::env::var("CI").map_or(true, |v| v != "true"),
+            "CI=true but GPU training failed: {}",
+            stderr(&o)
+        );
+        assert!(
+            stderr(&o).contains("install a Vulkan driver"),
+            "{}",
+            stderr(&o)
+        );
+    }
+    // No adapter at all (a backend this build lacks): a clear error with the hint, exit 2.
+    let o = std::process::Command::new(visor_tests::visor_bin())
+        .args([
+            "train",
+            "--dataset",
+            &ds,
+            "--backend",
+            "gpu",
+            "--steps",
+            "5",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .env("WGPU_BACKEND", "dx12")
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("--backend gpu: no GPU adapter found")
+            && stderr(&o).contains("mesa-vulkan-drivers"),
+        "{}",
+        stderr(&o)
+    );
+}

@@ -10,6 +10,7 @@ use visor_core::env::EnvConfig;
 use visor_core::tensor::{Backend, Cpu};
 
 use crate::args::{BenchCommand, BenchTrainArgs};
+use crate::backend::{Chosen, choose};
 
 #[derive(Serialize)]
 struct Row {
@@ -30,6 +31,13 @@ pub fn run(c: BenchCommand) -> anyhow::Result<()> {
 }
 
 fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
+    match choose(a.backend)? {
+        Chosen::Cpu => train_on(&mut Cpu::new(), &a),
+        Chosen::Gpu(mut g) => train_on(&mut g, &a),
+    }
+}
+
+fn train_on<B: Backend>(be: &mut B, a: &BenchTrainArgs) -> anyhow::Result<()> {
     let rig = Rig::preset("puma560")?;
     let collect = CollectConfig {
         episodes: 4,
@@ -47,24 +55,26 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
     for &agents in &a.agents {
         for &batch in &a.batch {
             for &critics in &a.critics {
-                let mut be = Cpu::new();
                 let cfg = TrainConfig {
                     batch,
                     critics,
                     steps: u64::MAX,
                     ..TrainConfig::default()
                 };
-                let mut tr = Trainer::new(&mut be, cfg, agents, &ds.transitions, 0.05)?;
+                let mut tr = Trainer::new(be, cfg, agents, &ds.transitions, 0.05)?;
                 let warm = (a.steps / 10).max(1);
                 for _ in 0..warm {
-                    tr.step(&mut be);
+                    tr.step(be);
                 }
                 be.sync();
                 let t0 = Instant::now();
                 for _ in 0..a.steps {
-                    tr.step(&mut be);
+                    tr.step(be);
                 }
                 be.sync();
+                if let Some(e) = be.error() {
+                    anyhow::bail!("benchmark agents {agents} batch {batch} critics {critics}: {e}");
+                }
                 let secs = t0.elapsed().as_secs_f64();
                 let sps = a.steps as f64 / secs;
                 let flops = tr.flops_per_step();
@@ -84,11 +94,14 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
     } else {
-        println!("backend  agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s");
+        println!(
+            "backend: {}",
+            rows.first().map_or("", |r| r.backend.as_str())
+        );
+        println!("agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s");
         for r in &rows {
             println!(
-                "{:<7}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}",
-                r.backend,
+                "{:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}",
                 r.agents,
                 r.batch,
                 r.critics,

@@ -6,10 +6,11 @@ use std::time::Instant;
 use anyhow::Context;
 use visor_core::algo::run::{RunOptions, run as run_training};
 use visor_core::algo::{Algo, TrainConfig, Trainer, save_policy};
-use visor_core::dataset;
-use visor_core::tensor::Cpu;
+use visor_core::dataset::{self, Dataset};
+use visor_core::tensor::{Backend, Cpu};
 
 use crate::args::{AlgoArg, TrainArgs};
+use crate::backend::{Chosen, choose};
 use crate::progress::bar;
 
 fn with_suffix(p: &Path, suffix: &str) -> PathBuf {
@@ -61,22 +62,32 @@ pub fn config_from_args(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let cfg = config_from_args(&a)?;
     let ds = dataset::load(&a.dataset)?;
+    match choose(a.backend)? {
+        Chosen::Cpu => train_on(&mut Cpu::new(), &a, cfg, &ds),
+        Chosen::Gpu(mut g) => train_on(&mut g, &a, cfg, &ds),
+    }
+}
+
+fn train_on<B: Backend>(
+    be: &mut B,
+    a: &TrainArgs,
+    cfg: TrainConfig,
+    ds: &Dataset,
+) -> anyhow::Result<()> {
     let rig = ds.meta.rig.clone();
     let bound = ds.meta.env.action_bound as f32;
     eprintln!("config: {}", serde_json::to_string(&cfg)?);
     eprintln!(
-        "dataset: {} ({} transitions, arm {}), agents: {}, backend: cpu",
+        "dataset: {} ({} transitions, arm {}), agents: {}, backend: {}",
         a.dataset.display(),
         ds.transitions.len(),
         rig.arm.name,
-        a.agents
+        a.agents,
+        be.name()
     );
-    let mut be = Cpu::new();
-    let mut trainer = Trainer::new(&mut be, cfg.clone(), a.agents, &ds.transitions, bound)?;
+    let mut trainer = Trainer::new(be, cfg.clone(), a.agents, &ds.transitions, bound)?;
     if let Some(ck) = &a.resume {
-        trainer
-            .load_checkpoint(&mut be, &rig, ck)
-            .context("--resume")?;
+        trainer.load_checkpoint(be, &rig, ck).context("--resume")?;
         eprintln!("resumed at step {} from {}", trainer.step, ck.display());
     }
     let ckpt = a
@@ -97,7 +108,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     pb.set_position(trainer.step);
     let start = Instant::now();
     let first = trainer.step;
-    let last = run_training(&mut be, &mut trainer, &rig, &opts, |st| {
+    let last = run_training(be, &mut trainer, &rig, &opts, |st| {
         let rate = (st.step - first) as f64 / start.elapsed().as_secs_f64().max(1e-9);
         pb.set_position(st.step);
         pb.set_message(format!(
@@ -109,7 +120,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let secs = start.elapsed().as_secs_f64();
     for k in 0..a.agents {
         let p = agent_path(&a.out, k, a.agents);
-        save_policy(&trainer.policy(&mut be, k, &rig), &p)?;
+        save_policy(&trainer.policy(be, k, &rig), &p)?;
     }
     let done = trainer.step - first;
     println!(

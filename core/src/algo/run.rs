@@ -59,6 +59,12 @@ pub fn run<B: Backend>(
         let due_ckpt = opts.checkpoint_every > 0 && s % opts.checkpoint_every == 0;
         if s % log_every == 0 || s == total || due_ckpt {
             let st = trainer.stats(be);
+            if let Some(e) = be.error() {
+                return Err(Error::NoConvergence {
+                    what: format!("training on {}", be.name()),
+                    reason: format!("{e} (at step {s})"),
+                });
+            }
             let vals = [st.critic_loss, st.actor_loss, st.mean_q, st.bc_loss];
             if vals.iter().any(|v| !v.is_finite()) {
                 return Err(Error::NoConvergence {

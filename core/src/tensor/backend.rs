@@ -212,4 +212,11 @@ pub trait Backend {
 
     /// Waits for queued work (a no-op on the CPU).
     fn sync(&mut self) {}
+
+    /// The first error the device reported (shader, validation, out of memory, device lost,
+    /// timeout), naming the op and sizes. Devices fail asynchronously, so ops cannot return it;
+    /// callers check here at log points. Always `None` on the CPU.
+    fn error(&mut self) -> Option<String> {
+        None
+    }
 }

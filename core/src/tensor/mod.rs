@@ -1,6 +1,7 @@
 //! Tensors: the `Backend` trait, its CPU implementation and the shared random generator.
 
 mod backend;
+pub mod conformance;
 pub mod cpu;
 pub mod rng;
 

@@ -1,0 +1,354 @@
+//! One conformance suite for every backend: each op against the CPU backend on fresh random
+//! inputs with explicit tolerances, and whole training steps from identical weights and batches.
+//! The CPU runs it against itself in its tests; visor-gpu runs it on wgpu.
+
+use super::{Act, AdamStep, Backend, Cpu, MatMul, StackReduce, rng};
+use crate::algo::{Algo, TrainConfig, Trainer};
+use crate::dataset::Transitions;
+
+fn rand_vec(len: usize, seed: u32) -> Vec<f32> {
+    let key = rng::pcg(seed ^ 0x51ed);
+    (0..len)
+        .map(|i| rng::unit(rng::words(key, i as u32).0) * 2.0 - 1.0)
+        .collect()
+}
+
+fn close(what: &str, got: &[f32], want: &[f32], rel: f32, abs: f32) -> Result<(), String> {
+    if got.len() != want.len() {
+        return Err(format!("{what}: length {} vs {}", got.len(), want.len()));
+    }
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        if !((g - w).abs() <= abs + rel * w.abs()) {
+            return Err(format!(
+                "{what}: element {i} is {g}, the CPU gives {w} (tolerance {abs} + {rel}·|x|)"
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Runs a unary-in-place op on both backends and compares.
+fn both<B: Backend>(
+    be: &mut B,
+    what: &str,
+    init: &[f32],
+    rel: f32,
+    abs: f32,
+    f_b: impl Fn(&mut B, &mut B::Buf),
+    f_c: impl Fn(&mut Cpu, &mut Vec<f32>),
+) -> Result<(), String> {
+    let mut x = be.upload(init);
+    f_b(be, &mut x);
+    let got = be.read(&x);
+    let mut cpu = Cpu::new();
+    let mut y = init.to_vec();
+    f_c(&mut cpu, &mut y);
+    close(what, &got, &y, rel, abs)
+}
+
+/// Every op of the trait against the CPU backend.
+pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
+    let mut cpu = Cpu::new();
+    let mut seed = 100;
+    // Matmul in every layout, with sharing and accumulation, at sizes that cover tile edges.
+    for &(m, n, k) in &[
+        (8, 256, 12),
+        (8, 3, 256),
+        (17, 33, 9),
+        (1, 1, 1),
+        (64, 40, 8),
+    ] {
+        for (a_t, b_t) in [(false, false), (true, false), (false, true)] {
+            for (batch, a_div, accumulate) in [(1, 1, false), (3, 3, true), (4, 2, false)] {
+                seed += 3;
+                let mm = MatMul {
+                    batch,
+                    m,
+                    n,
+                    k,
+                    a_t,
+                    b_t,
+                    a_div,
+                    b_div: 1,
+                    accumulate,
+                };
+                let a = rand_vec(batch / a_div * m * k, seed);
+                let b = rand_vec(batch * k * n, seed + 1);
+                let c0 = rand_vec(batch * m * n, seed + 2);
+                let (ab, bb) = (be.upload(&a), be.upload(&b));
+                let mut cb = be.upload(&c0);
+                be.matmul(&mm, &ab, &bb, &mut cb);
+                let mut cc = c0.clone();
+                cpu.matmul(&mm, &a, &b, &mut cc);
+                close(
+                    &format!("matmul {mm:?}"),
+                    &be.read(&cb),
+                    &cc,
+                    1e-4,
+                    1e-4 * (k as f32).sqrt(),
+                )?;
+            }
+        }
+    }
+    let (g, r, c) = (3, 5, 7);
+    let x0 = rand_vec(g * r * c, 1);
+    let bias = rand_vec(g * c, 2);
+    for act in [Act::Identity, Act::Relu, Act::Tanh] {
+        let bb = be.upload(&bias);
+        both(
+            be,
+            &format!("bias_act {act:?}"),
+            &x0,
+            1e-5,
+            1e-6,
+            |be, x| be.bias_act(x, &bb, g, r, c, act),
+            |cp, x| cp.bias_act(x, &bias, g, r, c, act),
+        )?;
+        let y = rand_vec(g * r * c, 3);
+        let yb = be.upload(&y);
+        both(
+            be,
+            &format!("act_backward {act:?}"),
+            &x0,
+            1e-5,
+            1e-6,
+            |be, d| be.act_backward(d, &yb, act),
+            |cp, d| cp.act_backward(d, &y, act),
+        )?;
+    }
+    {
+        let xb = be.upload(&x0);
+        let mut db = be.zeros(g * c);
+        be.bias_grad(&xb, &mut db, g, r, c);
+        let mut dc = vec![0.0; g * c];
+        cpu.bias_grad(&x0, &mut dc, g, r, c);
+        close("bias_grad", &be.read(&db), &dc, 1e-5, 1e-5)?;
+    }
+    let src = rand_vec(40, 4);
+    let sb = be.upload(&src);
+    both(
+        be,
+        "copy_cols",
+        &rand_vec(8 * 6, 5),
+        0.0,
+        0.0,
+        |be, d| be.copy_cols(&sb, 5, 1, d, 6, 2, 3, 8),
+        |cp, d| cp.copy_cols(&src, 5, 1, d, 6, 2, 3, 8),
+    )?;
+    both(
+        be,
+        "axpby",
+        &rand_vec(40, 6),
+        1e-6,
+        1e-6,
+        |be, y| be.axpby(0.3, &sb, -1.7, y),
+        |cp, y| cp.axpby(0.3, &src, -1.7, y),
+    )?;
+    both(
+        be,
+        "clamp",
+        &rand_vec(40, 7),
+        0.0,
+        0.0,
+        |be, x| be.clamp(x, -0.2, 0.5),
+        |cp, x| cp.clamp(x, -0.2, 0.5),
+    )?;
+    both(
+        be,
+        "fill",
+        &rand_vec(40, 8),
+        0.0,
+        0.0,
+        |be, x| be.fill(x, 0.25),
+        |cp, x| cp.fill(x, 0.25),
+    )?;
+    both(
+        be,
+        "copy",
+        &rand_vec(40, 9),
+        0.0,
+        0.0,
+        |be, x| be.copy(&sb, x),
+        |cp, x| cp.copy(&src, x),
+    )?;
+    {
+        let data = rand_vec(50 * 4, 10);
+        let db = be.upload(&data);
+        let mut ib = be.idx_zeros(12);
+        be.fill_indices(&mut ib, 9, 3 << 32, 50);
+        let mut ic = vec![0u32; 12];
+        cpu.fill_indices(&mut ic, 9, 3 << 32, 50);
+        if be.read_idx(&ib) != ic {
+            return Err("fill_indices: indices differ from the CPU's".into());
+        }
+        let mut out = be.zeros(48);
+        be.gather_rows(&db, 4, &ib, &mut out);
+        let mut oc = vec![0.0; 48];
+        cpu.gather_rows(&data, 4, &ic, &mut oc);
+        close("gather_rows", &be.read(&out), &oc, 0.0, 0.0)?;
+    }
+    let st = rand_vec(6 * 8, 11);
+    let stb = be.upload(&st);
+    for op in [StackReduce::Mean, StackReduce::Min, StackReduce::Sum] {
+        let mut o = be.zeros(16);
+        be.reduce_stack(&stb, 3, 8, op, &mut o);
+        let mut oc = vec![0.0; 16];
+        cpu.reduce_stack(&st, 3, 8, op, &mut oc);
+        close(
+            &format!("reduce_stack {op:?}"),
+            &be.read(&o),
+            &oc,
+            1e-6,
+            1e-6,
+        )?;
+    }
+    {
+        let y = rand_vec(2 * 8, 12);
+        let yb = be.upload(&y);
+        let (mut ob, mut lb) = (be.zeros(48), be.zeros(2));
+        be.sq_err_grad(&stb, &yb, 3, 8, 0.7, &mut ob, &mut lb);
+        let (mut oc, mut lc) = (vec![0.0; 48], vec![0.0; 2]);
+        cpu.sq_err_grad(&st, &y, 3, 8, 0.7, &mut oc, &mut lc);
+        close("sq_err_grad", &be.read(&ob), &oc, 1e-6, 1e-6)?;
+        close("sq_err_grad loss", &be.read(&lb), &lc, 1e-5, 1e-5)?;
+        let (r, t) = (rand_vec(16, 13), vec![0.0f32, 1.0].repeat(8));
+        let (rb, tb) = (be.upload(&r), be.upload(&t));
+        both(
+            be,
+            "td_target",
+            &y,
+            1e-6,
+            1e-6,
+            |be, q| be.td_target(q, &rb, &tb, 0.9),
+            |cp, q| cp.td_target(q, &r, &t, 0.9),
+        )?;
+        let mut mb = be.zeros(2);
+        be.mean_abs(&yb, 2, &mut mb);
+        let mut mc = vec![0.0; 2];
+        cpu.mean_abs(&y, 2, &mut mc);
+        close("mean_abs", &be.read(&mb), &mc, 1e-5, 1e-6)?;
+        let mbv = be.read(&mb);
+        let mbb = be.upload(&mbv);
+        both(
+            be,
+            "scale_by_inv",
+            &rand_vec(16, 14),
+            1e-5,
+            1e-6,
+            |be, x| be.scale_by_inv(x, &mbb, 2, 2.5, 1e-6),
+            |cp, x| cp.scale_by_inv(x, &mbv, 2, 2.5, 1e-6),
+        )?;
+        let mut sb2 = be.upload(&[1.0, 2.0]);
+        be.sum_into(&stb, &mut sb2, 1, true);
+        let mut sc = vec![1.0, 2.0];
+        cpu.sum_into(&st, &mut sc, 1, true);
+        close("sum_into", &be.read(&sb2), &sc, 1e-5, 1e-5)?;
+    }
+    {
+        let mut nb = be.zeros(4096);
+        be.fill_normal(&mut nb, 5, 7 << 32, 0.5);
+        let mut nc = vec![0.0; 4096];
+        cpu.fill_normal(&mut nc, 5, 7 << 32, 0.5);
+        close("fill_normal", &be.read(&nb), &nc, 1e-4, 1e-5)?;
+        be.fill_uniform(&mut nb, 5, 9, -1.0, 3.0);
+        cpu.fill_uniform(&mut nc, 5, 9, -1.0, 3.0);
+        close("fill_uniform", &be.read(&nb), &nc, 1e-6, 1e-6)?;
+    }
+    {
+        let n = 1000;
+        let (p0, g0) = (rand_vec(n, 15), rand_vec(n, 16));
+        let (mut pb, gb, mut mb, mut vb) =
+            (be.upload(&p0), be.upload(&g0), be.zeros(n), be.zeros(n));
+        let (mut pc, mut mc, mut vc) = (p0.clone(), vec![0.0; n], vec![0.0; n]);
+        for t in 1..=3 {
+            let st = AdamStep {
+                lr: 1e-2,
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: 1e-8,
+                t,
+            };
+            be.adam(&mut pb, &gb, &mut mb, &mut vb, &st);
+            cpu.adam(&mut pc, &g0, &mut mc, &mut vc, &st);
+        }
+        close("adam", &be.read(&pb), &pc, 1e-5, 1e-6)?;
+        close("adam m", &be.read(&mb), &mc, 1e-5, 1e-7)?;
+    }
+    if let Some(e) = be.error() {
+        return Err(e);
+    }
+    Ok(())
+}
+
+/// A small dataset of visor's puma560 layout (9-D states, 3-D actions).
+pub fn toy_transitions(n: usize) -> Transitions {
+    let mut t = Transitions {
+        state_dim: 9,
+        action_dim: 3,
+        ..Default::default()
+    };
+    let s = rand_vec(n * 9, 20);
+    let s2 = rand_vec(n * 9, 21);
+    t.observations = s.iter().map(|v| v * 300.0 + 500.0).collect();
+    t.next_observations = s2.iter().map(|v| v * 300.0 + 500.0).collect();
+    t.actions = rand_vec(n * 3, 22).iter().map(|v| v * 0.04).collect();
+    t.rewards = rand_vec(n, 23).iter().map(|v| v - 1.0).collect();
+    t.terminals = vec![0; n];
+    t.offsets = vec![1; n];
+    t
+}
+
+/// `steps` training steps on `be` and on the CPU from identical weights and batches: every
+/// weight of agent 0's actor and critics must stay within `tol` (relative to the largest weight
+/// of its layer).
+pub fn training<B: Backend>(
+    be: &mut B,
+    algo: Algo,
+    agents: usize,
+    steps: u64,
+    tol: f32,
+) -> Result<(), String> {
+    let data = toy_transitions(256);
+    let cfg = TrainConfig {
+        steps,
+        batch: 16,
+        hidden: vec![32, 32],
+        ..TrainConfig::preset(algo)
+    };
+    let mut cpu = Cpu::new();
+    let mut a = Trainer::new(be, cfg.clone(), agents, &data, 0.05).map_err(|e| e.to_string())?;
+    let mut b = Trainer::new(&mut cpu, cfg, agents, &data, 0.05).map_err(|e| e.to_string())?;
+    for _ in 0..steps {
+        a.step(be);
+        b.step(&mut cpu);
+    }
+    if let Some(e) = be.error() {
+        return Err(e);
+    }
+    for (name, na, nb) in [
+        ("actor", &a.actor, &b.actor),
+        ("critic", &a.critic, &b.critic),
+        ("critic_target", &a.critic_target, &b.critic_target),
+    ] {
+        for (l, (la, lb)) in na.layers.iter().zip(&nb.layers).enumerate() {
+            let (wa, wb) = (be.read(&la.w), lb.w.clone());
+            let scale = wb.iter().fold(0f32, |m, v| m.max(v.abs()));
+            close(
+                &format!("{name} layer {l} weights after {steps} steps"),
+                &wa,
+                &wb,
+                0.0,
+                tol * scale,
+            )?;
+        }
+    }
+    let (sa, sb) = (a.stats(be), b.stats(&mut cpu));
+    close(
+        "critic loss",
+        &[sa.critic_loss],
+        &[sb.critic_loss],
+        1e-2,
+        1e-5,
+    )?;
+    Ok(())
+}
