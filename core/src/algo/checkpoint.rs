@@ -121,6 +121,11 @@ fn export_mlp<B: Backend>(
     }
 }
 
+fn json<T: serde::Serialize>(v: &T) -> Result<String> {
+    serde_json::to_string(v).map_err(|e| Error::config("metadata", e.to_string()))
+}
+
+#[allow(clippy::too_many_arguments)]
 fn base_meta(
     kind: &str,
     cfg: &TrainConfig,
@@ -131,13 +136,12 @@ fn base_meta(
     step: u64,
     agents: usize,
 ) -> Result<HashMap<String, String>> {
-    let js = |v: &dyn erased::Ser| v.json();
     let mut m = HashMap::new();
     m.insert("format".into(), "visor".into());
     m.insert("format_version".into(), FORMAT_VERSION.into());
     m.insert("kind".into(), kind.into());
-    m.insert("config".into(), js(cfg)?);
-    m.insert("rig".into(), js(rig)?);
+    m.insert("config".into(), json(cfg)?);
+    m.insert("rig".into(), json(rig)?);
     m.insert("arm".into(), rig.arm.name.clone());
     m.insert("state_dim".into(), s.to_string());
     m.insert("action_dim".into(), a.to_string());
@@ -145,18 +149,6 @@ fn base_meta(
     m.insert("step".into(), step.to_string());
     m.insert("agents".into(), agents.to_string());
     Ok(m)
-}
-
-mod erased {
-    use crate::error::{Error, Result};
-    pub trait Ser {
-        fn json(&self) -> Result<String>;
-    }
-    impl<T: serde::Serialize> Ser for T {
-        fn json(&self) -> Result<String> {
-            serde_json::to_string(self).map_err(|e| Error::config("metadata", e.to_string()))
-        }
-    }
 }
 
 impl<B: Backend> Trainer<B> {

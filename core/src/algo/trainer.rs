@@ -397,7 +397,7 @@ impl<B: Backend> Trainer<B> {
 
     /// Reads back the losses of the last step (the only readback during training).
     pub fn stats(&mut self, be: &mut B) -> StepStats {
-        let (k, m, bsz) = (self.agents as f32, self.cfg.critics, self.cfg.batch as f32);
+        let (k, bsz) = (self.agents as f32, self.cfg.batch as f32);
         let cl = be.read(&self.critic_loss);
         let bc = be.read(&self.bc_loss);
         let qa = be.read(&self.q_abs);
@@ -420,7 +420,6 @@ impl<B: Backend> Trainer<B> {
                 (-alpha * mean_q / q_term + bc_mean, bc_mean)
             }
         };
-        let _ = m;
         StepStats {
             step: self.step,
             critic_loss: per_agent.iter().sum::<f32>() / k,

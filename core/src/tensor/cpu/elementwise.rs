@@ -21,18 +21,6 @@ pub fn bias_act(x: &mut [f32], bias: &[f32], groups: usize, rows: usize, cols: u
     }
 }
 
-pub fn act_backward(dy: &mut [f32], y: &[f32], act: Act) {
-    match act {
-        Act::Identity => {}
-        Act::Relu => dy.iter_mut().zip(y).for_each(|(d, &y)| {
-            if y <= 0.0 {
-                *d = 0.0
-            }
-        }),
-        Act::Tanh => dy.iter_mut().zip(y).for_each(|(d, &y)| *d *= 1.0 - y * y),
-    }
-}
-
 pub fn bias_grad(dy: &[f32], db: &mut [f32], groups: usize, rows: usize, cols: usize) {
     for g in 0..groups {
         let out = &mut db[g * cols..(g + 1) * cols];
@@ -129,6 +117,15 @@ multiversion!(adam, (p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st:
         *v = if vn < 1e-30 { 0.0 } else { vn };
         let denom = v.sqrt() / bc2_sqrt + eps;
         *p -= step * *m / denom;
+    }
+});
+
+multiversion!(act_backward, (dy: &mut [f32], y: &[f32], act: Act), {
+    match act {
+        Act::Identity => {}
+        // Branch-free so that it vectorises.
+        Act::Relu => dy.iter_mut().zip(y).for_each(|(d, &y)| *d = if y > 0.0 { *d } else { 0.0 }),
+        Act::Tanh => dy.iter_mut().zip(y).for_each(|(d, &y)| *d *= 1.0 - y * y),
     }
 });
 
