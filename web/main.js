@@ -1,9 +1,9 @@
 // The visor browser demo: the wasm build of visor-core drives everything; this file draws.
-import init, { Demo } from './pkg/visor_wasm.js';
+import init, { Demo, BrowserTrainer } from './pkg/visor_wasm.js';
 
 const COLORS = { mnmd3bc: '#d62728', td3bc: '#1f77b4', mfac: '#2ca02c', ibvs: '#ff7f0e' };
 const $ = (id) => document.getElementById(id);
-const state = { demo: null, playing: true, speed: 1, yaw: -0.9, pitch: 0.45, drawing: null, stepMicros: NaN, policies: {}, timeMs: 0, timedSteps: 0 };
+const state = { demo: null, playing: true, speed: 1, yaw: -0.9, pitch: 0.45, drawing: null, stepMicros: NaN, policies: {}, timeMs: 0, timedSteps: 0, trainer: null };
 
 function showError(msg) {
   const e = $('error');
@@ -217,8 +217,31 @@ function stepN(n) {
   state.stepMicros = state.timedSteps ? (state.timeMs * 1000) / state.timedSteps : NaN;
 }
 
+// Training in the page: a few gradient steps per frame, then the policy replaces MN-MD3+BC's.
+function trainTick() {
+  const t = state.trainer;
+  if (!t) return;
+  // About 12 ms of training per frame keeps the page responsive while it learns.
+  const t0 = performance.now();
+  let done = t.train(5);
+  while (!t.done() && performance.now() - t0 < 12) done = t.train(5);
+  $('trainstatus').textContent = `training here: ${done} / ${t.total_steps()} steps on ${t.transitions()} transitions, critic loss ${t.critic_loss().toFixed(4)}`;
+  if (t.done()) {
+    const name = 'trained-in-this-page.safetensors';
+    state.demo.load_policy(t.policy_bytes(), name);
+    state.policies.mnmd3bc = name;
+    $('policyinfo').textContent = Object.values(state.policies).join(', ');
+    state.demo.set_controllers(selectedControllers().join(','));
+    $('trainstatus').textContent += ' — done: MN-MD3+BC now runs the policy trained here';
+    t.free();
+    state.trainer = null;
+    state.trainedHere = true;
+  }
+}
+
 function frame() {
   try {
+    trainTick();
     if (state.playing) stepN(state.speed);
     draw();
   } catch (e) {
@@ -242,6 +265,14 @@ function wire() {
   $('noise').onchange = () => state.demo.set_noise($('noise').checked);
   $('play').onclick = () => { state.playing = !state.playing; $('play').textContent = state.playing ? 'Pause' : 'Play'; };
   $('reset').onclick = () => reset();
+  $('trainhere').onclick = () => {
+    if (state.trainer) return;
+    try {
+      state.trainedHere = false;
+      // 16 episodes of 800 steps and 20,000 gradient steps: about 15 s in the page.
+      state.trainer = new BrowserTrainer(state.demo.arm(), 16, 800, 20000, 7);
+    } catch (e) { showError(String(e.message || e)); }
+  };
   $('policyfile').onchange = async () => {
     const file = $('policyfile').files[0]; if (!file) return;
     try {

@@ -406,3 +406,105 @@ impl Demo {
         v
     }
 }
+
+/// Training in the page: a small dataset collected here (the paper's literal recipe, k = 1) and
+/// MN-MD3+BC on visor-core's CPU backend compiled to wasm, advanced a few steps per frame.
+#[wasm_bindgen]
+pub struct BrowserTrainer {
+    rig: Rig,
+    be: visor_core::tensor::Cpu,
+    trainer: visor_core::algo::Trainer<visor_core::tensor::Cpu>,
+    transitions: usize,
+}
+
+#[wasm_bindgen]
+impl BrowserTrainer {
+    /// Collects `episodes` × `episode_steps` of random motion on `arm` and sets up MN-MD3+BC
+    /// (hidden 64-64, batch 32: small enough to train in seconds) for `train_steps` steps.
+    #[wasm_bindgen(constructor)]
+    pub fn new(
+        arm: &str,
+        episodes: usize,
+        episode_steps: usize,
+        train_steps: u32,
+        seed: u32,
+    ) -> Result<BrowserTrainer, JsError> {
+        // u32 rather than u64 at the boundary: JS numbers, not BigInts.
+        let (train_steps, seed) = (train_steps as u64, seed as u64);
+        use visor_core::dataset::{self, CollectConfig, RecombineConfig};
+        let rig = Rig::preset(arm).map_err(js)?;
+        let collect = CollectConfig {
+            episodes,
+            steps: episode_steps,
+            seed,
+            ..Default::default()
+        };
+        let env = EnvConfig::default();
+        let ds = dataset::build(
+            &rig,
+            &env,
+            &collect,
+            &RecombineConfig { offsets: 1 },
+            |_, _| {},
+        )
+        .map_err(js)?;
+        if ds.transitions.is_empty() {
+            return Err(js("every episode lost the feature; try more episodes"));
+        }
+        let cfg = visor_core::algo::TrainConfig {
+            steps: train_steps,
+            batch: 32,
+            hidden: vec![64, 64],
+            seed,
+            ..Default::default()
+        };
+        let mut be = visor_core::tensor::Cpu::new();
+        let trainer = visor_core::algo::Trainer::new(
+            &mut be,
+            cfg,
+            1,
+            &ds.transitions,
+            env.action_bound as f32,
+        )
+        .map_err(js)?;
+        Ok(BrowserTrainer {
+            rig,
+            be,
+            trainer,
+            transitions: ds.transitions.len(),
+        })
+    }
+
+    /// Transitions in the dataset collected here.
+    pub fn transitions(&self) -> usize {
+        self.transitions
+    }
+
+    /// Runs up to `n` more gradient steps; returns the steps done so far.
+    pub fn train(&mut self, n: u32) -> u32 {
+        let end = (self.trainer.step + n as u64).min(self.trainer.cfg.steps);
+        while self.trainer.step < end {
+            self.trainer.step(&mut self.be);
+        }
+        self.trainer.step as u32
+    }
+
+    pub fn total_steps(&self) -> u32 {
+        self.trainer.cfg.steps as u32
+    }
+
+    pub fn done(&self) -> bool {
+        self.trainer.step >= self.trainer.cfg.steps
+    }
+
+    /// Critic loss of the last step (eq. 7).
+    pub fn critic_loss(&mut self) -> f32 {
+        self.trainer.stats(&mut self.be).critic_loss
+    }
+
+    /// The trained actor as a policy file (the same safetensors a `visor train` writes).
+    pub fn policy_bytes(&mut self) -> Result<Vec<u8>, JsError> {
+        let p = self.trainer.policy(&mut self.be, 0, &self.rig.spec());
+        visor_core::algo::policy_to_bytes(&p).map_err(js)
+    }
+}

@@ -124,3 +124,18 @@ test('a screenshot is saved', async () => {
   await page.screenshot({ path: out, fullPage: true });
   assert.ok(fs.statSync(out).size > 20000);
 });
+
+test('a policy trained in the page replaces MN-MD3+BC and runs', async () => {
+  await page.selectOption('#experiment', 'circle');
+  await page.evaluate(() => { window.visor.state.playing = true; });
+  await page.click('#trainhere');
+  await page.waitForFunction(() => window.visor.state.trainedHere === true, null, { timeout: 240000 });
+  const info = await page.textContent('#policyinfo');
+  assert.match(info, /trained-in-this-page/);
+  await pause();
+  await page.evaluate(() => { window.visor.state.demo.reset(); window.visor.stepN(300); });
+  const mn = await row('mnmd3bc');
+  assert.ok(Number.isFinite(mn.recent), `error ${mn.recent}`);
+  console.log(`policy trained in the page: circle error (last 50 steps) ${mn.recent}`);
+  assert.deepEqual(consoleErrors, []);
+});
