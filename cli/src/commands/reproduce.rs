@@ -369,14 +369,13 @@ fn report(plan: &Plan, results: &[ExperimentResult], timings: &[(String, f64)]) 
         } else {
             "**not** below"
         };
-        let vs_td = if separated(&mn.mean_error, &td.mean_error) {
-            if mn.mean_error.mean < td.mean_error.mean {
-                "lower than TD3+BC's, and the 95% intervals do not overlap"
-            } else {
-                "**higher** than TD3+BC's, and the 95% intervals do not overlap"
-            }
+        let td_s = fmt(&td.mean_error);
+        let vs_td = if !separated(&mn.mean_error, &td.mean_error) {
+            format!("not distinguishable from TD3+BC's ({td_s}) at 95%: the intervals overlap")
+        } else if mn.mean_error.mean < td.mean_error.mean {
+            format!("lower than TD3+BC's ({td_s}), the 95% intervals apart")
         } else {
-            "not distinguishable from TD3+BC's at 95% (the intervals overlap)"
+            format!("**higher** than TD3+BC's ({td_s}), the 95% intervals apart")
         };
         let _ = writeln!(
             s,
