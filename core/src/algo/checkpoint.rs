@@ -18,7 +18,7 @@ use super::policy::{DenseLayer, Policy};
 use super::trainer::{Normalizer, Trainer};
 use crate::error::{Error, Result};
 use crate::fsutil::atomic_write;
-use crate::nn::StackedMlp;
+use crate::nn::{StackedLinear, StackedMlp};
 use crate::rig::RigSpec;
 use crate::tensor::Backend;
 
@@ -74,12 +74,102 @@ fn from_torch(t: &[f32], inp: usize, out: usize, dst: &mut [f32]) {
     }
 }
 
-/// Which stacked buffers of a network to export.
+/// Which stacked buffers of a network a tensor holds.
 #[derive(Clone, Copy)]
 enum Part {
     Param,
     AdamM,
     AdamV,
+}
+
+impl Part {
+    /// PyTorch's names for Adam's moments.
+    fn suffix(self) -> &'static str {
+        match self {
+            Part::Param => "",
+            Part::AdamM => ".exp_avg",
+            Part::AdamV => ".exp_avg_sq",
+        }
+    }
+
+    /// The (weight, bias) buffers of `layer` this part names.
+    fn bufs<B: Backend>(self, layer: &StackedLinear<B>) -> (&B::Buf, &B::Buf) {
+        match (self, layer.grads.as_ref()) {
+            (Part::Param, _) => (&layer.w, &layer.b),
+            (Part::AdamM, Some(g)) => (&g.mw, &g.mb),
+            (Part::AdamV, Some(g)) => (&g.vw, &g.vb),
+            _ => unreachable!("Adam state of a non-trainable network"),
+        }
+    }
+
+    fn bufs_mut<B: Backend>(self, layer: &mut StackedLinear<B>) -> (&mut B::Buf, &mut B::Buf) {
+        match (self, layer.grads.as_mut()) {
+            (Part::Param, _) => (&mut layer.w, &mut layer.b),
+            (Part::AdamM, Some(g)) => (&mut g.mw, &mut g.mb),
+            (Part::AdamV, Some(g)) => (&mut g.vw, &mut g.vb),
+            _ => unreachable!("Adam state of a non-trainable network"),
+        }
+    }
+}
+
+/// The four networks of a trainer.
+#[derive(Clone, Copy)]
+enum Net {
+    Actor,
+    ActorTarget,
+    Critic,
+    CriticTarget,
+}
+
+/// Every (network, stack member, name prefix, part) a checkpoint holds, in file order; saving and
+/// loading both walk this one list.
+fn layout(agents: usize, critics: usize) -> Vec<(Net, usize, String, Part)> {
+    let mut v = Vec::new();
+    for k in 0..agents {
+        let p = format!("agents.{k}.");
+        v.push((Net::Actor, k, format!("{p}actor."), Part::Param));
+        v.push((
+            Net::ActorTarget,
+            k,
+            format!("{p}actor_target."),
+            Part::Param,
+        ));
+        v.push((Net::Actor, k, format!("{p}adam.actor."), Part::AdamM));
+        v.push((Net::Actor, k, format!("{p}adam.actor."), Part::AdamV));
+        for i in 0..critics {
+            let g = k * critics + i;
+            v.push((Net::Critic, g, format!("{p}critic.{i}."), Part::Param));
+            v.push((
+                Net::CriticTarget,
+                g,
+                format!("{p}critic_target.{i}."),
+                Part::Param,
+            ));
+            v.push((Net::Critic, g, format!("{p}adam.critic.{i}."), Part::AdamM));
+            v.push((Net::Critic, g, format!("{p}adam.critic.{i}."), Part::AdamV));
+        }
+    }
+    v
+}
+
+impl<B: Backend> Trainer<B> {
+    fn net(&self, n: Net) -> &StackedMlp<B> {
+        match n {
+            Net::Actor => &self.actor,
+            Net::ActorTarget => &self.actor_target,
+            Net::Critic => &self.critic,
+            Net::CriticTarget => &self.critic_target,
+        }
+    }
+
+    fn net_mut(&mut self, n: Net) -> &mut StackedMlp<B> {
+        match n {
+            Net::Actor => &mut self.actor,
+            Net::ActorTarget => &mut self.actor_target,
+            Net::Critic => &mut self.critic,
+            Net::CriticTarget => &mut self.critic_target,
+        }
+    }
 }
 
 fn export_mlp<B: Backend>(
@@ -91,23 +181,9 @@ fn export_mlp<B: Backend>(
     out: &mut Vec<Named>,
 ) {
     for (l, layer) in net.layers.iter().enumerate() {
-        let (w, b) = match part {
-            Part::Param => (be.read(&layer.w), be.read(&layer.b)),
-            Part::AdamM => {
-                let gr = layer.grads.as_ref().expect("trainable");
-                (be.read(&gr.mw), be.read(&gr.mb))
-            }
-            Part::AdamV => {
-                let gr = layer.grads.as_ref().expect("trainable");
-                (be.read(&gr.vw), be.read(&gr.vb))
-            }
-        };
-        let suffix = match part {
-            Part::Param => "",
-            Part::AdamM => ".exp_avg",
-            Part::AdamV => ".exp_avg_sq",
-        };
-        let idx = 2 * l;
+        let (wb, bb) = part.bufs(layer);
+        let (w, b) = (be.read(wb), be.read(bb));
+        let (idx, suffix) = (2 * l, part.suffix());
         out.push(named(
             format!("{prefix}{idx}.weight{suffix}"),
             vec![layer.out, layer.inp],
@@ -184,76 +260,8 @@ impl<B: Backend> Trainer<B> {
     /// Writes a full checkpoint (all agents, targets, Adam state) atomically.
     pub fn save_checkpoint(&self, be: &mut B, rig: &RigSpec, path: &Path) -> Result<()> {
         let mut t = Vec::new();
-        let m = self.cfg.critics;
-        for k in 0..self.agents {
-            let p = format!("agents.{k}.");
-            export_mlp(
-                be,
-                &self.actor,
-                k,
-                &format!("{p}actor."),
-                Part::Param,
-                &mut t,
-            );
-            export_mlp(
-                be,
-                &self.actor_target,
-                k,
-                &format!("{p}actor_target."),
-                Part::Param,
-                &mut t,
-            );
-            export_mlp(
-                be,
-                &self.actor,
-                k,
-                &format!("{p}adam.actor."),
-                Part::AdamM,
-                &mut t,
-            );
-            export_mlp(
-                be,
-                &self.actor,
-                k,
-                &format!("{p}adam.actor."),
-                Part::AdamV,
-                &mut t,
-            );
-            for i in 0..m {
-                let g = k * m + i;
-                export_mlp(
-                    be,
-                    &self.critic,
-                    g,
-                    &format!("{p}critic.{i}."),
-                    Part::Param,
-                    &mut t,
-                );
-                export_mlp(
-                    be,
-                    &self.critic_target,
-                    g,
-                    &format!("{p}critic_target.{i}."),
-                    Part::Param,
-                    &mut t,
-                );
-                export_mlp(
-                    be,
-                    &self.critic,
-                    g,
-                    &format!("{p}adam.critic.{i}."),
-                    Part::AdamM,
-                    &mut t,
-                );
-                export_mlp(
-                    be,
-                    &self.critic,
-                    g,
-                    &format!("{p}adam.critic.{i}."),
-                    Part::AdamV,
-                    &mut t,
-                );
-            }
+        for (net, g, prefix, part) in layout(self.agents, self.cfg.critics) {
+            export_mlp(be, self.net(net), g, &prefix, part, &mut t);
         }
         t.push(named(
             "obs_mean".into(),
@@ -309,84 +317,8 @@ impl<B: Backend> Trainer<B> {
             .get("step")
             .and_then(|s| s.parse().ok())
             .ok_or_else(|| bad("metadata `step` missing or not a number".into()))?;
-        let m = self.cfg.critics;
-        for k in 0..self.agents {
-            let p = format!("agents.{k}.");
-            import_mlp(
-                be,
-                &st,
-                &mut self.actor,
-                k,
-                &format!("{p}actor."),
-                Part::Param,
-                path,
-            )?;
-            import_mlp(
-                be,
-                &st,
-                &mut self.actor_target,
-                k,
-                &format!("{p}actor_target."),
-                Part::Param,
-                path,
-            )?;
-            import_mlp(
-                be,
-                &st,
-                &mut self.actor,
-                k,
-                &format!("{p}adam.actor."),
-                Part::AdamM,
-                path,
-            )?;
-            import_mlp(
-                be,
-                &st,
-                &mut self.actor,
-                k,
-                &format!("{p}adam.actor."),
-                Part::AdamV,
-                path,
-            )?;
-            for i in 0..m {
-                let g = k * m + i;
-                import_mlp(
-                    be,
-                    &st,
-                    &mut self.critic,
-                    g,
-                    &format!("{p}critic.{i}."),
-                    Part::Param,
-                    path,
-                )?;
-                import_mlp(
-                    be,
-                    &st,
-                    &mut self.critic_target,
-                    g,
-                    &format!("{p}critic_target.{i}."),
-                    Part::Param,
-                    path,
-                )?;
-                import_mlp(
-                    be,
-                    &st,
-                    &mut self.critic,
-                    g,
-                    &format!("{p}adam.critic.{i}."),
-                    Part::AdamM,
-                    path,
-                )?;
-                import_mlp(
-                    be,
-                    &st,
-                    &mut self.critic,
-                    g,
-                    &format!("{p}adam.critic.{i}."),
-                    Part::AdamV,
-                    path,
-                )?;
-            }
+        for (net, g, prefix, part) in layout(self.agents, self.cfg.critics) {
+            import_mlp(be, &st, self.net_mut(net), g, &prefix, part, path)?;
         }
         let mean = tensor_f32(&st, "obs_mean", &[self.state_dim], path)?;
         let std = tensor_f32(&st, "obs_std", &[self.state_dim], path)?;
@@ -410,46 +342,22 @@ fn import_mlp<B: Backend>(
     part: Part,
     path: &Path,
 ) -> Result<()> {
-    let suffix = match part {
-        Part::Param => "",
-        Part::AdamM => ".exp_avg",
-        Part::AdamV => ".exp_avg_sq",
-    };
     for (l, layer) in net.layers.iter_mut().enumerate() {
-        let idx = 2 * l;
+        let (idx, suffix) = (2 * l, part.suffix());
+        let (inp, out) = (layer.inp, layer.out);
         let w = tensor_f32(
             st,
             &format!("{prefix}{idx}.weight{suffix}"),
-            &[layer.out, layer.inp],
+            &[out, inp],
             path,
         )?;
-        let b = tensor_f32(
-            st,
-            &format!("{prefix}{idx}.bias{suffix}"),
-            &[layer.out],
-            path,
-        )?;
-        let (wbuf, bbuf) = match part {
-            Part::Param => (&mut layer.w, &mut layer.b),
-            Part::AdamM => {
-                let gr = layer.grads.as_mut().expect("trainable");
-                (&mut gr.mw, &mut gr.mb)
-            }
-            Part::AdamV => {
-                let gr = layer.grads.as_mut().expect("trainable");
-                (&mut gr.vw, &mut gr.vb)
-            }
-        };
+        let b = tensor_f32(st, &format!("{prefix}{idx}.bias{suffix}"), &[out], path)?;
+        let (wbuf, bbuf) = part.bufs_mut(layer);
         let mut all_w = be.read(wbuf);
-        from_torch(
-            &w,
-            layer.inp,
-            layer.out,
-            &mut all_w[g * layer.inp * layer.out..(g + 1) * layer.inp * layer.out],
-        );
+        from_torch(&w, inp, out, &mut all_w[g * inp * out..(g + 1) * inp * out]);
         be.write(wbuf, &all_w);
         let mut all_b = be.read(bbuf);
-        all_b[g * layer.out..(g + 1) * layer.out].copy_from_slice(&b);
+        all_b[g * out..(g + 1) * out].copy_from_slice(&b);
         be.write(bbuf, &all_b);
     }
     Ok(())
