@@ -132,3 +132,32 @@ fn a_failed_run_keeps_the_file_already_saved() {
     );
     assert_eq!(std::fs::read(&out).unwrap(), before);
 }
+
+/// Regression: the README's quick start writes into folders that do not exist yet.
+#[test]
+fn outputs_go_into_new_folders() {
+    let d = scratch("newdirs");
+    let ds = d.join("data/nested/p.visor");
+    let o = visor(&[
+        "dataset",
+        "--out",
+        ds.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--steps",
+        "100",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let pol = d.join("policies/mn0.safetensors");
+    let o = visor(&[
+        "train",
+        "--dataset",
+        ds.to_str().unwrap(),
+        "--steps",
+        "20",
+        "--out",
+        pol.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(pol.exists() && d.join("policies/mn0.losses.csv").exists());
+}

@@ -34,6 +34,9 @@ pub fn run<B: Backend>(
     let log_every = opts.log_every.max(1);
     let mut csv = match &opts.csv {
         Some(p) => {
+            if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+            }
             let append = trainer.step > 0 && p.exists();
             let f = std::fs::OpenOptions::new()
                 .create(true)
