@@ -28,13 +28,12 @@ const COLORS: [RGBColor; 6] = [
     RGBColor(127, 127, 127),
 ];
 
-type Draw<'a> = &'a dyn Fn(&DrawingArea<SVGBackend<'_>, Shift>) -> anyhow::Result<()>;
-
-/// Renders the same drawing to `base.svg` and `base.png`.
+/// Renders the same drawing to `base.svg` and `base.png`; call it through [`both!`], which writes
+/// the drawing once for the two backends' types.
 fn both(
     base: &Path,
     size: (u32, u32),
-    draw_svg: Draw<'_>,
+    draw_svg: &dyn Fn(&DrawingArea<SVGBackend<'_>, Shift>) -> anyhow::Result<()>,
     draw_png: &dyn Fn(&DrawingArea<BitMapBackend<'_>, Shift>) -> anyhow::Result<()>,
 ) -> anyhow::Result<Vec<PathBuf>> {
     font();
@@ -55,6 +54,38 @@ fn both(
             .with_context(|| format!("writing {}", png.display()))?;
     }
     Ok(vec![svg, png])
+}
+
+macro_rules! both {
+    ($base:expr, $size:expr, |$a:ident| $body:expr) => {
+        both($base, $size, &|$a| $body, &|$a| $body)
+    };
+}
+
+/// The three component-error panels (u, v, depth) stacked in one area.
+fn components<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    r: &ExperimentResult,
+    title: &str,
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let comps = [
+        (0, "u − u* (px)"),
+        (1, "v − v* (px)"),
+        (2, "depth − depth* (mm)"),
+    ];
+    for (part, (c, label)) in root.split_evenly((3, 1)).iter().zip(comps) {
+        lines(
+            part,
+            if c == 0 { title } else { "" },
+            label,
+            &error_series(r, Some(c)),
+            "step",
+        )?;
+    }
+    Ok(())
 }
 
 /// One line per series on shared axes.
@@ -179,52 +210,16 @@ pub fn experiment_figures(r: &ExperimentResult, dir: &Path) -> anyhow::Result<Ve
         r.experiment, r.arm
     );
     let ser = error_series(r, None);
-    files.extend(both(
+    files.extend(both!(
         &dir.join(format!("{name}_error")),
         (900, 500),
-        &|a| lines(a, &title, "‖f − f*‖ (px, mm)", &ser, "step"),
-        &|a| lines(a, &title, "‖f − f*‖ (px, mm)", &ser, "step"),
+        |a| lines(a, &title, "‖f − f*‖ (px, mm)", &ser, "step")
     )?);
-    // Per-component errors, three panels.
-    let comps = [
-        (0, "u − u* (px)"),
-        (1, "v − v* (px)"),
-        (2, "depth − depth* (mm)"),
-    ];
-    let draw_comp = |a: &dyn Fn(usize) -> anyhow::Result<()>| -> anyhow::Result<()> {
-        for i in 0..3 {
-            a(i)?;
-        }
-        Ok(())
-    };
     let ctitle = format!("{} on {}: component errors", r.experiment, r.arm);
-    files.extend(both(
+    files.extend(both!(
         &dir.join(format!("{name}_components")),
         (900, 900),
-        &|root| {
-            let parts = root.split_evenly((3, 1));
-            draw_comp(&|i| {
-                lines(
-                    &parts[i],
-                    if i == 0 { &ctitle } else { "" },
-                    comps[i].1,
-                    &error_series(r, Some(comps[i].0)),
-                    "step",
-                )
-            })
-        },
-        &|root| {
-            let parts = root.split_evenly((3, 1));
-            draw_comp(&|i| {
-                lines(
-                    &parts[i],
-                    if i == 0 { &ctitle } else { "" },
-                    comps[i].1,
-                    &error_series(r, Some(comps[i].0)),
-                    "step",
-                )
-            })
-        },
+        |a| components(a, r, &ctitle)
     )?);
     // Image-plane paths (v down, as in the image).
     let mut img: Vec<(String, Vec<(f64, f64)>)> = vec![(
@@ -242,20 +237,16 @@ pub fn experiment_figures(r: &ExperimentResult, dir: &Path) -> anyhow::Result<Ve
         ));
     }
     let ititle = format!("{} on {}: image path (u, −v)", r.experiment, r.arm);
-    files.extend(both(
+    files.extend(both!(
         &dir.join(format!("{name}_image")),
         (800, 700),
-        &|a| lines(a, &ititle, "−v (px)", &img, "u (px)"),
-        &|a| lines(a, &ititle, "−v (px)", &img, "u (px)"),
+        |a| lines(a, &ititle, "−v (px)", &img, "u (px)")
     )?);
     // 3-D paths.
     let ttitle = format!("{} on {}: target vs achieved path (m)", r.experiment, r.arm);
-    files.extend(both(
-        &dir.join(format!("{name}_3d")),
-        (800, 700),
-        &|a| path3d(a, r, &ttitle),
-        &|a| path3d(a, r, &ttitle),
-    )?);
+    files.extend(both!(&dir.join(format!("{name}_3d")), (800, 700), |a| {
+        path3d(a, r, &ttitle)
+    })?);
     Ok(files)
 }
 

@@ -1,14 +1,8 @@
 //! CPU backend ops against plain reference loops, on fresh random inputs.
 
 use visor_core::nn::StackedMlp;
-use visor_core::tensor::{Act, AdamStep, Backend, Cpu, MatMul, StackReduce, rng};
-
-fn rand_vec(len: usize, seed: u32) -> Vec<f32> {
-    let key = rng::pcg(seed ^ 0xabcd);
-    (0..len)
-        .map(|i| rng::unit(rng::words(key, i as u32).0) * 2.0 - 1.0)
-        .collect()
-}
+use visor_core::tensor::conformance::rand_vec;
+use visor_core::tensor::{Act, AdamStep, Backend, Cpu, MatMul, StackReduce};
 
 fn naive(mm: &MatMul, a: &[f32], b: &[f32], c0: &[f32]) -> Vec<f32> {
     let (m, n, k) = (mm.m, mm.n, mm.k);

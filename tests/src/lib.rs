@@ -45,3 +45,10 @@ pub fn stdout(o: &Output) -> String {
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
+
+/// Runs `visor ARGS`, asserting that it succeeds (the failure message shows the args and stderr).
+pub fn visor_ok(args: &[&str]) -> Output {
+    let o = visor(args);
+    assert!(o.status.success(), "visor {args:?} failed: {}", stderr(&o));
+    o
+}

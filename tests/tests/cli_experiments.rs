@@ -1,12 +1,12 @@
 //! `visor eval` and `visor reproduce --quick`, end to end on tiny settings.
 
-use visor_tests::{scratch, stderr, stdout, visor};
+use visor_tests::{scratch, stderr, stdout, visor, visor_ok};
 
 #[test]
 fn eval_writes_results_json_csv_and_figures() {
     let d = scratch("eval");
     let ds = d.join("d.visor");
-    let o = visor(&[
+    visor_ok(&[
         "dataset",
         "--out",
         ds.to_str().unwrap(),
@@ -15,11 +15,10 @@ fn eval_writes_results_json_csv_and_figures() {
         "--steps",
         "300",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let mut pols = Vec::new();
     for (algo, seed) in [("mnmd3bc", "0"), ("mnmd3bc", "1"), ("td3bc", "0")] {
         let p = d.join(format!("{algo}{seed}.safetensors"));
-        let o = visor(&[
+        visor_ok(&[
             "train",
             "--dataset",
             ds.to_str().unwrap(),
@@ -32,7 +31,6 @@ fn eval_writes_results_json_csv_and_figures() {
             "--out",
             p.to_str().unwrap(),
         ]);
-        assert!(o.status.success(), "{}", stderr(&o));
         pols.push(p.to_str().unwrap().to_string());
     }
     let out = d.join("ev");
@@ -162,7 +160,7 @@ fn eval_writes_results_json_csv_and_figures() {
 fn reproduce_quick_runs_end_to_end() {
     let d = scratch("repro");
     let out = d.join("report");
-    let o = visor(&[
+    visor_ok(&[
         "reproduce",
         "--quick",
         "--steps",
@@ -172,7 +170,6 @@ fn reproduce_quick_runs_end_to_end() {
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let md = std::fs::read_to_string(out.join("README.md")).unwrap();
     for needle in [
         "## Table 4",

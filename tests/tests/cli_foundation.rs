@@ -1,18 +1,17 @@
 //! `visor dataset` and `visor inspect` end to end, including bad input.
 
-use visor_tests::{scratch, stderr, stdout, visor};
+use visor_tests::{scratch, stderr, stdout, visor, visor_ok};
 
 #[test]
 fn inspect_fk_prints_stable_json() {
-    let o = visor(&["inspect", "fk", "--arm", "puma560", "--q", "0,0,0"]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let o = visor_ok(&["inspect", "fk", "--arm", "puma560", "--q", "0,0,0"]);
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["arm"], "puma560");
     assert_eq!(v["visible"], true);
     assert!((v["features"][0].as_f64().unwrap() - 856.145355).abs() < 1e-4);
     assert!((v["pose"][0][3].as_f64().unwrap() - 0.4521).abs() < 1e-9);
     assert_eq!(v["q_full"].as_array().unwrap().len(), 6);
-    let o = visor(&[
+    visor_ok(&[
         "inspect",
         "fk",
         "--arm",
@@ -21,14 +20,13 @@ fn inspect_fk_prints_stable_json() {
         "0.1,-0.5,0.3,0,0.2,0",
         "--json",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
 }
 
 #[test]
 fn dataset_then_inspect() {
     let d = scratch("ds");
     let out = d.join("p.visor");
-    let o = visor(&[
+    let o = visor_ok(&[
         "dataset",
         "--arm",
         "puma560",
@@ -43,16 +41,14 @@ fn dataset_then_inspect() {
         "--seed",
         "1",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     assert!(stdout(&o).contains("episodes"), "{}", stdout(&o));
-    let o = visor(&["inspect", "dataset", out.to_str().unwrap(), "--json"]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let o = visor_ok(&["inspect", "dataset", out.to_str().unwrap(), "--json"]);
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(v["arm"], "puma560");
     assert_eq!(v["max_offset"], 2);
     assert!(v["transitions"].as_u64().unwrap() > 0);
     let npz = d.join("w.npz");
-    let o = visor(&[
+    visor_ok(&[
         "dataset",
         "--arm",
         "wpr1",
@@ -65,7 +61,6 @@ fn dataset_then_inspect() {
         "--format",
         "npz",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let o = visor(&["inspect", "dataset", npz.to_str().unwrap()]);
     assert!(
         o.status.success() && stdout(&o).contains("wpr1"),
@@ -115,7 +110,7 @@ fn bad_input_gives_one_clear_line_and_exit_2() {
 fn a_failed_run_keeps_the_file_already_saved() {
     let d = scratch("keep");
     let out = d.join("keep.visor");
-    let o = visor(&[
+    visor_ok(&[
         "dataset",
         "--out",
         out.to_str().unwrap(),
@@ -124,7 +119,6 @@ fn a_failed_run_keeps_the_file_already_saved() {
         "--steps",
         "50",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let before = std::fs::read(&out).unwrap();
     expect_usage_error(
         &["dataset", "--out", out.to_str().unwrap(), "--episodes", "0"],
@@ -138,7 +132,7 @@ fn a_failed_run_keeps_the_file_already_saved() {
 fn outputs_go_into_new_folders() {
     let d = scratch("newdirs");
     let ds = d.join("data/nested/p.visor");
-    let o = visor(&[
+    visor_ok(&[
         "dataset",
         "--out",
         ds.to_str().unwrap(),
@@ -147,9 +141,8 @@ fn outputs_go_into_new_folders() {
         "--steps",
         "100",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let pol = d.join("policies/mn0.safetensors");
-    let o = visor(&[
+    visor_ok(&[
         "train",
         "--dataset",
         ds.to_str().unwrap(),
@@ -158,6 +151,5 @@ fn outputs_go_into_new_folders() {
         "--out",
         pol.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     assert!(pol.exists() && d.join("policies/mn0.losses.csv").exists());
 }

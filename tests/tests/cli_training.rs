@@ -2,11 +2,11 @@
 
 use std::path::Path;
 
-use visor_tests::{scratch, stderr, stdout, visor};
+use visor_tests::{scratch, stderr, stdout, visor, visor_ok};
 
 fn dataset(dir: &Path) -> String {
     let out = dir.join("d.visor");
-    let o = visor(&[
+    visor_ok(&[
         "dataset",
         "--out",
         out.to_str().unwrap(),
@@ -17,7 +17,6 @@ fn dataset(dir: &Path) -> String {
         "--offsets",
         "3",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     out.to_str().unwrap().to_string()
 }
 
@@ -26,7 +25,7 @@ fn train_then_act() {
     let d = scratch("train");
     let ds = dataset(&d);
     let pol = d.join("p.safetensors");
-    let o = visor(&[
+    let o = visor_ok(&[
         "train",
         "--dataset",
         &ds,
@@ -41,7 +40,6 @@ fn train_then_act() {
         "--log-every",
         "100",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("\"algo\":\"td3bc\""),
         "config printed at start: {}",
@@ -51,14 +49,13 @@ fn train_then_act() {
     let csv = std::fs::read_to_string(d.join("p.losses.csv")).unwrap();
     assert_eq!(csv.lines().count(), 4, "{csv}");
     assert!(csv.starts_with("step,critic_loss,actor_loss,mean_q,bc_loss"));
-    let o = visor(&[
+    let o = visor_ok(&[
         "act",
         "--policy",
         pol.to_str().unwrap(),
         "--state",
         "600,600,900,610,600,900,0.1,1.0,-2.5",
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     let a = v["action"].as_array().unwrap();
     assert_eq!(a.len(), 3);
@@ -218,7 +215,7 @@ fn python_loads_the_policy() {
     let d = scratch("py");
     let ds = dataset(&d);
     let pol = d.join("p.safetensors");
-    let o = visor(&[
+    visor_ok(&[
         "train",
         "--dataset",
         &ds,
@@ -227,7 +224,6 @@ fn python_loads_the_policy() {
         "--out",
         pol.to_str().unwrap(),
     ]);
-    assert!(o.status.success(), "{}", stderr(&o));
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/check_policy.py");
     let o = std::process::Command::new("python3")
         .arg(script)

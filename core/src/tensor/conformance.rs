@@ -6,7 +6,8 @@ use super::{Act, AdamStep, Backend, Cpu, MatMul, StackReduce, rng};
 use crate::algo::{Algo, TrainConfig, Trainer};
 use crate::dataset::Transitions;
 
-fn rand_vec(len: usize, seed: u32) -> Vec<f32> {
+/// Fresh inputs in [−1, 1) from the shared generator (never zeros, never a constant).
+pub fn rand_vec(len: usize, seed: u32) -> Vec<f32> {
     let key = rng::pcg(seed ^ 0x51ed);
     (0..len)
         .map(|i| rng::unit(rng::words(key, i as u32).0) * 2.0 - 1.0)
