@@ -434,8 +434,8 @@ impl<B: Backend> Trainer<B> {
     pub fn flops_per_step(&self) -> f64 {
         let fwd_a = self.actor.forward_flops() as f64;
         let fwd_c = self.critic.forward_flops() as f64;
-        // Backward with weight grads ≈ 2× forward (dW and dX), except the first layer's dX;
-        // approximating it as 2× is within 2% at these sizes, so the exact count is below.
+        // A backward with weight gradients costs 2× the forward (dW and dX per layer) minus the
+        // first layer's dX, which is never computed: that layer's forward cost is subtracted.
         let first_c = {
             let l = &self.critic.layers[0];
             2.0 * (self.critic.groups * self.critic.rows * l.inp * l.out) as f64
