@@ -140,6 +140,10 @@ pub struct TrainArgs {
     /// Read losses back every N steps.
     #[arg(long, default_value_t = 1000)]
     pub log_every: u64,
+    /// CPU backend threads: 1 or 2 (default: 2 where there are two cores). The same bits either
+    /// way.
+    #[arg(long)]
+    pub threads: Option<usize>,
 }
 
 #[derive(Args, Debug)]
@@ -171,6 +175,9 @@ pub struct BenchTrainArgs {
     /// Timed steps per configuration (after 10% warm-up).
     #[arg(long, default_value_t = 2000)]
     pub steps: u64,
+    /// CPU backend threads, one row each (default: 2 where there are two cores).
+    #[arg(long, value_delimiter = ',')]
+    pub threads: Option<Vec<usize>>,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,

@@ -38,3 +38,14 @@ pub fn choose(arg: BackendArg) -> anyhow::Result<Chosen> {
         },
     }
 }
+
+/// Resolves `--threads` for the CPU backend: 1 or 2, by default 2 where there are two cores.
+pub fn cpu_threads(arg: Option<usize>) -> anyhow::Result<usize> {
+    match arg {
+        None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get().min(2))),
+        Some(t @ (1 | 2)) => Ok(t),
+        Some(t) => anyhow::bail!(
+            "--threads {t}: the CPU backend splits every op in two parts, so it takes 1 or 2"
+        ),
+    }
+}

@@ -2,7 +2,7 @@
 
 use visor_core::nn::StackedMlp;
 use visor_core::tensor::conformance::rand_vec;
-use visor_core::tensor::{Act, AdamStep, Backend, Cpu, MatMul, StackReduce};
+use visor_core::tensor::{Act, AdamStep, Backend, Cpu, MatMul, Simd, StackReduce};
 
 fn naive(mm: &MatMul, a: &[f32], b: &[f32], c0: &[f32]) -> Vec<f32> {
     let (m, n, k) = (mm.m, mm.n, mm.k);
@@ -38,11 +38,23 @@ fn naive(mm: &MatMul, a: &[f32], b: &[f32], c0: &[f32]) -> Vec<f32> {
     c
 }
 
+/// Every kernel path (AVX-512, AVX2, plain + matrixmultiply, as far as this CPU goes) on one and
+/// two threads against the f64 reference; one and two threads must also agree bit for bit.
 #[test]
 fn matmul_matches_reference_in_every_layout() {
-    let mut be = Cpu::new();
+    let levels = [Simd::Scalar, Simd::Avx2, Simd::Avx512];
+    let mut backends: Vec<Cpu> = levels
+        .iter()
+        .flat_map(|&s| {
+            [
+                Cpu::with_threads(1).with_simd(s),
+                Cpu::with_threads(2).with_simd(s),
+            ]
+        })
+        .collect();
     let mut seed = 1;
-    // Sizes hit the small-batch kernels (with and without remainders) and the packed sgemm.
+    // Sizes hit the small-batch kernels (with and without remainders), the packed sgemm, and the
+    // split of a stacked weight's rows between the two parts (with and without a cut group).
     for &(m, n, k) in &[
         (8, 256, 12),
         (8, 16, 256),
@@ -51,6 +63,10 @@ fn matmul_matches_reference_in_every_layout() {
         (33, 35, 37),
         (1, 1, 1),
         (8, 3, 256),
+        (8, 256, 256),
+        (8, 1, 256),
+        (12, 18, 256),
+        (96, 48, 40),
     ] {
         for a_t in [false, true] {
             for b_t in [false, true] {
@@ -70,14 +86,24 @@ fn matmul_matches_reference_in_every_layout() {
                         };
                         let a = rand_vec(batch / a_div * m * k, seed);
                         let b = rand_vec(batch * k * n, seed + 1000);
-                        let mut c = rand_vec(batch * m * n, seed + 2000);
-                        let want = naive(&mm, &a, &b, &c);
-                        be.matmul(&mm, &a, &b, &mut c);
-                        for (i, (x, y)) in c.iter().zip(&want).enumerate() {
-                            assert!(
-                                (x - y).abs() <= 1e-4 * (1.0 + y.abs()) * (k as f32).sqrt(),
-                                "{mm:?} at {i}: {x} vs {y}"
-                            );
+                        let c0 = rand_vec(batch * m * n, seed + 2000);
+                        let want = naive(&mm, &a, &b, &c0);
+                        let mut got = Vec::new();
+                        for be in &mut backends {
+                            let mut c = c0.clone();
+                            be.matmul(&mm, &a, &b, &mut c);
+                            for (i, (x, y)) in c.iter().zip(&want).enumerate() {
+                                assert!(
+                                    (x - y).abs() <= 1e-4 * (1.0 + y.abs()) * (k as f32).sqrt(),
+                                    "{:?} {} threads, {mm:?} at {i}: {x} vs {y}",
+                                    be.simd(),
+                                    be.threads()
+                                );
+                            }
+                            got.push(c);
+                        }
+                        for pair in got.chunks(2) {
+                            assert!(pair[0] == pair[1], "{mm:?}: 1 and 2 threads differ");
                         }
                     }
                 }
@@ -235,6 +261,66 @@ fn adam_matches_torch_semantics() {
     }
     // First step moves every parameter with a non-zero gradient by exactly lr.
     assert!((p[2] as f64 - pr[2]).abs() < 1e-6);
+}
+
+/// The SIMD Adam paths (square root and division from refined hardware estimates) against
+/// torch's formulas in f64, on arrays long enough for whole vectors plus a tail, with zero
+/// gradients (v = 0, where v·rsqrt(v) must give 0, not NaN) and gradients of every scale.
+#[test]
+fn simd_adam_matches_torch_semantics() {
+    let n = 16 * 70 + 7;
+    let grads: Vec<Vec<f32>> = (0..4)
+        .map(|t| {
+            rand_vec(n, 40 + t)
+                .iter()
+                .enumerate()
+                .map(|(i, g)| match i % 5 {
+                    0 => 0.0,
+                    1 => g * 1e-6,
+                    2 => g * 1e3,
+                    _ => *g,
+                })
+                .collect()
+        })
+        .collect();
+    let (lr, b1, b2, eps) = (3e-4f64, 0.9f64, 0.999f64, 1e-8f64);
+    for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
+        for threads in [1, 2] {
+            let mut be = Cpu::with_threads(threads).with_simd(simd);
+            let p0 = rand_vec(n, 39);
+            let mut p = p0.clone();
+            let (mut m, mut v) = (vec![0f32; n], vec![0f32; n]);
+            let mut pr: Vec<f64> = p0.iter().map(|&x| x as f64).collect();
+            let (mut mr, mut vr) = (vec![0f64; n], vec![0f64; n]);
+            for (t, g) in grads.iter().enumerate() {
+                let st = AdamStep {
+                    lr: lr as f32,
+                    beta1: b1 as f32,
+                    beta2: b2 as f32,
+                    eps: eps as f32,
+                    t: t as u32 + 1,
+                };
+                be.adam(&mut p, g, &mut m, &mut v, &st);
+                let tt = (t + 1) as i32;
+                for i in 0..n {
+                    let gi = g[i] as f64;
+                    mr[i] = b1 * mr[i] + (1.0 - b1) * gi;
+                    vr[i] = b2 * vr[i] + (1.0 - b2) * gi * gi;
+                    let denom = vr[i].sqrt() / (1.0 - b2.powi(tt)).sqrt() + eps;
+                    pr[i] -= lr / (1.0 - b1.powi(tt)) * mr[i] / denom;
+                }
+            }
+            for i in 0..n {
+                let moved = (pr[i] - p0[i] as f64).abs();
+                assert!(
+                    (p[i] as f64 - pr[i]).abs() <= 2e-7 * pr[i].abs() + 1e-4 * moved + 1e-12,
+                    "{simd:?} {threads} threads, {i}: {} vs {}",
+                    p[i],
+                    pr[i]
+                );
+            }
+        }
+    }
 }
 
 /// The MLP's hand-written backward (weights and inputs) against central finite differences of

@@ -4,7 +4,7 @@ use visor_core::algo::{
     Algo, BcWeight, TargetReduce, TrainConfig, Trainer, load_policy, policy_from_bytes, save_policy,
 };
 use visor_core::dataset::Transitions;
-use visor_core::tensor::{Cpu, rng};
+use visor_core::tensor::{Cpu, Simd, rng};
 use visor_core::{Rig, RigSpec};
 
 /// States of the puma560 layout; the data's action is a fixed linear function of the state, and
@@ -115,6 +115,31 @@ fn training_is_deterministic_and_seeds_differ() {
     };
     assert_eq!(run(3), run(3));
     assert_ne!(run(3), run(4));
+}
+
+/// The two-thread CPU backend splits every op into the same two parts the one-thread backend runs
+/// in turn, so a training run is bit-identical on one core or two, at every SIMD level; at the
+/// paper's sizes (batch 8, 256-256, 3 critics) so that the products really run split.
+#[test]
+fn two_threads_give_the_same_bits_as_one() {
+    let data = toy(500);
+    let run = |threads, simd| {
+        let mut be = Cpu::with_threads(threads).with_simd(simd);
+        let cfg = TrainConfig {
+            steps: 20,
+            ..TrainConfig::preset(Algo::Mnmd3bc)
+        };
+        let mut tr = Trainer::new(&mut be, cfg, 1, &data, 0.05).unwrap();
+        for _ in 0..20 {
+            tr.step(&mut be);
+        }
+        weights(&tr)
+    };
+    for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
+        let one = run(1, simd);
+        assert!(one.iter().flatten().all(|v| v.is_finite()));
+        assert!(one == run(2, simd), "{simd:?}: 1 and 2 threads differ");
+    }
 }
 
 #[test]

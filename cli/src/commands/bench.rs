@@ -31,13 +31,25 @@ pub fn run(c: BenchCommand) -> anyhow::Result<()> {
 }
 
 fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
-    match choose(a.backend)? {
-        Chosen::Cpu => train_on(&mut Cpu::new(), &a),
-        Chosen::Gpu(mut g) => train_on(&mut g, &a),
-    }
+    let rows = match choose(a.backend)? {
+        Chosen::Cpu => {
+            let threads = match &a.threads {
+                Some(t) => t.clone(),
+                None => vec![crate::backend::cpu_threads(None)?],
+            };
+            let mut rows = Vec::new();
+            for &t in &threads {
+                let t = crate::backend::cpu_threads(Some(t))?;
+                rows.extend(train_on(&mut Cpu::with_threads(t), &a)?);
+            }
+            rows
+        }
+        Chosen::Gpu(mut g) => train_on(&mut g, &a)?,
+    };
+    print_rows(&rows, a.json)
 }
 
-fn train_on<B: Backend>(be: &mut B, a: &BenchTrainArgs) -> anyhow::Result<()> {
+fn train_on<B: Backend>(be: &mut B, a: &BenchTrainArgs) -> anyhow::Result<Vec<Row>> {
     let rig = Rig::preset("puma560")?;
     let collect = CollectConfig {
         episodes: 4,
@@ -91,17 +103,20 @@ fn train_on<B: Backend>(be: &mut B, a: &BenchTrainArgs) -> anyhow::Result<()> {
             }
         }
     }
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+    Ok(rows)
+}
+
+fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(rows)?);
     } else {
         println!(
-            "backend: {}",
-            rows.first().map_or("", |r| r.backend.as_str())
+            "backend              agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s"
         );
-        println!("agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s");
-        for r in &rows {
+        for r in rows {
             println!(
-                "{:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}",
+                "{:<19}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}",
+                r.backend,
                 r.agents,
                 r.batch,
                 r.critics,

@@ -63,7 +63,10 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     let cfg = config_from_args(&a)?;
     let ds = dataset::load(&a.dataset)?;
     match choose(a.backend)? {
-        Chosen::Cpu => train_on(&mut Cpu::new(), &a, cfg, &ds),
+        Chosen::Cpu => {
+            let threads = crate::backend::cpu_threads(a.threads)?;
+            train_on(&mut Cpu::with_threads(threads), &a, cfg, &ds)
+        }
         Chosen::Gpu(mut g) => train_on(&mut g, &a, cfg, &ds),
     }
 }

@@ -1,6 +1,6 @@
-//! Elementwise ops, reductions and Adam on slices.
+//! Elementwise ops and reductions on slices.
 
-use crate::tensor::backend::{Act, AdamStep, StackReduce};
+use crate::tensor::backend::{Act, StackReduce};
 
 pub fn bias_act(x: &mut [f32], bias: &[f32], groups: usize, rows: usize, cols: usize, act: Act) {
     for g in 0..groups {
@@ -88,7 +88,7 @@ macro_rules! multiversion {
             {
                 #[target_feature(enable = "avx2,fma")]
                 unsafe fn fast($($arg: $ty),*) $body
-                if super::small_gemm::available() {
+                if super::simd::Simd::detect() >= super::simd::Simd::Avx2 {
                     // SAFETY: the CPU supports the enabled features (checked just above).
                     return unsafe { fast($($arg),*) };
                 }
@@ -97,28 +97,6 @@ macro_rules! multiversion {
         }
     };
 }
-
-multiversion!(adam, (p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &AdamStep), {
-    // torch.optim.Adam (amsgrad = False, no weight decay):
-    //   m = β1 m + (1 − β1) g;  v = β2 v + (1 − β2) g²
-    //   p -= lr / (1 − β1^t) · m / (sqrt(v) / sqrt(1 − β2^t) + eps)
-    // Same operation order as torch's single-tensor path; zipped iterators so it vectorises.
-    // Moments below 1e-30 are flushed to zero: a dead unit's m decays by 0.9 a step into
-    // subnormal floats within a few hundred steps, which cost ~100 cycles each on this CPU
-    // (Adam took 70% of a batch-8 step), while their effect on p is below 1e-22·lr.
-    let bc1 = 1.0 - st.beta1.powi(st.t as i32);
-    let bc2_sqrt = (1.0 - st.beta2.powi(st.t as i32)).sqrt();
-    let step = st.lr / bc1;
-    let (b1, b2, eps) = (st.beta1, st.beta2, st.eps);
-    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-        let mn = b1 * *m + (1.0 - b1) * g;
-        let vn = b2 * *v + (1.0 - b2) * g * g;
-        *m = if mn.abs() < 1e-30 { 0.0 } else { mn };
-        *v = if vn < 1e-30 { 0.0 } else { vn };
-        let denom = v.sqrt() / bc2_sqrt + eps;
-        *p -= step * *m / denom;
-    }
-});
 
 multiversion!(act_backward, (dy: &mut [f32], y: &[f32], act: Act), {
     match act {

@@ -1,108 +1,270 @@
-//! Batched sgemm over stacked groups, through `matrixmultiply` (packing, AVX2/FMA kernels,
-//! threads for large products).
+//! Batched sgemm over stacked groups, split in two parts for the two-thread [`Pool`].
+//!
+//! The split follows the *weight rows*: in the forward pass `H = X·W` (B's rows), in the weight
+//! gradient `gW = Xᵀ·dY` (C's rows) and in the input gradient `dX = dY·Wᵀ` (B's rows, C's
+//! columns), row `i` of a stacked `[G, in, out]` weight always goes to the same part, and that part
+//! is the half of the flat buffer that Adam and the soft update give the same thread. So at batch
+//! 8, where every product is a pass over a weight, each core keeps reading and writing its own half
+//! of every weight, gradient and moment, and only the small activations cross between cores. The
+//! one group cut by the split has its forward product summed over two halves of k (the second
+//! into a scratch buffer, added after). Large-batch forward products split C's rows instead.
+//!
+//! Thin products go to the unpacked kernels (AVX-512 or AVX2), the rest to `matrixmultiply`.
 
+use super::pool::{Pool, SendPtr};
+use super::simd::Simd;
 use crate::tensor::backend::MatMul;
 
-/// Products whose smallest dimension is at most this go to the unpacked kernels.
+/// Sub-products whose smallest dimension is at most this go to the unpacked kernels.
 #[cfg(target_arch = "x86_64")]
 const SMALL: usize = 32;
+/// Products below this many FLOPs are not worth a hand-off to the worker (both parts run here).
+const PARALLEL_FLOPS: u64 = 40_000;
+/// Forward products with at least this many rows split C's rows rather than k.
+const ROW_SPLIT: usize = 64;
 
-pub fn batched(mm: &MatMul, a: &[f32], b: &[f32], c: &mut [f32]) {
-    let (m, n, k) = (mm.m, mm.n, mm.k);
-    let (a_sz, b_sz, c_sz) = (m * k, k * n, m * n);
-    assert!(
-        a.len() >= mm.batch.div_ceil(mm.a_div) * a_sz,
-        "matmul: A too short"
-    );
-    assert!(
-        b.len() >= mm.batch.div_ceil(mm.b_div) * b_sz,
-        "matmul: B too short"
-    );
-    assert!(c.len() >= mm.batch * c_sz, "matmul: C too short");
-    // Row-major op(A) is m × k: stored as m × k (rs = k, cs = 1) or, transposed, as k × m.
-    let (rsa, csa) = if mm.a_t {
-        (1, m as isize)
-    } else {
-        (k as isize, 1)
-    };
-    let (rsb, csb) = if mm.b_t {
-        (1, k as isize)
-    } else {
-        (n as isize, 1)
-    };
-    let beta = if mm.accumulate { 1.0 } else { 0.0 };
+/// One sub-product `C (+)= op(A) · op(B)` with explicit strides (C's columns are contiguous).
+#[derive(Clone, Copy)]
+struct Sub {
+    m: usize,
+    n: usize,
+    k: usize,
+    a: *const f32,
+    rsa: usize,
+    csa: usize,
+    b: *const f32,
+    rsb: usize,
+    csb: usize,
+    c: *mut f32,
+    ldc: usize,
+    acc: bool,
+}
+
+/// Runs one sub-product with the fastest kernel for its shape.
+///
+/// # Safety
+/// The pointers address the elements the dimensions and strides reach; C is not aliased.
+unsafe fn run_sub(simd: Simd, s: &Sub) {
+    if s.m == 0 || s.n == 0 {
+        return;
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = simd;
     #[cfg(target_arch = "x86_64")]
-    let small = m.min(k) <= SMALL && super::small_gemm::available();
-    for g in 0..mm.batch {
-        let ap = &a[(g / mm.a_div) * a_sz..][..a_sz];
-        let bp = &b[(g / mm.b_div) * b_sz..][..b_sz];
-        let cp = &mut c[g * c_sz..][..c_sz];
-        #[cfg(target_arch = "x86_64")]
-        if small {
-            // SAFETY: `available()` checked AVX2/FMA; the slices hold the addressed elements.
-            unsafe {
-                match (mm.a_t, mm.b_t) {
-                    (false, false) => {
-                        super::small_gemm::gemm_nn(m, n, k, ap, k, 1, bp, cp, mm.accumulate)
-                    }
-                    (true, false) => {
-                        super::small_gemm::gemm_nn(m, n, k, ap, 1, m, bp, cp, mm.accumulate)
-                    }
-                    (false, true) => super::small_gemm::gemm_nt(m, n, k, ap, bp, cp, mm.accumulate),
-                    (true, true) => small_fallback(mm, ap, bp, cp),
+    if s.m.min(s.k) <= SMALL {
+        // SAFETY: `simd` is capped at the detected level; extents as the caller guarantees.
+        unsafe {
+            if s.csb == 1 {
+                if simd == Simd::Avx512 {
+                    return super::small_gemm512::gemm_nn(
+                        s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
+                    );
+                }
+                if simd == Simd::Avx2 {
+                    return super::small_gemm::gemm_nn(
+                        s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
+                    );
+                }
+            } else if s.rsb == 1 && s.csa == 1 {
+                if simd == Simd::Avx512 {
+                    return super::small_gemm512::gemm_nt(
+                        s.m, s.n, s.k, s.a, s.rsa, s.b, s.csb, s.c, s.ldc, s.acc,
+                    );
+                }
+                if simd == Simd::Avx2 {
+                    return super::small_gemm::gemm_nt(
+                        s.m, s.n, s.k, s.a, s.rsa, s.b, s.csb, s.c, s.ldc, s.acc,
+                    );
                 }
             }
-            continue;
         }
-        // SAFETY: the slices above hold exactly the m×k, k×n and m×n elements the strides address.
-        unsafe {
-            matrixmultiply::sgemm(
-                m,
-                k,
-                n,
-                1.0,
-                ap.as_ptr(),
-                rsa,
-                csa,
-                bp.as_ptr(),
-                rsb,
-                csb,
-                beta,
-                cp.as_mut_ptr(),
-                n as isize,
-                1,
-            );
+    }
+    if s.k == 0 {
+        if !s.acc {
+            for i in 0..s.m {
+                // SAFETY: row i of C, n elements.
+                unsafe { std::slice::from_raw_parts_mut(s.c.add(i * s.ldc), s.n).fill(0.0) };
+            }
         }
+        return;
+    }
+    // SAFETY: as above; matrixmultiply reads only the addressed elements.
+    unsafe {
+        matrixmultiply::sgemm(
+            s.m,
+            s.k,
+            s.n,
+            1.0,
+            s.a,
+            s.rsa as isize,
+            s.csa as isize,
+            s.b,
+            s.rsb as isize,
+            s.csb as isize,
+            if s.acc { 1.0 } else { 0.0 },
+            s.c,
+            s.ldc as isize,
+            1,
+        );
     }
 }
 
-/// The one layout the unpacked kernels do not cover (unused by training); plain sgemm.
-#[cfg(target_arch = "x86_64")]
-fn small_fallback(mm: &MatMul, a: &[f32], b: &[f32], c: &mut [f32]) {
-    let one = MatMul {
-        batch: 1,
-        a_div: 1,
-        b_div: 1,
-        ..*mm
-    };
+/// Which rows of a per-group range of `per` rows fall in part `p` of `groups · per` rows split in
+/// two at the middle: `(from, to)` local to group g, empty when `from >= to`.
+fn part_rows(p: usize, g: usize, groups: usize, per: usize) -> (usize, usize) {
+    let total = groups * per;
+    let split = total / 2;
+    let (lo, hi) = if p == 0 { (0, split) } else { (split, total) };
+    let base = g * per;
+    (lo.max(base) - base, hi.min(base + per).max(base) - base)
+}
+
+pub fn batched(
+    pool: &mut Pool,
+    simd: Simd,
+    scratch: &mut Vec<f32>,
+    mm: &MatMul,
+    a: &[f32],
+    b: &[f32],
+    c: &mut [f32],
+) {
     let (m, n, k) = (mm.m, mm.n, mm.k);
-    // SAFETY: single group, slices sized by the caller.
-    unsafe {
-        matrixmultiply::sgemm(
-            m,
-            k,
-            n,
-            1.0,
-            a.as_ptr(),
-            1,
-            m as isize,
-            b.as_ptr(),
-            1,
-            k as isize,
-            if one.accumulate { 1.0 } else { 0.0 },
-            c.as_mut_ptr(),
-            n as isize,
-            1,
-        );
+    let (a_sz, b_sz, c_sz) = (m * k, k * n, m * n);
+    let groups = mm.batch;
+    assert!(
+        a.len() >= groups.div_ceil(mm.a_div) * a_sz,
+        "matmul: A too short"
+    );
+    assert!(
+        b.len() >= groups.div_ceil(mm.b_div) * b_sz,
+        "matmul: B too short"
+    );
+    assert!(c.len() >= groups * c_sz, "matmul: C too short");
+    // Row-major op(A) is m × k: stored as m × k (rs = k, cs = 1) or, transposed, as k × m.
+    let (rsa, csa) = if mm.a_t { (1, m) } else { (k, 1) };
+    let (rsb, csb) = if mm.b_t { (1, k) } else { (n, 1) };
+    let k_split = !mm.a_t && !mm.b_t && m < ROW_SPLIT;
+    // The group whose k range the split cuts (forward products only) and where it is cut.
+    let cut = if k_split && k > 0 && !(groups * k / 2).is_multiple_of(k) {
+        Some(((groups * k / 2) / k, (groups * k / 2) % k))
+    } else {
+        None
+    };
+    if cut.is_some() && scratch.len() < c_sz {
+        scratch.resize(c_sz, 0.0);
+    }
+    let (ap, bp) = (a.as_ptr() as usize, b.as_ptr() as usize);
+    let cp = SendPtr(c.as_mut_ptr());
+    let sp = SendPtr(scratch.as_mut_ptr());
+    let part = |p: usize| {
+        let (cp, sp) = (cp, sp);
+        for g in 0..groups {
+            let a0 = ap as *const f32;
+            let b0 = bp as *const f32;
+            // SAFETY: group offsets are inside the asserted lengths.
+            let (ag, bg, cg) = unsafe {
+                (
+                    a0.add((g / mm.a_div) * a_sz),
+                    b0.add((g / mm.b_div) * b_sz),
+                    cp.0.add(g * c_sz),
+                )
+            };
+            let whole = Sub {
+                m,
+                n,
+                k,
+                a: ag,
+                rsa,
+                csa,
+                b: bg,
+                rsb,
+                csb,
+                c: cg,
+                ldc: n,
+                acc: mm.accumulate,
+            };
+            // SAFETY (all arms): sub-blocks of group g's operands; the two parts write disjoint
+            // parts of C (or C and the scratch buffer).
+            unsafe {
+                match (mm.a_t, mm.b_t) {
+                    (false, false) if k_split => {
+                        let (k0, k1) = part_rows(p, g, groups, k);
+                        if k0 >= k1 {
+                            continue;
+                        }
+                        let into_scratch = cut.is_some_and(|(cg_, _)| cg_ == g) && p == 1;
+                        run_sub(
+                            simd,
+                            &Sub {
+                                k: k1 - k0,
+                                a: ag.add(k0),
+                                b: bg.add(k0 * n),
+                                c: if into_scratch { sp.0 } else { cg },
+                                acc: mm.accumulate && !into_scratch,
+                                ..whole
+                            },
+                        );
+                    }
+                    (false, false) => {
+                        let (i0, i1) = part_rows(p, 0, 1, m);
+                        run_sub(
+                            simd,
+                            &Sub {
+                                m: i1 - i0,
+                                a: ag.add(i0 * k),
+                                c: cg.add(i0 * n),
+                                ..whole
+                            },
+                        );
+                    }
+                    (true, false) => {
+                        let (i0, i1) = part_rows(p, g, groups, m);
+                        if i0 < i1 {
+                            run_sub(
+                                simd,
+                                &Sub {
+                                    m: i1 - i0,
+                                    a: ag.add(i0),
+                                    c: cg.add(i0 * n),
+                                    ..whole
+                                },
+                            );
+                        }
+                    }
+                    (false, true) => {
+                        let (j0, j1) = part_rows(p, g, groups, n);
+                        if j0 < j1 {
+                            run_sub(
+                                simd,
+                                &Sub {
+                                    n: j1 - j0,
+                                    b: bg.add(j0 * k),
+                                    c: cg.add(j0),
+                                    ..whole
+                                },
+                            );
+                        }
+                    }
+                    (true, true) => {
+                        if p == 0 {
+                            run_sub(simd, &whole);
+                        }
+                    }
+                }
+            }
+        }
+    };
+    if mm.flops() >= PARALLEL_FLOPS {
+        pool.run2(&part);
+    } else {
+        part(0);
+        part(1);
+    }
+    if let Some((g, _)) = cut {
+        // The second half of the cut group's k range, added in a fixed order.
+        let dst = &mut c[g * c_sz..(g + 1) * c_sz];
+        dst.iter_mut()
+            .zip(&scratch[..c_sz])
+            .for_each(|(d, s)| *d += s);
     }
 }

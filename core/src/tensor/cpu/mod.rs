@@ -1,21 +1,93 @@
-//! The CPU backend: flat `Vec<f32>` buffers, sgemm from `matrixmultiply`, plain loops that the
-//! compiler vectorises for everything else.
+//! The CPU backend: flat `Vec<f32>` buffers, unpacked SIMD kernels for thin products and
+//! `matrixmultiply` for the rest, Adam on the FMA units, plain loops that the compiler vectorises
+//! for everything else, and the two-part split of [`pool`] over both cores.
 
+mod adam;
 mod elementwise;
 mod matmul;
+mod pool;
+mod simd;
+
+pub use simd::Simd;
 #[cfg(target_arch = "x86_64")]
 mod small_gemm;
+#[cfg(target_arch = "x86_64")]
+mod small_gemm512;
 
 use super::backend::{Act, AdamStep, Backend, MatMul, StackReduce};
 use super::rng;
 
-/// The CPU backend. Stateless: deterministic for a given seed by construction.
-#[derive(Clone, Debug, Default)]
-pub struct Cpu;
+/// Elementwise ops over at least this many elements are split over the two parts.
+const PARALLEL_LEN: usize = 8_192;
+
+/// The CPU backend. Deterministic for a given seed, and the same bits on one thread or two: every
+/// op is split into the same two parts either way (see [`pool`]).
+#[derive(Debug)]
+pub struct Cpu {
+    pool: pool::Pool,
+    simd: Simd,
+    /// The second half of a forward product whose k range the split cuts (grown once).
+    scratch: Vec<f32>,
+}
+
+impl Default for Cpu {
+    fn default() -> Self {
+        Cpu::new()
+    }
+}
+
+impl Clone for Cpu {
+    /// A backend of its own (a pool serves one caller at a time) with the same thread count.
+    fn clone(&self) -> Self {
+        Cpu::with_threads(self.threads()).with_simd(self.simd)
+    }
+}
 
 impl Cpu {
+    /// One thread: for running several trainings side by side, one per core.
     pub fn new() -> Self {
-        Cpu
+        Cpu::with_threads(1)
+    }
+
+    /// `threads` = 2 puts a worker on the second core (more are clamped to 2; wasm32 has one).
+    pub fn with_threads(threads: usize) -> Self {
+        Cpu {
+            pool: pool::Pool::new(threads),
+            simd: Simd::detect(),
+            scratch: Vec::new(),
+        }
+    }
+
+    /// Runs the kernels of `simd` (lowered to what the CPU has) instead of the best ones.
+    pub fn with_simd(mut self, simd: Simd) -> Self {
+        self.simd = simd.capped();
+        self
+    }
+
+    pub fn simd(&self) -> Simd {
+        self.simd
+    }
+
+    /// One thread per core, up to 2: for a single training.
+    pub fn all_cores() -> Self {
+        Cpu::with_threads(std::thread::available_parallelism().map_or(1, |n| n.get()))
+    }
+
+    pub fn threads(&self) -> usize {
+        self.pool.threads()
+    }
+
+    /// Runs `f` on the two halves of `[0, len)` (cut at a multiple of 16, so SIMD kernels see the
+    /// same blocks whatever the thread count), on both cores when `len` is large.
+    fn split(&mut self, len: usize, f: &(dyn Fn(usize, usize) + Sync)) {
+        let mid = (len / 2) / 16 * 16;
+        let part = |p: usize| if p == 0 { f(0, mid) } else { f(mid, len) };
+        if len >= PARALLEL_LEN {
+            self.pool.run2(&part);
+        } else {
+            part(0);
+            part(1);
+        }
     }
 }
 
@@ -24,7 +96,10 @@ impl Backend for Cpu {
     type Idx = Vec<u32>;
 
     fn name(&self) -> String {
-        "cpu".into()
+        match self.threads() {
+            1 => "cpu".into(),
+            t => format!("cpu ({t} threads)"),
+        }
     }
 
     fn zeros(&mut self, len: usize) -> Vec<f32> {
@@ -56,7 +131,13 @@ impl Backend for Cpu {
     }
 
     fn copy(&mut self, src: &Vec<f32>, dst: &mut Vec<f32>) {
-        dst.copy_from_slice(src);
+        assert_eq!(src.len(), dst.len(), "copy: lengths differ");
+        let dp = pool::SendPtr(dst.as_mut_ptr());
+        self.split(src.len(), &|lo, hi| {
+            // SAFETY: the two parts take disjoint ranges of dst; the caller waits for both.
+            let d = unsafe { std::slice::from_raw_parts_mut(dp.ptr().add(lo), hi - lo) };
+            d.copy_from_slice(&src[lo..hi]);
+        });
     }
 
     fn fill(&mut self, dst: &mut Vec<f32>, value: f32) {
@@ -64,7 +145,7 @@ impl Backend for Cpu {
     }
 
     fn matmul(&mut self, mm: &MatMul, a: &Vec<f32>, b: &Vec<f32>, c: &mut Vec<f32>) {
-        matmul::batched(mm, a, b, c);
+        matmul::batched(&mut self.pool, self.simd, &mut self.scratch, mm, a, b, c);
     }
 
     fn bias_act(
@@ -120,7 +201,13 @@ impl Backend for Cpu {
     }
 
     fn axpby(&mut self, a: f32, x: &Vec<f32>, b: f32, y: &mut Vec<f32>) {
-        elementwise::axpby(a, x, b, y);
+        let yp = pool::SendPtr(y.as_mut_ptr());
+        let n = y.len().min(x.len());
+        self.split(n, &|lo, hi| {
+            // SAFETY: the two parts take disjoint ranges of y; the caller waits for both.
+            let y = unsafe { std::slice::from_raw_parts_mut(yp.ptr().add(lo), hi - lo) };
+            elementwise::axpby(a, &x[lo..hi], b, y);
+        });
     }
 
     fn clamp(&mut self, x: &mut Vec<f32>, lo: f32, hi: f32) {
@@ -224,6 +311,23 @@ impl Backend for Cpu {
         v: &mut Vec<f32>,
         st: &AdamStep,
     ) {
-        elementwise::adam(param, grad, m, v, st);
+        let n = param.len().min(grad.len()).min(m.len()).min(v.len());
+        let (pp, mp, vp) = (
+            pool::SendPtr(param.as_mut_ptr()),
+            pool::SendPtr(m.as_mut_ptr()),
+            pool::SendPtr(v.as_mut_ptr()),
+        );
+        let simd = self.simd;
+        self.split(n, &|lo, hi| {
+            // SAFETY: the two parts take disjoint ranges; the caller waits for both.
+            let (p, m, v) = unsafe {
+                (
+                    std::slice::from_raw_parts_mut(pp.ptr().add(lo), hi - lo),
+                    std::slice::from_raw_parts_mut(mp.ptr().add(lo), hi - lo),
+                    std::slice::from_raw_parts_mut(vp.ptr().add(lo), hi - lo),
+                )
+            };
+            adam::adam(simd, p, &grad[lo..hi], m, v, st);
+        });
     }
 }

@@ -4,50 +4,36 @@
 //! where a general sgemm spends more time packing its panels than multiplying. These kernels
 //! skip packing: C is blocked 4 × 16 into eight ymm accumulators, A's elements are broadcast
 //! straight from memory (any strides, so Aᵀ costs nothing) and B's rows are streamed from cache.
-//! `C·Bᵀ` products (the input gradient) use a dot-product kernel instead. Remainders fall back
-//! to scalar loops.
+//! `A·Bᵀ` products (the input gradient) use a dot-product kernel instead. Remainders fall back
+//! to scalar loops. All pointers address row-major blocks with the given leading dimensions, so
+//! the caller can hand each thread a sub-block.
 
-#[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-/// Whether the kernels can run on this CPU (checked once per call site by the caller).
-pub fn available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
-/// `C[m×n] (+)= A · B` with A addressed as `a[i·rsa + kk·csa]` and B row-major `k × n`.
+/// `C[m×n] (+)= A · B`, A addressed as `a[i·rsa + kk·csa]`, B as `b[kk·ldb + j]`, C as
+/// `c[i·ldc + j]`.
 ///
 /// # Safety
-/// The CPU must support AVX2 and FMA ([`available`]); `a`, `b`, `c` must hold the elements the
-/// dimensions and strides address.
-#[cfg(target_arch = "x86_64")]
+/// The CPU must support AVX2 and FMA ([`super::simd::Simd::Avx2`]); the pointers must address the
+/// elements the dimensions and strides reach.
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
 pub unsafe fn gemm_nn(
     m: usize,
     n: usize,
     k: usize,
-    a: &[f32],
+    ap: *const f32,
     rsa: usize,
     csa: usize,
-    b: &[f32],
-    c: &mut [f32],
+    bp: *const f32,
+    ldb: usize,
+    cp: *mut f32,
+    ldc: usize,
     acc: bool,
 ) {
-    let ap = a.as_ptr();
-    let bp = b.as_ptr();
-    let cp = c.as_mut_ptr();
     let m4 = m / 4 * 4;
     let n16 = n / 16 * 16;
-    // SAFETY (whole block): every pointer offset below is < the addressed extent of its slice,
-    // which the caller guarantees.
+    // SAFETY (whole body): every offset is inside the extents the caller guarantees.
     unsafe {
         for i in (0..m4).step_by(4) {
             for j in (0..n16).step_by(16) {
@@ -60,8 +46,8 @@ pub unsafe fn gemm_nn(
                 let mut c30 = _mm256_setzero_ps();
                 let mut c31 = _mm256_setzero_ps();
                 for kk in 0..k {
-                    let b0 = _mm256_loadu_ps(bp.add(kk * n + j));
-                    let b1 = _mm256_loadu_ps(bp.add(kk * n + j + 8));
+                    let b0 = _mm256_loadu_ps(bp.add(kk * ldb + j));
+                    let b1 = _mm256_loadu_ps(bp.add(kk * ldb + j + 8));
                     let a0 = _mm256_broadcast_ss(&*ap.add(i * rsa + kk * csa));
                     c00 = _mm256_fmadd_ps(a0, b0, c00);
                     c01 = _mm256_fmadd_ps(a0, b1, c01);
@@ -77,7 +63,7 @@ pub unsafe fn gemm_nn(
                 }
                 let rows = [(c00, c01), (c10, c11), (c20, c21), (c30, c31)];
                 for (r, (lo, hi)) in rows.into_iter().enumerate() {
-                    let dst = cp.add((i + r) * n + j);
+                    let dst = cp.add((i + r) * ldc + j);
                     if acc {
                         _mm256_storeu_ps(dst, _mm256_add_ps(lo, _mm256_loadu_ps(dst)));
                         _mm256_storeu_ps(
@@ -91,32 +77,24 @@ pub unsafe fn gemm_nn(
                 }
             }
         }
-    }
-    // Remainders: rows m4..m over all columns, and columns n16..n over the blocked rows.
-    let scalar = |i: usize, j: usize, c: &mut [f32]| {
-        let mut s = 0f32;
-        for kk in 0..k {
-            s = a[i * rsa + kk * csa].mul_add(b[kk * n + j], s);
-        }
-        let dst = &mut c[i * n + j];
-        *dst = if acc { *dst + s } else { s };
-    };
-    for i in m4..m {
-        for j in 0..n {
-            scalar(i, j, c);
-        }
-    }
-    for i in 0..m4 {
-        for j in n16..n {
-            scalar(i, j, c);
+        // Remainders: rows m4..m over all columns, and columns n16..n over the blocked rows.
+        for i in 0..m {
+            let from = if i < m4 { n16 } else { 0 };
+            for j in from..n {
+                let mut s = 0f32;
+                for kk in 0..k {
+                    s = (*ap.add(i * rsa + kk * csa)).mul_add(*bp.add(kk * ldb + j), s);
+                }
+                let dst = cp.add(i * ldc + j);
+                *dst = if acc { *dst + s } else { s };
+            }
         }
     }
 }
 
 /// Horizontal sum of a ymm register.
-#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn hsum(v: __m256) -> f32 {
+fn hsum(v: __m256) -> f32 {
     let lo = _mm256_castps256_ps128(v);
     let hi = _mm256_extractf128_ps(v, 1);
     let s = _mm_add_ps(lo, hi);
@@ -125,70 +103,64 @@ unsafe fn hsum(v: __m256) -> f32 {
     _mm_cvtss_f32(s)
 }
 
-/// `C[m×n] (+)= A · Bᵀ` with A row-major `m × k` and B row-major `n × k` (dot products along k).
+/// `C[m×n] (+)= A · Bᵀ`: A as `a[i·lda + kk]`, B as `b[j·ldb + kk]` (dot products along k), C as
+/// `c[i·ldc + j]`.
 ///
 /// # Safety
 /// As [`gemm_nn`].
-#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
 pub unsafe fn gemm_nt(
     m: usize,
     n: usize,
     k: usize,
-    a: &[f32],
-    b: &[f32],
-    c: &mut [f32],
+    ap: *const f32,
+    lda: usize,
+    bp: *const f32,
+    ldb: usize,
+    cp: *mut f32,
+    ldc: usize,
     acc: bool,
 ) {
-    let ap = a.as_ptr();
-    let bp = b.as_ptr();
     let k8 = k / 8 * 8;
     let m4 = m / 4 * 4;
     let n2 = n / 2 * 2;
-    let tail = |i: usize, j: usize, from: usize| {
-        let mut s = 0f32;
-        for kk in from..k {
-            s = a[i * k + kk].mul_add(b[j * k + kk], s);
-        }
-        s
-    };
-    let put = |c: &mut [f32], i: usize, j: usize, s: f32| {
-        let dst = &mut c[i * n + j];
-        *dst = if acc { *dst + s } else { s };
-    };
-    // SAFETY: offsets stay below m·k for A and n·k for B, which the caller guarantees.
+    // SAFETY (whole body): offsets stay inside the extents the caller guarantees.
     unsafe {
+        let tail = |i: usize, j: usize, from: usize| {
+            let mut s = 0f32;
+            for kk in from..k {
+                s = (*ap.add(i * lda + kk)).mul_add(*bp.add(j * ldb + kk), s);
+            }
+            s
+        };
+        let put = |i: usize, j: usize, s: f32| {
+            let dst = cp.add(i * ldc + j);
+            *dst = if acc { *dst + s } else { s };
+        };
         for i in (0..m4).step_by(4) {
             for j in (0..n2).step_by(2) {
                 let mut s = [_mm256_setzero_ps(); 8];
                 for kk in (0..k8).step_by(8) {
-                    let b0 = _mm256_loadu_ps(bp.add(j * k + kk));
-                    let b1 = _mm256_loadu_ps(bp.add((j + 1) * k + kk));
+                    let b0 = _mm256_loadu_ps(bp.add(j * ldb + kk));
+                    let b1 = _mm256_loadu_ps(bp.add((j + 1) * ldb + kk));
                     for r in 0..4 {
-                        let av = _mm256_loadu_ps(ap.add((i + r) * k + kk));
+                        let av = _mm256_loadu_ps(ap.add((i + r) * lda + kk));
                         s[2 * r] = _mm256_fmadd_ps(av, b0, s[2 * r]);
                         s[2 * r + 1] = _mm256_fmadd_ps(av, b1, s[2 * r + 1]);
                     }
                 }
                 for r in 0..4 {
-                    let v0 = hsum(s[2 * r]) + tail(i + r, j, k8);
-                    let v1 = hsum(s[2 * r + 1]) + tail(i + r, j + 1, k8);
-                    put(c, i + r, j, v0);
-                    put(c, i + r, j + 1, v1);
+                    put(i + r, j, hsum(s[2 * r]) + tail(i + r, j, k8));
+                    put(i + r, j + 1, hsum(s[2 * r + 1]) + tail(i + r, j + 1, k8));
                 }
             }
         }
-    }
-    for i in 0..m {
-        let js: Box<dyn Iterator<Item = usize>> = if i < m4 {
-            Box::new(n2..n)
-        } else {
-            Box::new(0..n)
-        };
-        for j in js {
-            let s = tail(i, j, 0);
-            put(c, i, j, s);
+        for i in 0..m {
+            let from = if i < m4 { n2 } else { 0 };
+            for j in from..n {
+                put(i, j, tail(i, j, 0));
+            }
         }
     }
 }

@@ -1,0 +1,197 @@
+//! Adam with `torch.optim.Adam`'s semantics (amsgrad = False, no weight decay):
+//!
+//! ```text
+//! m = β1 m + (1 − β1) g;   v = β2 v + (1 − β2) g²
+//! p −= lr / (1 − β1^t) · m / (sqrt(v) / sqrt(1 − β2^t) + eps)
+//! ```
+//!
+//! Written as torch's single-tensor path, Adam is bound by the divider, not by memory: a square
+//! root and two divisions per element cost ~11 cycles per 8 lanes on these cores, which made the
+//! optimiser a quarter of a batch-8 training step. The SIMD paths below keep the formula but take
+//! the square root as `v · rsqrt(v)` and the division as a reciprocal, each from the hardware
+//! estimate refined by one Newton step, so they run on the FMA units (relative error ≈ 1e-7, a few
+//! ulp of the update; the scalar path is exact). One binary on one CPU gives the same bits every
+//! run, which is what `--resume` needs.
+//!
+//! Moments below 1e-30 are flushed to zero: a dead unit's m decays by 0.9 a step into subnormal
+//! floats within a few hundred steps, which cost ~100 cycles each on x86 (Adam took 70% of a
+//! batch-8 step), while their effect on p is below 1e-22·lr.
+
+use super::simd::Simd;
+use crate::tensor::backend::AdamStep;
+
+/// Flush threshold for the moments (see the module docs).
+const TINY: f32 = 1e-30;
+
+/// The per-step constants: `(β1, β2, eps, lr / (1 − β1^t), 1 / sqrt(1 − β2^t))`.
+fn constants(st: &AdamStep) -> (f32, f32, f32, f32, f32) {
+    let bc1 = 1.0 - st.beta1.powi(st.t as i32);
+    let bc2_sqrt = (1.0 - st.beta2.powi(st.t as i32)).sqrt();
+    (st.beta1, st.beta2, st.eps, st.lr / bc1, 1.0 / bc2_sqrt)
+}
+
+pub fn adam(simd: Simd, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &AdamStep) {
+    let n = p.len().min(g.len()).min(m.len()).min(v.len());
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = {
+        let _ = simd;
+        0
+    };
+    #[cfg(target_arch = "x86_64")]
+    let done = {
+        // SAFETY: `simd` is capped at the detected level; slices of length n.
+        unsafe {
+            match simd {
+                Simd::Avx512 => adam_avx512(&mut p[..n], &g[..n], &mut m[..n], &mut v[..n], st),
+                Simd::Avx2 => adam_avx2(&mut p[..n], &g[..n], &mut m[..n], &mut v[..n], st),
+                Simd::Scalar => 0,
+            }
+        }
+    };
+    adam_scalar(
+        &mut p[done..n],
+        &g[done..n],
+        &mut m[done..n],
+        &mut v[done..n],
+        st,
+    );
+}
+
+/// The exact path (torch's operation order); also the tail of the SIMD paths.
+fn adam_scalar(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &AdamStep) {
+    let (b1, b2, eps, step, inv_bc2) = constants(st);
+    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        let mn = b1 * *m + (1.0 - b1) * g;
+        let vn = b2 * *v + (1.0 - b2) * g * g;
+        *m = if mn.abs() < TINY { 0.0 } else { mn };
+        *v = if vn < TINY { 0.0 } else { vn };
+        let denom = v.sqrt() * inv_bc2 + eps;
+        *p -= step * *m / denom;
+    }
+}
+
+/// 16 lanes at a time; returns how many elements it did (a multiple of 16).
+///
+/// # Safety
+/// The CPU must support AVX-512F; all four slices have the same length.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn adam_avx512(
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    st: &AdamStep,
+) -> usize {
+    use std::arch::x86_64::*;
+    let (b1, b2, eps, step, inv_bc2) = constants(st);
+    let n = p.len() / 16 * 16;
+    let (pp, gp, mp, vp) = (p.as_mut_ptr(), g.as_ptr(), m.as_mut_ptr(), v.as_mut_ptr());
+    let b1v = _mm512_set1_ps(b1);
+    let c1 = _mm512_set1_ps(1.0 - b1);
+    let b2v = _mm512_set1_ps(b2);
+    let c2 = _mm512_set1_ps(1.0 - b2);
+    let tiny = _mm512_set1_ps(TINY);
+    let epsv = _mm512_set1_ps(eps);
+    let stepv = _mm512_set1_ps(step);
+    let ib = _mm512_set1_ps(inv_bc2);
+    let half = _mm512_set1_ps(0.5);
+    let three_half = _mm512_set1_ps(1.5);
+    let two = _mm512_set1_ps(2.0);
+    let zero = _mm512_setzero_ps();
+    let sign = _mm512_set1_epi32(0x7fff_ffff);
+    // SAFETY: i + 16 <= n <= the length of every slice.
+    unsafe {
+        for i in (0..n).step_by(16) {
+            let gv = _mm512_loadu_ps(gp.add(i));
+            let mn = _mm512_add_ps(
+                _mm512_mul_ps(b1v, _mm512_loadu_ps(mp.add(i))),
+                _mm512_mul_ps(c1, gv),
+            );
+            let vn = _mm512_add_ps(
+                _mm512_mul_ps(b2v, _mm512_loadu_ps(vp.add(i))),
+                _mm512_mul_ps(_mm512_mul_ps(c2, gv), gv),
+            );
+            let m_abs = _mm512_castsi512_ps(_mm512_and_si512(_mm512_castps_si512(mn), sign));
+            let mn = _mm512_mask_blend_ps(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(m_abs, tiny), mn, zero);
+            let live = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(vn, tiny);
+            let vn = _mm512_maskz_mov_ps(live, vn);
+            _mm512_storeu_ps(mp.add(i), mn);
+            _mm512_storeu_ps(vp.add(i), vn);
+            // sqrt(v) = v · rsqrt(v), one Newton step: r ← r (1.5 − 0.5 v r²); zero where v = 0.
+            let r = _mm512_rsqrt14_ps(vn);
+            let hv = _mm512_mul_ps(half, vn);
+            let r = _mm512_mul_ps(r, _mm512_fnmadd_ps(_mm512_mul_ps(hv, r), r, three_half));
+            let s = _mm512_maskz_mul_ps(live, vn, r);
+            let denom = _mm512_fmadd_ps(s, ib, epsv);
+            // 1 / denom, one Newton step: q ← q (2 − d q).
+            let q = _mm512_rcp14_ps(denom);
+            let q = _mm512_mul_ps(q, _mm512_fnmadd_ps(denom, q, two));
+            let upd = _mm512_mul_ps(_mm512_mul_ps(stepv, mn), q);
+            _mm512_storeu_ps(pp.add(i), _mm512_sub_ps(_mm512_loadu_ps(pp.add(i)), upd));
+        }
+    }
+    n
+}
+
+/// 8 lanes at a time; the hardware estimates have 12 bits, one Newton step brings them to ~22.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; all four slices have the same length.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn adam_avx2(
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    st: &AdamStep,
+) -> usize {
+    use std::arch::x86_64::*;
+    let (b1, b2, eps, step, inv_bc2) = constants(st);
+    let n = p.len() / 8 * 8;
+    let (pp, gp, mp, vp) = (p.as_mut_ptr(), g.as_ptr(), m.as_mut_ptr(), v.as_mut_ptr());
+    let b1v = _mm256_set1_ps(b1);
+    let c1 = _mm256_set1_ps(1.0 - b1);
+    let b2v = _mm256_set1_ps(b2);
+    let c2 = _mm256_set1_ps(1.0 - b2);
+    let tiny = _mm256_set1_ps(TINY);
+    let epsv = _mm256_set1_ps(eps);
+    let stepv = _mm256_set1_ps(step);
+    let ib = _mm256_set1_ps(inv_bc2);
+    let half = _mm256_set1_ps(0.5);
+    let three_half = _mm256_set1_ps(1.5);
+    let two = _mm256_set1_ps(2.0);
+    let sign = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+    // SAFETY: i + 8 <= n <= the length of every slice.
+    unsafe {
+        for i in (0..n).step_by(8) {
+            let gv = _mm256_loadu_ps(gp.add(i));
+            let mn = _mm256_add_ps(
+                _mm256_mul_ps(b1v, _mm256_loadu_ps(mp.add(i))),
+                _mm256_mul_ps(c1, gv),
+            );
+            let vn = _mm256_add_ps(
+                _mm256_mul_ps(b2v, _mm256_loadu_ps(vp.add(i))),
+                _mm256_mul_ps(_mm256_mul_ps(c2, gv), gv),
+            );
+            // Keep where |m| ≥ tiny (andnot of the "small" mask).
+            let small_m = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(mn, sign), tiny);
+            let mn = _mm256_andnot_ps(small_m, mn);
+            let live = _mm256_cmp_ps::<_CMP_GE_OQ>(vn, tiny);
+            let vn = _mm256_and_ps(live, vn);
+            _mm256_storeu_ps(mp.add(i), mn);
+            _mm256_storeu_ps(vp.add(i), vn);
+            let r = _mm256_rsqrt_ps(vn);
+            let hv = _mm256_mul_ps(half, vn);
+            let r = _mm256_mul_ps(r, _mm256_fnmadd_ps(_mm256_mul_ps(hv, r), r, three_half));
+            let s = _mm256_and_ps(live, _mm256_mul_ps(vn, r));
+            let denom = _mm256_fmadd_ps(s, ib, epsv);
+            let q = _mm256_rcp_ps(denom);
+            let q = _mm256_mul_ps(q, _mm256_fnmadd_ps(denom, q, two));
+            let upd = _mm256_mul_ps(_mm256_mul_ps(stepv, mn), q);
+            _mm256_storeu_ps(pp.add(i), _mm256_sub_ps(_mm256_loadu_ps(pp.add(i)), upd));
+        }
+    }
+    n
+}

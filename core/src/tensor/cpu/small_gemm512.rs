@@ -1,0 +1,281 @@
+//! The thin-product kernels of [`super::small_gemm`] for AVX-512: 16 lanes and 32 registers.
+//!
+//! `A·B` holds an 8 × 32 tile of C in sixteen zmm accumulators, so at batch 8 every row of B (a
+//! weight row in the forward pass) is loaded once and feeds 16 FMAs; column tails use masked loads
+//! instead of scalar loops. `A·Bᵀ` keeps an 8 × 2 tile of dot products in sixteen accumulators and
+//! folds all sixteen into one register with a transpose-and-add network (45 shuffles and adds
+//! instead of sixteen horizontal sums); k tails are masked too.
+
+use std::arch::x86_64::*;
+
+/// Mask with the low `n` of 16 lanes set.
+fn lanes(n: usize) -> __mmask16 {
+    if n >= 16 { 0xffff } else { (1u16 << n) - 1 }
+}
+
+/// `C[m×n] (+)= A · B`; same addressing and safety contract as [`super::small_gemm::gemm_nn`],
+/// with AVX-512F instead of AVX2.
+///
+/// # Safety
+/// The CPU must support AVX-512F; the pointers must address what the dimensions and strides reach.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn gemm_nn(
+    m: usize,
+    n: usize,
+    k: usize,
+    ap: *const f32,
+    rsa: usize,
+    csa: usize,
+    bp: *const f32,
+    ldb: usize,
+    cp: *mut f32,
+    ldc: usize,
+    acc: bool,
+) {
+    let mut j = 0;
+    while j < n {
+        let w = (n - j).min(32);
+        let t = TileNn {
+            k,
+            rsa,
+            csa,
+            ldb,
+            ldc,
+            m0: lanes(w),
+            m1: lanes(w.saturating_sub(16)),
+            acc,
+        };
+        let mut i = 0;
+        // SAFETY: the tiles address rows i.., columns j..j+w of the caller's blocks.
+        unsafe {
+            let at = |i: usize| (ap.add(i * rsa), bp.add(j), cp.add(i * ldc + j));
+            while i + 8 <= m {
+                tile_nn::<8>(&t, at(i));
+                i += 8;
+            }
+            while i + 4 <= m {
+                tile_nn::<4>(&t, at(i));
+                i += 4;
+            }
+            while i < m {
+                tile_nn::<1>(&t, at(i));
+                i += 1;
+            }
+        }
+        j += w;
+    }
+}
+
+#[derive(Clone, Copy)]
+/// What the R × 32 tiles of one column block share: k, strides, column masks, accumulate.
+struct TileNn {
+    k: usize,
+    rsa: usize,
+    csa: usize,
+    ldb: usize,
+    ldc: usize,
+    m0: __mmask16,
+    m1: __mmask16,
+    acc: bool,
+}
+
+/// An R × 32 tile at `(A, B, C)` (lanes beyond the masks are neither loaded nor stored).
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn tile_nn<const R: usize>(t: &TileNn, (ap, bp, cp): (*const f32, *const f32, *mut f32)) {
+    let TileNn {
+        k,
+        rsa,
+        csa,
+        ldb,
+        ldc,
+        m0,
+        m1,
+        acc,
+    } = *t;
+    let mut c0 = [_mm512_setzero_ps(); R];
+    let mut c1 = [_mm512_setzero_ps(); R];
+    // SAFETY: the caller's extents cover R rows of A, k rows of B and the masked columns.
+    unsafe {
+        if m1 == 0 {
+            for kk in 0..k {
+                let b0 = _mm512_maskz_loadu_ps(m0, bp.add(kk * ldb));
+                for (r, c) in c0.iter_mut().enumerate() {
+                    let a = _mm512_set1_ps(*ap.add(r * rsa + kk * csa));
+                    *c = _mm512_fmadd_ps(a, b0, *c);
+                }
+            }
+        } else {
+            for kk in 0..k {
+                let b0 = _mm512_maskz_loadu_ps(m0, bp.add(kk * ldb));
+                let b1 = _mm512_maskz_loadu_ps(m1, bp.add(kk * ldb + 16));
+                for r in 0..R {
+                    let a = _mm512_set1_ps(*ap.add(r * rsa + kk * csa));
+                    c0[r] = _mm512_fmadd_ps(a, b0, c0[r]);
+                    c1[r] = _mm512_fmadd_ps(a, b1, c1[r]);
+                }
+            }
+        }
+        for r in 0..R {
+            let dst = cp.add(r * ldc);
+            if acc {
+                c0[r] = _mm512_add_ps(c0[r], _mm512_maskz_loadu_ps(m0, dst));
+                c1[r] = _mm512_add_ps(c1[r], _mm512_maskz_loadu_ps(m1, dst.add(16)));
+            }
+            _mm512_mask_storeu_ps(dst, m0, c0[r]);
+            _mm512_mask_storeu_ps(dst.add(16), m1, c1[r]);
+        }
+    }
+}
+
+/// `C[m×n] (+)= A · Bᵀ`; same addressing and safety contract as [`super::small_gemm::gemm_nt`].
+///
+/// # Safety
+/// The CPU must support AVX-512F; the pointers must address what the dimensions and strides reach.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn gemm_nt(
+    m: usize,
+    n: usize,
+    k: usize,
+    ap: *const f32,
+    lda: usize,
+    bp: *const f32,
+    ldb: usize,
+    cp: *mut f32,
+    ldc: usize,
+    acc: bool,
+) {
+    let mut i = 0;
+    // SAFETY: each tile addresses rows i.. of A and C and rows j.. of B inside the caller's extents.
+    unsafe {
+        while i < m {
+            let r = (m - i).min(8);
+            let mut j = 0;
+            while j < n {
+                let c = (n - j).min(2);
+                let (a, b, cc) = (ap.add(i * lda), bp.add(j * ldb), cp.add(i * ldc + j));
+                if r == 8 && c == 2 {
+                    tile_nt_full(k, a, lda, b, ldb, cc, ldc, acc);
+                } else {
+                    tile_nt_part(r, c, k, a, lda, b, ldb, cc, ldc, acc);
+                }
+                j += c;
+            }
+            i += r;
+        }
+    }
+}
+
+/// An 8 × 2 tile of dot products.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+#[inline]
+unsafe fn tile_nt_full(
+    k: usize,
+    ap: *const f32,
+    lda: usize,
+    bp: *const f32,
+    ldb: usize,
+    cp: *mut f32,
+    ldc: usize,
+    acc: bool,
+) {
+    let mut s = [_mm512_setzero_ps(); 16];
+    let mut kk = 0;
+    // SAFETY: 8 rows of A, 2 rows of B, k columns each (the tail chunk is masked).
+    unsafe {
+        while kk < k {
+            let mk = lanes(k - kk);
+            let b0 = _mm512_maskz_loadu_ps(mk, bp.add(kk));
+            let b1 = _mm512_maskz_loadu_ps(mk, bp.add(ldb + kk));
+            for r in 0..8 {
+                let a = _mm512_maskz_loadu_ps(mk, ap.add(r * lda + kk));
+                s[2 * r] = _mm512_fmadd_ps(a, b0, s[2 * r]);
+                s[2 * r + 1] = _mm512_fmadd_ps(a, b1, s[2 * r + 1]);
+            }
+            kk += 16;
+        }
+        let mut out = [0f32; 16];
+        _mm512_storeu_ps(out.as_mut_ptr(), reduce16(&s));
+        // Lane L of the network's result holds the sum of s[L / 4 + 4 · (L % 4)].
+        for (l, &v) in out.iter().enumerate() {
+            let src = l / 4 + 4 * (l % 4);
+            let dst = cp.add((src / 2) * ldc + src % 2);
+            *dst = if acc { *dst + v } else { v };
+        }
+    }
+}
+
+/// A tile of at most 8 × 2 at the edges, with one horizontal sum per output.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn tile_nt_part(
+    r: usize,
+    c: usize,
+    k: usize,
+    ap: *const f32,
+    lda: usize,
+    bp: *const f32,
+    ldb: usize,
+    cp: *mut f32,
+    ldc: usize,
+    acc: bool,
+) {
+    // SAFETY: r ≤ 8 rows of A, c ≤ 2 rows of B, k columns each.
+    unsafe {
+        for ri in 0..r {
+            for ci in 0..c {
+                let mut s = _mm512_setzero_ps();
+                let mut kk = 0;
+                while kk < k {
+                    let mk = lanes(k - kk);
+                    let a = _mm512_maskz_loadu_ps(mk, ap.add(ri * lda + kk));
+                    let b = _mm512_maskz_loadu_ps(mk, bp.add(ci * ldb + kk));
+                    s = _mm512_fmadd_ps(a, b, s);
+                    kk += 16;
+                }
+                let v = _mm512_reduce_add_ps(s);
+                let dst = cp.add(ri * ldc + ci);
+                *dst = if acc { *dst + v } else { v };
+            }
+        }
+    }
+}
+
+/// Folds sixteen registers into one: lane `L` of the result is the sum of the lanes of
+/// `v[L / 4 + 4 · (L % 4)]`.
+#[target_feature(enable = "avx512f")]
+#[inline]
+fn reduce16(v: &[__m512; 16]) -> __m512 {
+    // 16 → 8: add 256-bit halves; w[p] holds v[2p] in 128-bit blocks 0–1 and v[2p+1] in 2–3.
+    let mut w = [_mm512_setzero_ps(); 8];
+    for p in 0..8 {
+        let (a, b) = (v[2 * p], v[2 * p + 1]);
+        let x = _mm512_shuffle_f32x4::<0b01_00_01_00>(a, b);
+        let y = _mm512_shuffle_f32x4::<0b11_10_11_10>(a, b);
+        w[p] = _mm512_add_ps(x, y);
+    }
+    // 8 → 4: add 128-bit blocks; z[q] holds v[4q + t] in block t.
+    let mut z = [_mm512_setzero_ps(); 4];
+    for q in 0..4 {
+        let (a, b) = (w[2 * q], w[2 * q + 1]);
+        let x = _mm512_shuffle_f32x4::<0b10_00_10_00>(a, b);
+        let y = _mm512_shuffle_f32x4::<0b11_01_11_01>(a, b);
+        z[q] = _mm512_add_ps(x, y);
+    }
+    // 4 → 2: pairs of floats within each block; block t of u[h] holds v[8h + t] (lanes 0–1)
+    // and v[8h + 4 + t] (lanes 2–3).
+    let mut u = [_mm512_setzero_ps(); 2];
+    for h in 0..2 {
+        let (a, b) = (z[2 * h], z[2 * h + 1]);
+        let x = _mm512_shuffle_ps::<0b01_00_01_00>(a, b);
+        let y = _mm512_shuffle_ps::<0b11_10_11_10>(a, b);
+        u[h] = _mm512_add_ps(x, y);
+    }
+    // 2 → 1: block t holds the sums of v[t], v[4 + t], v[8 + t], v[12 + t].
+    let x = _mm512_shuffle_ps::<0b10_00_10_00>(u[0], u[1]);
+    let y = _mm512_shuffle_ps::<0b11_01_11_01>(u[0], u[1]);
+    _mm512_add_ps(x, y)
+}
