@@ -1,13 +1,13 @@
 //! `visor bench train`: training throughput on this machine.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use serde::Serialize;
 use visor_core::Rig;
 use visor_core::algo::{TrainConfig, Trainer};
 use visor_core::dataset::{self, CollectConfig, RecombineConfig};
 use visor_core::env::EnvConfig;
-use visor_core::tensor::{Backend, Cpu};
+use visor_core::tensor::{Backend, Cpu, peak_gflops};
 
 use crate::args::{BenchCommand, BenchTrainArgs};
 use crate::backend::{Chosen, choose};
@@ -22,6 +22,9 @@ struct Row {
     steps_per_s_aggregate: f64,
     mflop_per_step: f64,
     gflops: f64,
+    /// The measured FMA peak of the threads this row used (CPU only), and gflops / peak.
+    peak_gflops: Option<f64>,
+    of_peak: Option<f64>,
 }
 
 pub fn run(c: BenchCommand) -> anyhow::Result<()> {
@@ -40,7 +43,14 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
             let mut rows = Vec::new();
             for &t in &threads {
                 let t = crate::backend::cpu_threads(Some(t))?;
-                rows.extend(train_on(&mut Cpu::with_threads(t), &a)?);
+                let be = Cpu::with_threads(t);
+                let peak = peak_gflops(be.simd(), t, Duration::from_millis(300));
+                let mut be = be;
+                for mut r in train_on(&mut be, &a)? {
+                    r.peak_gflops = Some(peak);
+                    r.of_peak = Some(r.gflops / peak);
+                    rows.push(r);
+                }
             }
             rows
         }
@@ -99,6 +109,8 @@ fn train_on<B: Backend>(be: &mut B, a: &BenchTrainArgs) -> anyhow::Result<Vec<Ro
                     steps_per_s_aggregate: sps * agents as f64,
                     mflop_per_step: flops / 1e6,
                     gflops: flops * sps / 1e9,
+                    peak_gflops: None,
+                    of_peak: None,
                 });
             }
         }
@@ -111,11 +123,15 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(rows)?);
     } else {
         println!(
-            "backend              agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s"
+            "backend              agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s  of measured peak"
         );
         for r in rows {
+            let of_peak = match (r.of_peak, r.peak_gflops) {
+                (Some(f), Some(p)) => format!("{:>5.1}% of {p:.0}", 100.0 * f),
+                _ => "-".into(),
+            };
             println!(
-                "{:<19}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}",
+                "{:<19}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}  {of_peak}",
                 r.backend,
                 r.agents,
                 r.batch,

@@ -9,13 +9,15 @@
 //! one group cut by the split has its forward product summed over two halves of k (the second
 //! into a scratch buffer, added after). Large-batch forward products split C's rows instead.
 //!
-//! Thin products go to the unpacked kernels (AVX-512 or AVX2), the rest to `matrixmultiply`.
+//! With AVX-512 every product goes to the unpacked kernels (at batch 256 they run about twice as
+//! fast as `matrixmultiply`'s packed AVX2 sgemm on one core); with AVX2 only thin products do,
+//! and the rest go to `matrixmultiply`, as they do on other targets (wasm32).
 
 use super::pool::{Pool, SendPtr};
 use super::simd::Simd;
 use crate::tensor::backend::MatMul;
 
-/// Sub-products whose smallest dimension is at most this go to the unpacked kernels.
+/// With AVX2, sub-products whose smallest dimension is at most this go to the unpacked kernels.
 #[cfg(target_arch = "x86_64")]
 const SMALL: usize = 32;
 /// Products below this many FLOPs are not worth a hand-off to the worker (both parts run here).
@@ -51,7 +53,7 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
     #[cfg(not(target_arch = "x86_64"))]
     let _ = simd;
     #[cfg(target_arch = "x86_64")]
-    if s.m.min(s.k) <= SMALL {
+    if s.m.min(s.k) <= SMALL || simd == Simd::Avx512 {
         // SAFETY: `simd` is capped at the detected level; extents as the caller guarantees.
         unsafe {
             if s.csb == 1 {

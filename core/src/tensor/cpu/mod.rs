@@ -5,9 +5,11 @@
 mod adam;
 mod elementwise;
 mod matmul;
+mod peak;
 mod pool;
 mod simd;
 
+pub use peak::peak_gflops;
 pub use simd::Simd;
 #[cfg(target_arch = "x86_64")]
 mod small_gemm;

@@ -35,96 +35,114 @@ pub unsafe fn gemm_nn(
 ) {
     let mut j = 0;
     while j < n {
-        let w = (n - j).min(32);
+        let w = (n - j).min(48);
         let t = TileNn {
             k,
             rsa,
             csa,
             ldb,
             ldc,
-            m0: lanes(w),
-            m1: lanes(w.saturating_sub(16)),
+            masks: [
+                lanes(w),
+                lanes(w.saturating_sub(16)),
+                lanes(w.saturating_sub(32)),
+            ],
             acc,
         };
-        let mut i = 0;
         // SAFETY: the tiles address rows i.., columns j..j+w of the caller's blocks.
         unsafe {
-            let at = |i: usize| (ap.add(i * rsa), bp.add(j), cp.add(i * ldc + j));
-            while i + 8 <= m {
-                tile_nn::<8>(&t, at(i));
-                i += 8;
-            }
-            while i + 4 <= m {
-                tile_nn::<4>(&t, at(i));
-                i += 4;
-            }
-            while i < m {
-                tile_nn::<1>(&t, at(i));
-                i += 1;
+            match w.div_ceil(16) {
+                3 => rows_nn::<3>(&t, m, ap, bp.add(j), cp.add(j)),
+                2 => rows_nn::<2>(&t, m, ap, bp.add(j), cp.add(j)),
+                _ => rows_nn::<1>(&t, m, ap, bp.add(j), cp.add(j)),
             }
         }
         j += w;
     }
 }
 
+/// All rows of one column block of V vectors: tiles of 8 rows, then 4, then 1.
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn rows_nn<const V: usize>(
+    t: &TileNn,
+    m: usize,
+    ap: *const f32,
+    bp: *const f32,
+    cp: *mut f32,
+) {
+    let mut i = 0;
+    // SAFETY: rows i.. of A and C inside the caller's extents.
+    unsafe {
+        let at = |i: usize| (ap.add(i * t.rsa), bp, cp.add(i * t.ldc));
+        while i + 8 <= m {
+            tile_nn::<8, V>(t, at(i));
+            i += 8;
+        }
+        while i + 4 <= m {
+            tile_nn::<4, V>(t, at(i));
+            i += 4;
+        }
+        while i < m {
+            tile_nn::<1, V>(t, at(i));
+            i += 1;
+        }
+    }
+}
+
 #[derive(Clone, Copy)]
-/// What the R × 32 tiles of one column block share: k, strides, column masks, accumulate.
+/// What the tiles of one column block share: k, strides, column masks, accumulate.
 struct TileNn {
     k: usize,
     rsa: usize,
     csa: usize,
     ldb: usize,
     ldc: usize,
-    m0: __mmask16,
-    m1: __mmask16,
+    masks: [__mmask16; 3],
     acc: bool,
 }
 
-/// An R × 32 tile at `(A, B, C)` (lanes beyond the masks are neither loaded nor stored).
+/// An R × 16V tile at `(A, B, C)` (lanes beyond the masks are neither loaded nor stored): R
+/// broadcasts of A and V loads of B feed R·V FMAs per k, so 8 × 48 (24 accumulators) needs a
+/// third fewer broadcasts per FMA than 8 × 32.
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn tile_nn<const R: usize>(t: &TileNn, (ap, bp, cp): (*const f32, *const f32, *mut f32)) {
+unsafe fn tile_nn<const R: usize, const V: usize>(
+    t: &TileNn,
+    (ap, bp, cp): (*const f32, *const f32, *mut f32),
+) {
     let TileNn {
         k,
         rsa,
         csa,
         ldb,
         ldc,
-        m0,
-        m1,
+        masks,
         acc,
     } = *t;
-    let mut c0 = [_mm512_setzero_ps(); R];
-    let mut c1 = [_mm512_setzero_ps(); R];
+    let mut c = [[_mm512_setzero_ps(); V]; R];
     // SAFETY: the caller's extents cover R rows of A, k rows of B and the masked columns.
     unsafe {
-        if m1 == 0 {
-            for kk in 0..k {
-                let b0 = _mm512_maskz_loadu_ps(m0, bp.add(kk * ldb));
-                for (r, c) in c0.iter_mut().enumerate() {
-                    let a = _mm512_set1_ps(*ap.add(r * rsa + kk * csa));
-                    *c = _mm512_fmadd_ps(a, b0, *c);
-                }
+        for kk in 0..k {
+            let mut b = [_mm512_setzero_ps(); V];
+            for (v, bv) in b.iter_mut().enumerate() {
+                *bv = _mm512_maskz_loadu_ps(masks[v], bp.add(kk * ldb + 16 * v));
             }
-        } else {
-            for kk in 0..k {
-                let b0 = _mm512_maskz_loadu_ps(m0, bp.add(kk * ldb));
-                let b1 = _mm512_maskz_loadu_ps(m1, bp.add(kk * ldb + 16));
-                for r in 0..R {
-                    let a = _mm512_set1_ps(*ap.add(r * rsa + kk * csa));
-                    c0[r] = _mm512_fmadd_ps(a, b0, c0[r]);
-                    c1[r] = _mm512_fmadd_ps(a, b1, c1[r]);
+            for (r, row) in c.iter_mut().enumerate() {
+                let a = _mm512_set1_ps(*ap.add(r * rsa + kk * csa));
+                for (cv, bv) in row.iter_mut().zip(&b) {
+                    *cv = _mm512_fmadd_ps(a, *bv, *cv);
                 }
             }
         }
-        for r in 0..R {
+        for (r, row) in c.iter_mut().enumerate() {
             let dst = cp.add(r * ldc);
-            if acc {
-                c0[r] = _mm512_add_ps(c0[r], _mm512_maskz_loadu_ps(m0, dst));
-                c1[r] = _mm512_add_ps(c1[r], _mm512_maskz_loadu_ps(m1, dst.add(16)));
+            for (v, cv) in row.iter_mut().enumerate() {
+                if acc {
+                    *cv = _mm512_add_ps(*cv, _mm512_maskz_loadu_ps(masks[v], dst.add(16 * v)));
+                }
+                _mm512_mask_storeu_ps(dst.add(16 * v), masks[v], *cv);
             }
-            _mm512_mask_storeu_ps(dst, m0, c0[r]);
-            _mm512_mask_storeu_ps(dst.add(16), m1, c1[r]);
         }
     }
 }
