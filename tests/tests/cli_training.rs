@@ -94,20 +94,39 @@ fn resumed_cli_run_ends_with_the_same_policy() {
             .collect::<Vec<_>>(),
     );
     assert!(o.status.success(), "{}", stderr(&o));
-    // "Interrupted" run: 120 steps with a checkpoint at 120, then resumed to 200.
+    // "Interrupted" run: 120 steps with a checkpoint at 120 on one thread, then resumed to 200 on
+    // two: the CPU backend gives the same bits on either.
     let part = d.join("part.safetensors");
     let ck = d.join("part.ckpt.safetensors");
     let mut a = args(part.to_str().unwrap());
     a[4] = "120".into();
-    a.extend(["--checkpoint-every".into(), "60".into()]);
+    a.extend([
+        "--checkpoint-every".into(),
+        "60".into(),
+        "--threads".into(),
+        "1".into(),
+    ]);
     let o = visor(&a.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(ck.exists());
     let mut b = args(part.to_str().unwrap());
-    b.extend(["--resume".into(), ck.to_str().unwrap().into()]);
+    b.extend([
+        "--resume".into(),
+        ck.to_str().unwrap().into(),
+        "--threads".into(),
+        "2".into(),
+    ]);
     let o = visor(&b.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("resumed at step 120"), "{}", stderr(&o));
+    assert!(stderr(&o).contains("cpu (2 threads)"), "{}", stderr(&o));
+    let o = visor(&["bench", "train", "--threads", "3", "--steps", "1"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("--threads 3") && stderr(&o).contains("1 or 2"),
+        "{}",
+        stderr(&o)
+    );
     // Tensors compared exactly (the metadata's key order is not fixed by safetensors).
     let a = visor_core::algo::load_policy(&full).unwrap();
     let b = visor_core::algo::load_policy(&part).unwrap();

@@ -159,11 +159,39 @@ impl Backend for Cpu {
         cols: usize,
         act: Act,
     ) {
-        elementwise::bias_act(x, bias, groups, rows, cols, act);
+        assert!(x.len() >= groups * rows * cols && bias.len() >= groups * cols);
+        let xp = pool::SendPtr(x.as_mut_ptr());
+        // Split over the G·rows rows (at a row, so each row sees its bias).
+        let total = groups * rows;
+        let part = |p: usize| {
+            let (lo, hi) = if p == 0 {
+                (0, total / 2)
+            } else {
+                (total / 2, total)
+            };
+            for r in lo..hi {
+                let g = r / rows.max(1);
+                // SAFETY: row r of x; the parts take disjoint rows; the caller waits for both.
+                let row = unsafe { std::slice::from_raw_parts_mut(xp.ptr().add(r * cols), cols) };
+                elementwise::bias_act(row, &bias[g * cols..(g + 1) * cols], 1, 1, cols, act);
+            }
+        };
+        if total * cols >= PARALLEL_LEN {
+            self.pool.run2(&part);
+        } else {
+            part(0);
+            part(1);
+        }
     }
 
     fn act_backward(&mut self, dy: &mut Vec<f32>, y: &Vec<f32>, act: Act) {
-        elementwise::act_backward(dy, y, act);
+        let n = dy.len().min(y.len());
+        let dp = pool::SendPtr(dy.as_mut_ptr());
+        self.split(n, &|lo, hi| {
+            // SAFETY: the two parts take disjoint ranges of dy; the caller waits for both.
+            let d = unsafe { std::slice::from_raw_parts_mut(dp.ptr().add(lo), hi - lo) };
+            elementwise::act_backward(d, &y[lo..hi], act);
+        });
     }
 
     fn bias_grad(
