@@ -43,9 +43,8 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
             let mut rows = Vec::new();
             for &t in &threads {
                 let t = crate::backend::cpu_threads(Some(t))?;
-                let be = Cpu::with_threads(t);
+                let mut be = Cpu::with_threads(t);
                 let peak = peak_gflops(be.simd(), t, Duration::from_millis(300));
-                let mut be = be;
                 for mut r in train_on(&mut be, &a)? {
                     r.peak_gflops = Some(peak);
                     r.of_peak = Some(r.gflops / peak);

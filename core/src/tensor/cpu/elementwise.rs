@@ -2,21 +2,22 @@
 
 use crate::tensor::backend::{Act, StackReduce};
 
-pub fn bias_act(x: &mut [f32], bias: &[f32], groups: usize, rows: usize, cols: usize, act: Act) {
-    for g in 0..groups {
+/// `x = act(x + bias)` on whole rows of a `[G, rows, cols]` buffer: `x` holds rows `r0..` (row r
+/// belongs to group `r / rows`, whose bias is `bias[g·cols..]`).
+pub fn bias_act_rows(x: &mut [f32], r0: usize, bias: &[f32], rows: usize, cols: usize, act: Act) {
+    for (i, row) in x.chunks_exact_mut(cols).enumerate() {
+        let g = (r0 + i) / rows;
         let b = &bias[g * cols..(g + 1) * cols];
-        for row in x[g * rows * cols..(g + 1) * rows * cols].chunks_exact_mut(cols) {
-            match act {
-                Act::Identity => row.iter_mut().zip(b).for_each(|(v, &b)| *v += b),
-                Act::Relu => row
-                    .iter_mut()
-                    .zip(b)
-                    .for_each(|(v, &b)| *v = (*v + b).max(0.0)),
-                Act::Tanh => row
-                    .iter_mut()
-                    .zip(b)
-                    .for_each(|(v, &b)| *v = (*v + b).tanh()),
-            }
+        match act {
+            Act::Identity => row.iter_mut().zip(b).for_each(|(v, &b)| *v += b),
+            Act::Relu => row
+                .iter_mut()
+                .zip(b)
+                .for_each(|(v, &b)| *v = (*v + b).max(0.0)),
+            Act::Tanh => row
+                .iter_mut()
+                .zip(b)
+                .for_each(|(v, &b)| *v = (*v + b).tanh()),
         }
     }
 }

@@ -146,31 +146,23 @@ pub fn batched(
     let (rsa, csa) = if mm.a_t { (1, m) } else { (k, 1) };
     let (rsb, csb) = if mm.b_t { (1, k) } else { (n, 1) };
     let k_split = !mm.a_t && !mm.b_t && m < ROW_SPLIT;
-    // The group whose k range the split cuts (forward products only) and where it is cut.
-    let cut = if k_split && k > 0 && !(groups * k / 2).is_multiple_of(k) {
-        Some(((groups * k / 2) / k, (groups * k / 2) % k))
-    } else {
-        None
-    };
+    // The group whose k range the split cuts (forward products only): its second half goes to
+    // the scratch buffer.
+    let cut = (k_split && k > 0 && !(groups * k / 2).is_multiple_of(k)).then(|| groups * k / 2 / k);
     if cut.is_some() && scratch.len() < c_sz {
         scratch.resize(c_sz, 0.0);
     }
     let (ap, bp) = (a.as_ptr() as usize, b.as_ptr() as usize);
     let cp = SendPtr(c.as_mut_ptr());
     let sp = SendPtr(scratch.as_mut_ptr());
-    let part = |p: usize| {
+    // Part p's share of group g, or None when it has none.
+    let share = |p: usize, g: usize| -> Option<Sub> {
         let (cp, sp) = (cp, sp);
-        for g in 0..groups {
-            let a0 = ap as *const f32;
-            let b0 = bp as *const f32;
-            // SAFETY: group offsets are inside the asserted lengths.
-            let (ag, bg, cg) = unsafe {
-                (
-                    a0.add((g / mm.a_div) * a_sz),
-                    b0.add((g / mm.b_div) * b_sz),
-                    cp.0.add(g * c_sz),
-                )
-            };
+        // SAFETY (whole closure): group offsets and sub-blocks stay inside the asserted lengths.
+        unsafe {
+            let ag = (ap as *const f32).add((g / mm.a_div) * a_sz);
+            let bg = (bp as *const f32).add((g / mm.b_div) * b_sz);
+            let cg = cp.ptr().add(g * c_sz);
             let whole = Sub {
                 m,
                 n,
@@ -185,84 +177,60 @@ pub fn batched(
                 ldc: n,
                 acc: mm.accumulate,
             };
-            // SAFETY (all arms): sub-blocks of group g's operands; the two parts write disjoint
-            // parts of C (or C and the scratch buffer).
-            unsafe {
-                match (mm.a_t, mm.b_t) {
-                    (false, false) if k_split => {
-                        let (k0, k1) = part_rows(p, g, groups, k);
-                        if k0 >= k1 {
-                            continue;
-                        }
-                        let into_scratch = cut.is_some_and(|(cg_, _)| cg_ == g) && p == 1;
-                        run_sub(
-                            simd,
-                            &Sub {
-                                k: k1 - k0,
-                                a: ag.add(k0),
-                                b: bg.add(k0 * n),
-                                c: if into_scratch { sp.0 } else { cg },
-                                acc: mm.accumulate && !into_scratch,
-                                ..whole
-                            },
-                        );
-                    }
-                    (false, false) => {
-                        let (i0, i1) = part_rows(p, 0, 1, m);
-                        run_sub(
-                            simd,
-                            &Sub {
-                                m: i1 - i0,
-                                a: ag.add(i0 * k),
-                                c: cg.add(i0 * n),
-                                ..whole
-                            },
-                        );
-                    }
-                    (true, false) => {
-                        let (i0, i1) = part_rows(p, g, groups, m);
-                        if i0 < i1 {
-                            run_sub(
-                                simd,
-                                &Sub {
-                                    m: i1 - i0,
-                                    a: ag.add(i0),
-                                    c: cg.add(i0 * n),
-                                    ..whole
-                                },
-                            );
-                        }
-                    }
-                    (false, true) => {
-                        let (j0, j1) = part_rows(p, g, groups, n);
-                        if j0 < j1 {
-                            run_sub(
-                                simd,
-                                &Sub {
-                                    n: j1 - j0,
-                                    b: bg.add(j0 * k),
-                                    c: cg.add(j0),
-                                    ..whole
-                                },
-                            );
-                        }
-                    }
-                    (true, true) => {
-                        if p == 0 {
-                            run_sub(simd, &whole);
-                        }
-                    }
+            let nonempty = |(lo, hi): (usize, usize)| (lo < hi).then_some((lo, hi));
+            match (mm.a_t, mm.b_t) {
+                (false, false) if k_split => {
+                    let (k0, k1) = nonempty(part_rows(p, g, groups, k))?;
+                    let into_scratch = cut == Some(g) && p == 1;
+                    Some(Sub {
+                        k: k1 - k0,
+                        a: ag.add(k0),
+                        b: bg.add(k0 * n),
+                        c: if into_scratch { sp.ptr() } else { cg },
+                        acc: mm.accumulate && !into_scratch,
+                        ..whole
+                    })
                 }
+                (false, false) => {
+                    let (i0, i1) = part_rows(p, 0, 1, m);
+                    Some(Sub {
+                        m: i1 - i0,
+                        a: ag.add(i0 * k),
+                        c: cg.add(i0 * n),
+                        ..whole
+                    })
+                }
+                (true, false) => {
+                    let (i0, i1) = nonempty(part_rows(p, g, groups, m))?;
+                    Some(Sub {
+                        m: i1 - i0,
+                        a: ag.add(i0),
+                        c: cg.add(i0 * n),
+                        ..whole
+                    })
+                }
+                (false, true) => {
+                    let (j0, j1) = nonempty(part_rows(p, g, groups, n))?;
+                    Some(Sub {
+                        n: j1 - j0,
+                        b: bg.add(j0 * k),
+                        c: cg.add(j0),
+                        ..whole
+                    })
+                }
+                (true, true) => (p == 0).then_some(whole),
             }
         }
     };
-    if mm.flops() >= PARALLEL_FLOPS {
-        pool.run2(&part);
-    } else {
-        part(0);
-        part(1);
-    }
-    if let Some((g, _)) = cut {
+    pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
+        for g in 0..groups {
+            if let Some(sub) = share(p, g) {
+                // SAFETY: the two parts write disjoint parts of C (or C and the scratch buffer).
+                unsafe { run_sub(simd, &sub) };
+            }
+        }
+    });
+    if let Some(g) = cut {
         // The second half of the cut group's k range, added in a fixed order.
         let dst = &mut c[g * c_sz..(g + 1) * c_sz];
         dst.iter_mut()

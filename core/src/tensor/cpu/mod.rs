@@ -70,26 +70,18 @@ impl Cpu {
         self.simd
     }
 
-    /// One thread per core, up to 2: for a single training.
-    pub fn all_cores() -> Self {
-        Cpu::with_threads(std::thread::available_parallelism().map_or(1, |n| n.get()))
-    }
-
     pub fn threads(&self) -> usize {
         self.pool.threads()
     }
 
-    /// Runs `f` on the two halves of `[0, len)` (cut at a multiple of 16, so SIMD kernels see the
-    /// same blocks whatever the thread count), on both cores when `len` is large.
-    fn split(&mut self, len: usize, f: &(dyn Fn(usize, usize) + Sync)) {
-        let mid = (len / 2) / 16 * 16;
+    /// Runs `f(lo, hi)` on the two halves of `[0, len)`, cut at a multiple of `align` (16 for
+    /// flat ops, so SIMD kernels see the same blocks whatever the thread count; a row length for
+    /// row-wise ops), on both cores when `len` is large.
+    fn split(&mut self, len: usize, align: usize, f: &(dyn Fn(usize, usize) + Sync)) {
+        let align = align.max(1);
+        let mid = (len / 2) / align * align;
         let part = |p: usize| if p == 0 { f(0, mid) } else { f(mid, len) };
-        if len >= PARALLEL_LEN {
-            self.pool.run2(&part);
-        } else {
-            part(0);
-            part(1);
-        }
+        self.pool.run(len >= PARALLEL_LEN, &part);
     }
 }
 
@@ -135,10 +127,9 @@ impl Backend for Cpu {
     fn copy(&mut self, src: &Vec<f32>, dst: &mut Vec<f32>) {
         assert_eq!(src.len(), dst.len(), "copy: lengths differ");
         let dp = pool::SendPtr(dst.as_mut_ptr());
-        self.split(src.len(), &|lo, hi| {
-            // SAFETY: the two parts take disjoint ranges of dst; the caller waits for both.
-            let d = unsafe { std::slice::from_raw_parts_mut(dp.ptr().add(lo), hi - lo) };
-            d.copy_from_slice(&src[lo..hi]);
+        self.split(src.len(), 16, &|lo, hi| {
+            // SAFETY: each part takes its own range of dst.
+            unsafe { dp.slice(lo, hi) }.copy_from_slice(&src[lo..hi]);
         });
     }
 
@@ -161,36 +152,20 @@ impl Backend for Cpu {
     ) {
         assert!(x.len() >= groups * rows * cols && bias.len() >= groups * cols);
         let xp = pool::SendPtr(x.as_mut_ptr());
-        // Split over the G·rows rows (at a row, so each row sees its bias).
-        let total = groups * rows;
-        let part = |p: usize| {
-            let (lo, hi) = if p == 0 {
-                (0, total / 2)
-            } else {
-                (total / 2, total)
-            };
-            for r in lo..hi {
-                let g = r / rows.max(1);
-                // SAFETY: row r of x; the parts take disjoint rows; the caller waits for both.
-                let row = unsafe { std::slice::from_raw_parts_mut(xp.ptr().add(r * cols), cols) };
-                elementwise::bias_act(row, &bias[g * cols..(g + 1) * cols], 1, 1, cols, act);
-            }
-        };
-        if total * cols >= PARALLEL_LEN {
-            self.pool.run2(&part);
-        } else {
-            part(0);
-            part(1);
-        }
+        // Split at a row, so that each part sees whole rows and their biases.
+        self.split(groups * rows * cols, cols, &|lo, hi| {
+            // SAFETY: each part takes its own rows of x.
+            let x = unsafe { xp.slice(lo, hi) };
+            elementwise::bias_act_rows(x, lo / cols.max(1), bias, rows.max(1), cols, act);
+        });
     }
 
     fn act_backward(&mut self, dy: &mut Vec<f32>, y: &Vec<f32>, act: Act) {
         let n = dy.len().min(y.len());
         let dp = pool::SendPtr(dy.as_mut_ptr());
-        self.split(n, &|lo, hi| {
-            // SAFETY: the two parts take disjoint ranges of dy; the caller waits for both.
-            let d = unsafe { std::slice::from_raw_parts_mut(dp.ptr().add(lo), hi - lo) };
-            elementwise::act_backward(d, &y[lo..hi], act);
+        self.split(n, 16, &|lo, hi| {
+            // SAFETY: each part takes its own range of dy.
+            elementwise::act_backward(unsafe { dp.slice(lo, hi) }, &y[lo..hi], act);
         });
     }
 
@@ -233,10 +208,9 @@ impl Backend for Cpu {
     fn axpby(&mut self, a: f32, x: &Vec<f32>, b: f32, y: &mut Vec<f32>) {
         let yp = pool::SendPtr(y.as_mut_ptr());
         let n = y.len().min(x.len());
-        self.split(n, &|lo, hi| {
-            // SAFETY: the two parts take disjoint ranges of y; the caller waits for both.
-            let y = unsafe { std::slice::from_raw_parts_mut(yp.ptr().add(lo), hi - lo) };
-            elementwise::axpby(a, &x[lo..hi], b, y);
+        self.split(n, 16, &|lo, hi| {
+            // SAFETY: each part takes its own range of y.
+            elementwise::axpby(a, &x[lo..hi], b, unsafe { yp.slice(lo, hi) });
         });
     }
 
@@ -348,15 +322,9 @@ impl Backend for Cpu {
             pool::SendPtr(v.as_mut_ptr()),
         );
         let simd = self.simd;
-        self.split(n, &|lo, hi| {
-            // SAFETY: the two parts take disjoint ranges; the caller waits for both.
-            let (p, m, v) = unsafe {
-                (
-                    std::slice::from_raw_parts_mut(pp.ptr().add(lo), hi - lo),
-                    std::slice::from_raw_parts_mut(mp.ptr().add(lo), hi - lo),
-                    std::slice::from_raw_parts_mut(vp.ptr().add(lo), hi - lo),
-                )
-            };
+        self.split(n, 16, &|lo, hi| {
+            // SAFETY: each part takes its own range of p, m and v.
+            let (p, m, v) = unsafe { (pp.slice(lo, hi), mp.slice(lo, hi), vp.slice(lo, hi)) };
             adam::adam(simd, p, &grad[lo..hi], m, v, st);
         });
     }

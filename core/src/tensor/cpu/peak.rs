@@ -33,6 +33,7 @@ fn one_thread(simd: Simd, time: Duration) -> f64 {
 }
 
 /// `iters` rounds of 12 FMAs; returns (FLOPs, a value that depends on every chain).
+#[cfg_attr(not(target_arch = "x86_64"), allow(unused_variables))]
 fn burst(simd: Simd, iters: usize) -> (f64, f32) {
     #[cfg(target_arch = "x86_64")]
     {

@@ -93,6 +93,17 @@ impl Pool {
         if self.shared.is_some() { 2 } else { 1 }
     }
 
+    /// Runs `f(0)` and `f(1)`, on both cores when `parallel` and there is a worker, else one
+    /// after the other here (small ops: a hand-off would cost more than it saves).
+    pub fn run(&mut self, parallel: bool, f: &(dyn Fn(usize) + Sync)) {
+        if parallel {
+            self.run2(f);
+        } else {
+            f(0);
+            f(1);
+        }
+    }
+
     /// Runs `f(0)` and `f(1)`, concurrently when there is a worker; returns when both are done.
     pub fn run2(&mut self, f: &(dyn Fn(usize) + Sync)) {
         let Some(sh) = &self.shared else {
@@ -187,6 +198,16 @@ impl SendPtr {
     /// The pointer, through a method so that closures capture the whole (Sync) wrapper.
     pub fn ptr(self) -> *mut f32 {
         self.0
+    }
+
+    /// Elements `lo..hi` of the buffer behind the pointer.
+    ///
+    /// # Safety
+    /// `lo..hi` lies inside that buffer, and no other live slice overlaps it (each part of a
+    /// split takes its own range, and the caller of `run2` waits for both).
+    pub unsafe fn slice<'a>(self, lo: usize, hi: usize) -> &'a mut [f32] {
+        // SAFETY: as the caller guarantees.
+        unsafe { std::slice::from_raw_parts_mut(self.0.add(lo), hi - lo) }
     }
 }
 // SAFETY: users write disjoint element ranges from the two parts and the caller waits for both.
