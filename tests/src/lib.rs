@@ -52,3 +52,19 @@ pub fn visor_ok(args: &[&str]) -> Output {
     assert!(o.status.success(), "visor {args:?} failed: {}", stderr(&o));
     o
 }
+
+/// Runs `visor ARGS`, asserting that it fails as bad input does (exit 2, no panic) with every
+/// needle in its stderr; returns that stderr.
+pub fn visor_err(args: &[&str], needles: &[&str]) -> String {
+    let o = visor(args);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+    for needle in needles {
+        assert!(
+            err.contains(needle),
+            "{args:?}: expected `{needle}` in {err}"
+        );
+    }
+    assert!(!err.contains("panicked"), "{err}");
+    err
+}

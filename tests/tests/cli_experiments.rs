@@ -1,6 +1,6 @@
 //! `visor eval` and `visor reproduce --quick`, end to end on tiny settings.
 
-use visor_tests::{scratch, stderr, stdout, visor, visor_ok};
+use visor_tests::{scratch, stderr, stdout, visor, visor_err, visor_ok};
 
 #[test]
 fn eval_writes_results_json_csv_and_figures() {
@@ -93,66 +93,58 @@ fn eval_writes_results_json_csv_and_figures() {
         );
     }
     // Bad input.
-    let o = visor(&[
-        "eval",
-        "--experiment",
-        "helix",
-        "--controllers",
-        "mfac",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("unknown experiment `helix`"),
-        "{}",
-        stderr(&o)
+    visor_err(
+        &[
+            "eval",
+            "--experiment",
+            "helix",
+            "--controllers",
+            "mfac",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["unknown experiment `helix`"],
     );
-    let o = visor(&[
-        "eval",
-        "--experiment",
-        "circle",
-        "--controllers",
-        "mnmd3bc",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("no --policy file"), "{}", stderr(&o));
-    let o = visor(&[
-        "eval",
-        "--policy",
-        &pols[0],
-        "--arm",
-        "wpr1",
-        "--experiment",
-        "circle",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("trained for arm `puma560`"),
-        "{}",
-        stderr(&o)
+    visor_err(
+        &[
+            "eval",
+            "--experiment",
+            "circle",
+            "--controllers",
+            "mnmd3bc",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["no --policy file"],
+    );
+    visor_err(
+        &[
+            "eval",
+            "--policy",
+            &pols[0],
+            "--arm",
+            "wpr1",
+            "--experiment",
+            "circle",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["trained for arm `puma560`"],
     );
     let bad_csv = d.join("bad.csv");
     std::fs::write(&bad_csv, "0,1,2\n").unwrap();
     let e = format!("csv:{}", bad_csv.display());
-    let o = visor(&[
-        "eval",
-        "--experiment",
-        &e,
-        "--controllers",
-        "mfac",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("bad.csv") && stderr(&o).contains("expected 4 columns"),
-        "{}",
-        stderr(&o)
+    visor_err(
+        &[
+            "eval",
+            "--experiment",
+            &e,
+            "--controllers",
+            "mfac",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["bad.csv", "expected 4 columns"],
     );
 }
 

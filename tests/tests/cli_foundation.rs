@@ -1,6 +1,6 @@
 //! `visor dataset` and `visor inspect` end to end, including bad input.
 
-use visor_tests::{scratch, stderr, stdout, visor, visor_ok};
+use visor_tests::{scratch, stderr, stdout, visor, visor_err, visor_ok};
 
 #[test]
 fn inspect_fk_prints_stable_json() {
@@ -69,39 +69,34 @@ fn dataset_then_inspect() {
     );
 }
 
-fn expect_usage_error(args: &[&str], needle: &str) {
-    let o = visor(args);
-    assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
-    let err = stderr(&o);
-    assert!(
-        err.contains(needle),
-        "{args:?}: expected `{needle}` in {err}"
-    );
-    assert!(!err.contains("panicked"), "{err}");
-}
-
 #[test]
 fn bad_input_gives_one_clear_line_and_exit_2() {
     let d = scratch("bad");
-    expect_usage_error(
+    visor_err(
         &["inspect", "fk", "--arm", "ur5", "--q", "0,0,0"],
-        "unknown arm `ur5`",
+        &["unknown arm `ur5`"],
     );
-    expect_usage_error(&["inspect", "fk", "--q", "0,0"], "expected 3 values, got 2");
-    expect_usage_error(&["inspect", "fk", "--q", "0,9,0"], "joint 1");
-    expect_usage_error(&["inspect", "fk", "--q", "a,b,c"], "invalid value");
+    visor_err(
+        &["inspect", "fk", "--q", "0,0"],
+        &["expected 3 values, got 2"],
+    );
+    visor_err(&["inspect", "fk", "--q", "0,9,0"], &["joint 1"]);
+    visor_err(&["inspect", "fk", "--q", "a,b,c"], &["invalid value"]);
     let missing = d.join("nope.visor");
-    expect_usage_error(
+    visor_err(
         &["inspect", "dataset", missing.to_str().unwrap()],
-        "nope.visor",
+        &["nope.visor"],
     );
     let junk = d.join("junk.visor");
     std::fs::write(&junk, b"VISORDS\0\x01\0\0\0\xff\xff\0\0{}").unwrap();
-    expect_usage_error(&["inspect", "dataset", junk.to_str().unwrap()], "truncated");
+    visor_err(
+        &["inspect", "dataset", junk.to_str().unwrap()],
+        &["truncated"],
+    );
     let out = d.join("x.visor");
-    expect_usage_error(
+    visor_err(
         &["dataset", "--out", out.to_str().unwrap(), "--steps", "1"],
-        "at least 2 steps",
+        &["at least 2 steps"],
     );
     assert!(!out.exists(), "nothing written on error");
 }
@@ -120,9 +115,9 @@ fn a_failed_run_keeps_the_file_already_saved() {
         "50",
     ]);
     let before = std::fs::read(&out).unwrap();
-    expect_usage_error(
+    visor_err(
         &["dataset", "--out", out.to_str().unwrap(), "--episodes", "0"],
-        "at least 1 episode",
+        &["at least 1 episode"],
     );
     assert_eq!(std::fs::read(&out).unwrap(), before);
 }

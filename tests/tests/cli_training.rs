@@ -2,7 +2,7 @@
 
 use std::path::Path;
 
-use visor_tests::{scratch, stderr, stdout, visor, visor_ok};
+use visor_tests::{scratch, stderr, stdout, visor, visor_err, visor_ok};
 
 fn dataset(dir: &Path) -> String {
     let out = dir.join("d.visor");
@@ -60,12 +60,9 @@ fn train_then_act() {
     let a = v["action"].as_array().unwrap();
     assert_eq!(a.len(), 3);
     assert!(a.iter().all(|x| x.as_f64().unwrap().abs() <= 0.05 + 1e-6));
-    let o = visor(&["act", "--policy", pol.to_str().unwrap(), "--state", "1,2,3"]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("--state") && stderr(&o).contains("expected 9 values, got 3"),
-        "{}",
-        stderr(&o)
+    visor_err(
+        &["act", "--policy", pol.to_str().unwrap(), "--state", "1,2,3"],
+        &["--state", "expected 9 values, got 3"],
     );
 }
 
@@ -120,13 +117,6 @@ fn resumed_cli_run_ends_with_the_same_policy() {
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(stderr(&o).contains("resumed at step 120"), "{}", stderr(&o));
     assert!(stderr(&o).contains("cpu (2 threads)"), "{}", stderr(&o));
-    let o = visor(&["bench", "train", "--threads", "3", "--steps", "1"]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("--threads 3") && stderr(&o).contains("1 or 2"),
-        "{}",
-        stderr(&o)
-    );
     // Tensors compared exactly (the metadata's key order is not fixed by safetensors).
     let a = visor_core::algo::load_policy(&full).unwrap();
     let b = visor_core::algo::load_policy(&part).unwrap();
@@ -168,50 +158,58 @@ fn bad_training_input_is_explained() {
     let d = scratch("badtrain");
     let ds = dataset(&d);
     let out = d.join("p.safetensors");
-    let o = visor(&[
-        "train",
-        "--dataset",
-        &ds,
-        "--critics",
-        "0",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("critics"), "{}", stderr(&o));
-    let o = visor(&[
-        "train",
-        "--dataset",
-        "missing.visor",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("missing.visor"), "{}", stderr(&o));
+    visor_err(
+        &["bench", "train", "--threads", "3", "--steps", "1"],
+        &["--threads 3", "1 or 2"],
+    );
+    visor_err(
+        &[
+            "train",
+            "--dataset",
+            &ds,
+            "--critics",
+            "0",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["critics"],
+    );
+    visor_err(
+        &[
+            "train",
+            "--dataset",
+            "missing.visor",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["missing.visor"],
+    );
     let junk = d.join("junk.safetensors");
     std::fs::write(&junk, b"\x08\0\0\0\0\0\0\0{}").unwrap();
-    let o = visor(&[
-        "act",
-        "--policy",
-        junk.to_str().unwrap(),
-        "--state",
-        "1,2,3,4,5,6,7,8,9",
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("junk.safetensors"), "{}", stderr(&o));
-    let o = visor(&[
-        "train",
-        "--dataset",
-        &ds,
-        "--steps",
-        "10",
-        "--out",
-        out.to_str().unwrap(),
-        "--resume",
-        junk.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("--resume"), "{}", stderr(&o));
+    visor_err(
+        &[
+            "act",
+            "--policy",
+            junk.to_str().unwrap(),
+            "--state",
+            "1,2,3,4,5,6,7,8,9",
+        ],
+        &["junk.safetensors"],
+    );
+    visor_err(
+        &[
+            "train",
+            "--dataset",
+            &ds,
+            "--steps",
+            "10",
+            "--out",
+            out.to_str().unwrap(),
+            "--resume",
+            junk.to_str().unwrap(),
+        ],
+        &["--resume"],
+    );
 }
 
 /// The README's Python recipe: a policy file loads with the `safetensors` package and gives
