@@ -1,8 +1,10 @@
-//! One conformance suite for every backend: each op against the CPU backend on fresh random
-//! inputs with explicit tolerances, and whole training steps from identical weights and batches.
-//! The CPU runs it against itself in its tests; visor-gpu runs it on wgpu.
+//! One conformance suite for every backend: each op against the reference CPU backend (one
+//! thread, plain loops and `matrixmultiply`: no hand-written kernels) on fresh random inputs with
+//! explicit tolerances, and whole training steps from identical weights and batches. The CPU
+//! backend's fast paths (SIMD kernels, both cores) run it in core's tests; visor-gpu runs it on
+//! wgpu.
 
-use super::{Act, AdamStep, Backend, Cpu, MatMul, StackReduce, rng};
+use super::{Act, AdamStep, Backend, Cpu, MatMul, Simd, StackReduce, rng};
 use crate::algo::{Algo, TrainConfig, Trainer};
 use crate::dataset::Transitions;
 
@@ -28,6 +30,11 @@ fn close(what: &str, got: &[f32], want: &[f32], rel: f32, abs: f32) -> Result<()
     Ok(())
 }
 
+/// What every backend is compared with.
+pub fn reference() -> Cpu {
+    Cpu::new().with_simd(Simd::Scalar)
+}
+
 /// Runs a unary-in-place op on both backends and compares.
 fn both<B: Backend>(
     be: &mut B,
@@ -41,7 +48,7 @@ fn both<B: Backend>(
     let mut x = be.upload(init);
     f_b(be, &mut x);
     let got = be.read(&x);
-    let mut cpu = Cpu::new();
+    let mut cpu = reference();
     let mut y = init.to_vec();
     f_c(&mut cpu, &mut y);
     close(what, &got, &y, rel, abs)
@@ -49,7 +56,7 @@ fn both<B: Backend>(
 
 /// Every op of the trait against the CPU backend.
 pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
-    let mut cpu = Cpu::new();
+    let mut cpu = reference();
     let mut seed = 100;
     // Matmul in every layout, with sharing and accumulation, at sizes that cover tile edges.
     for &(m, n, k) in &[
@@ -316,7 +323,7 @@ pub fn training<B: Backend>(
         hidden: vec![32, 32],
         ..TrainConfig::preset(algo)
     };
-    let mut cpu = Cpu::new();
+    let mut cpu = reference();
     let mut a = Trainer::new(be, cfg.clone(), agents, &data, 0.05).map_err(|e| e.to_string())?;
     let mut b = Trainer::new(&mut cpu, cfg, agents, &data, 0.05).map_err(|e| e.to_string())?;
     for _ in 0..steps {
