@@ -7,6 +7,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use visor_core::Rig;
+use visor_core::algo::run::{RunOptions, run as run_training};
 use visor_core::algo::{Algo, Policy, TrainConfig, Trainer, save_policy};
 use visor_core::dataset::{self, CollectConfig, Dataset, Format, RecombineConfig};
 use visor_core::env::EnvConfig;
@@ -102,23 +103,17 @@ fn train_all(
                             &ds.transitions,
                             ds.meta.env.action_bound as f32,
                         )?;
-                        let chunk = 1000;
-                        while tr.step < job.steps {
-                            let n = chunk.min(job.steps - tr.step);
-                            for _ in 0..n {
-                                tr.step(&mut be);
-                            }
-                            pb.inc(n);
-                        }
-                        let st = tr.stats(&mut be);
-                        if !(st.critic_loss.is_finite() && st.actor_loss.is_finite()) {
-                            anyhow::bail!(
-                                "training {:?} seed {} diverged (non-finite loss at step {})",
-                                job.algo,
-                                job.seed,
-                                tr.step
-                            );
-                        }
+                        // The same loop as `visor train` (NaN/Inf guard at every log point).
+                        let opts = RunOptions {
+                            log_every: 1000,
+                            ..Default::default()
+                        };
+                        let mut done = 0;
+                        run_training(&mut be, &mut tr, &ds.meta.rig, &opts, |st| {
+                            pb.inc(st.step - done);
+                            done = st.step;
+                        })
+                        .with_context(|| format!("training {:?} seed {}", job.algo, job.seed))?;
                         let p = tr.policy(&mut be, 0, &ds.meta.rig);
                         save_policy(&p, &job.out)?;
                         Ok(p)
