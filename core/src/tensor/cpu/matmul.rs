@@ -25,6 +25,37 @@ const PARALLEL_FLOPS: u64 = 40_000;
 /// Forward products with at least this many rows split C's rows rather than k.
 const ROW_SPLIT: usize = 64;
 
+/// `A·Bᵀ` sub-products with at least this many rows run on a transposed copy of B (AVX-512).
+#[cfg(target_arch = "x86_64")]
+const TRANSPOSE_M: usize = 64;
+
+#[cfg(target_arch = "x86_64")]
+thread_local! {
+    /// Each thread's transposed copy of B (grown once to the largest block, then reused).
+    static TRANSPOSED: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// `out[kk·n + j] = b[j·ld + kk]` for j < n, kk < k, in 16 × 16 blocks.
+///
+/// # Safety
+/// `b` addresses n rows of k elements with stride `ld`.
+#[cfg(target_arch = "x86_64")]
+unsafe fn transpose(b: *const f32, ld: usize, n: usize, k: usize, out: &mut Vec<f32>) {
+    if out.len() < n * k {
+        out.resize(n * k, 0.0);
+    }
+    for j0 in (0..n).step_by(16) {
+        for k0 in (0..k).step_by(16) {
+            for j in j0..(j0 + 16).min(n) {
+                for kk in k0..(k0 + 16).min(k) {
+                    // SAFETY: j < n, kk < k.
+                    out[kk * n + j] = unsafe { *b.add(j * ld + kk) };
+                }
+            }
+        }
+    }
+}
+
 /// One sub-product `C (+)= op(A) · op(B)` with explicit strides (C's columns are contiguous).
 #[derive(Clone, Copy)]
 struct Sub {
@@ -67,6 +98,26 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
                         s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
                     );
                 }
+            } else if s.rsb == 1 && simd == Simd::Avx512 && s.m >= TRANSPOSE_M {
+                // Many rows of A against Bᵀ: the broadcast kernel on a transposed copy of B
+                // beats the dot-product kernel by far more than the copy costs.
+                return TRANSPOSED.with(|t| {
+                    let mut t = t.borrow_mut();
+                    transpose(s.b, s.csb, s.n, s.k, &mut t);
+                    super::small_gemm512::gemm_nn(
+                        s.m,
+                        s.n,
+                        s.k,
+                        s.a,
+                        s.rsa,
+                        s.csa,
+                        t.as_ptr(),
+                        s.n,
+                        s.c,
+                        s.ldc,
+                        s.acc,
+                    )
+                });
             } else if s.rsb == 1 && s.csa == 1 {
                 if simd == Simd::Avx512 {
                     return super::small_gemm512::gemm_nt(
