@@ -358,3 +358,89 @@ fn policy_controller_matches_the_reference_forward() {
         }
     }
 }
+
+/// The policy maps `[f, f*, q]` to `[f, f* − f, q]` with the error clip before normalising, the
+/// way its file says (format version 2); a version-1 file (written before the input map
+/// existed) still loads, as the raw encoding it was trained on; other versions are refused.
+#[test]
+fn state_encoding_is_stored_with_the_policy_and_old_files_load_raw() {
+    use std::collections::HashMap;
+    use visor_core::algo::{InputMap, StateEncoding};
+    let data = toy(300);
+    let rig = RigSpec::preset("puma560").unwrap();
+    let mut be = Cpu::new();
+    let cfg = TrainConfig {
+        error_clip: Some(0.5),
+        ..small_cfg(Algo::Mnmd3bc, 10)
+    };
+    let mut tr = Trainer::new(&mut be, cfg, 1, &data, 0.05).unwrap();
+    for _ in 0..10 {
+        tr.step(&mut be);
+    }
+    let pol = tr.policy(&mut be, 0, &rig);
+    assert_eq!(
+        pol.input,
+        InputMap {
+            encoding: StateEncoding::Error,
+            error_clip: 0.5
+        }
+    );
+    // The act is the MLP of the normalised, encoded, clipped state.
+    let s = [0.2f64, -0.1, 0.3, 0.9, 0.9, -0.6, 0.1, 0.4, -0.2];
+    let mut x = [0f32; 9];
+    pol.input.encode(&s, &mut x);
+    let e = ((x[3] * x[3] + x[4] * x[4] + x[5] * x[5]) as f64).sqrt();
+    assert!((e - 0.5).abs() < 1e-6, "clipped to 0.5, got {e}");
+    let mut far = s;
+    far[3] += 5.0; // further along the same clipped direction is a different error...
+    assert_ne!(pol.act(&far).unwrap(), pol.act(&s).unwrap());
+    // ...but scaling the error beyond the clip changes nothing.
+    let scaled: Vec<f64> = (0..9)
+        .map(|j| {
+            if (3..6).contains(&j) {
+                s[j - 3] + 3.0 * (s[j] - s[j - 3])
+            } else {
+                s[j]
+            }
+        })
+        .collect();
+    let (a, b) = (pol.act(&scaled).unwrap(), pol.act(&s).unwrap());
+    for (x, y) in a.iter().zip(&b) {
+        assert!((x - y).abs() < 1e-6, "{x} vs {y}");
+    }
+    let p = tmp("enc.safetensors");
+    save_policy(&pol, &p).unwrap();
+    assert_eq!(load_policy(&p).unwrap(), pol);
+
+    // Rewrite the file's metadata as version 1 (no error_clip) and as an unknown version 9.
+    let bytes = std::fs::read(&p).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let meta = md.metadata().clone().unwrap();
+    let rewrite = |version: &str| -> Vec<u8> {
+        let mut m: HashMap<String, String> = meta.clone();
+        m.insert("format_version".into(), version.into());
+        m.remove("error_clip");
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> =
+            st.tensors().into_iter().collect();
+        safetensors::serialize(views, Some(m)).unwrap()
+    };
+    let v1 = policy_from_bytes(&rewrite("1"), std::path::Path::new("v1.safetensors")).unwrap();
+    assert_eq!(v1.input, InputMap::RAW);
+    assert_eq!(v1.config.encoding, StateEncoding::Raw);
+    let mut raw = [0f32; 9];
+    v1.input.encode(&s, &mut raw);
+    assert_eq!(raw[3], 0.9, "a version-1 policy sees the target itself");
+    let e = policy_from_bytes(&rewrite("9"), std::path::Path::new("v9.safetensors"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("v9.safetensors") && e.contains("format_version"),
+        "{e}"
+    );
+    // A version-2 file must say its clip.
+    let e = policy_from_bytes(&rewrite("2"), std::path::Path::new("v2.safetensors"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("error_clip"), "{e}");
+}

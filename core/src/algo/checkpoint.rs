@@ -6,7 +6,8 @@
 //! `agents.{k}.` plus `critic.{i}.*`, `actor_target.*`, `critic_target.{i}.*`, and Adam's
 //! `exp_avg` / `exp_avg_sq` as `adam.actor.0.weight.exp_avg` etc. Metadata (strings): `format`
 //! = "visor", `format_version`, `kind` ("policy" | "checkpoint"), `config` and `rig` (JSON),
-//! `state_dim`, `action_dim`, `action_bound`, `step`, `agents`.
+//! `state_dim`, `action_dim`, `action_bound`, `step`, `agents`, and for policies `error_clip`
+//! (the clip of `f* − f` in feature units, `inf` for none; the encoding is `config.encoding`).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -14,6 +15,7 @@ use std::path::Path;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 use super::config::TrainConfig;
+use super::encoding::{InputMap, StateEncoding};
 use super::policy::{DenseLayer, Policy};
 use super::trainer::{Normalizer, Trainer};
 use crate::error::{Error, Result};
@@ -22,7 +24,10 @@ use crate::nn::{StackedLinear, StackedMlp};
 use crate::rig::RigSpec;
 use crate::tensor::Backend;
 
-pub const FORMAT_VERSION: &str = "1";
+/// 2: the policy's input map (`config.encoding`, metadata `error_clip`). Policy files of
+/// version 1 still load, as the raw `[f, f*, q]` encoding they were trained on; version 1
+/// checkpoints are refused (resuming one would train on another input).
+pub const FORMAT_VERSION: &str = "2";
 
 /// A named f32 tensor on the host.
 struct Named {
@@ -249,12 +254,38 @@ impl<B: Backend> Trainer<B> {
         config.seed = self.cfg.seed + k as u64;
         Policy {
             layers,
+            input: self.input,
             norm: self.norm.clone(),
             action_bound: self.action_bound,
             rig: rig.clone(),
             config,
             step: self.step,
         }
+    }
+
+    /// The M critics of agent `k` on the host (PyTorch layout), for studies that evaluate
+    /// `Q(s, a)` away from the minibatches: input `[normalised encoded state, action / bound]`.
+    pub fn critics_of(&self, be: &mut B, k: usize) -> Vec<Vec<DenseLayer>> {
+        let m = self.cfg.critics;
+        let ws: Vec<(Vec<f32>, Vec<f32>, usize, usize)> = self
+            .critic
+            .layers
+            .iter()
+            .map(|l| (be.read(&l.w), be.read(&l.b), l.inp, l.out))
+            .collect();
+        (0..m)
+            .map(|i| {
+                let g = k * m + i;
+                ws.iter()
+                    .map(|(w, b, inp, out)| DenseLayer {
+                        inp: *inp,
+                        out: *out,
+                        weight: to_torch(w, g, *inp, *out),
+                        bias: b[g * out..(g + 1) * out].to_vec(),
+                    })
+                    .collect()
+            })
+            .collect()
     }
 
     /// Writes a full checkpoint (all agents, targets, Adam state) atomically.
@@ -295,6 +326,7 @@ impl<B: Backend> Trainer<B> {
             .map_err(|e| bad(format!("not a readable safetensors file: {e}")))?;
         let meta = read_meta(&bytes, path)?;
         expect_meta(&meta, "kind", "checkpoint", path)?;
+        expect_meta(&meta, "format_version", FORMAT_VERSION, path)?;
         expect_meta(&meta, "arm", &rig.arm.name, path)?;
         expect_meta(&meta, "state_dim", &self.state_dim.to_string(), path)?;
         expect_meta(&meta, "action_dim", &self.action_dim.to_string(), path)?;
@@ -373,11 +405,14 @@ fn read_meta(bytes: &[u8], path: &Path) -> Result<HashMap<String, String>> {
             "safetensors file without visor metadata (format = visor)",
         ));
     }
-    if meta.get("format_version").map(String::as_str) != Some(FORMAT_VERSION) {
+    if !matches!(
+        meta.get("format_version").map(String::as_str),
+        Some("1") | Some(FORMAT_VERSION)
+    ) {
         return Err(Error::bad_file(
             path,
             format!(
-                "unsupported format_version {:?} (this build reads {FORMAT_VERSION})",
+                "unsupported format_version {:?} (this build reads 1 and {FORMAT_VERSION})",
                 meta.get("format_version")
             ),
         ));
@@ -457,6 +492,8 @@ pub fn policy_to_bytes(p: &Policy) -> Result<Vec<u8>> {
         p.step,
         1,
     )?;
+    let mut meta = meta;
+    meta.insert("error_clip".into(), p.input.error_clip.to_string());
     serialize(&t, meta)
 }
 
@@ -484,9 +521,24 @@ pub fn policy_from_bytes(bytes: &[u8], path: &Path) -> Result<Policy> {
         .and_then(|v| v.parse().ok())
         .filter(|b: &f32| *b > 0.0)
         .ok_or_else(|| bad("metadata `action_bound` missing or not positive".into()))?;
-    let config: TrainConfig =
+    let mut config: TrainConfig =
         serde_json::from_str(meta.get("config").map(String::as_str).unwrap_or(""))
             .map_err(|e| bad(format!("metadata `config`: {e}")))?;
+    let input = if meta.get("format_version").map(String::as_str) == Some("1") {
+        // Written before the input map existed: trained on the raw state.
+        config.encoding = StateEncoding::Raw;
+        InputMap::RAW
+    } else {
+        let error_clip: f32 = meta
+            .get("error_clip")
+            .and_then(|v| v.parse().ok())
+            .filter(|c: &f32| *c > 0.0)
+            .ok_or_else(|| bad("metadata `error_clip` missing or not positive".into()))?;
+        InputMap {
+            encoding: config.encoding,
+            error_clip,
+        }
+    };
     let rig: RigSpec = serde_json::from_str(meta.get("rig").map(String::as_str).unwrap_or(""))
         .map_err(|e| bad(format!("metadata `rig`: {e}")))?;
     let step: u64 = meta.get("step").and_then(|v| v.parse().ok()).unwrap_or(0);
@@ -510,6 +562,7 @@ pub fn policy_from_bytes(bytes: &[u8], path: &Path) -> Result<Policy> {
     };
     let p = Policy {
         layers,
+        input,
         norm,
         action_bound: bound,
         rig,

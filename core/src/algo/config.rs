@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::encoding::StateEncoding;
 use crate::error::{Error, Result};
 
 /// Which algorithm a config describes; sets the defaults of the options below.
@@ -76,6 +77,12 @@ pub struct TrainConfig {
     pub bc: BcWeight,
     /// Normalise states by the dataset's mean and std (TD3+BC), stored with the policy.
     pub normalize: bool,
+    /// The networks' input: `error` = `[f, f* − f, q]` (default), `raw` = the paper's literal
+    /// `[f, f*, q]` (see `encoding.rs` for why).
+    pub encoding: StateEncoding,
+    /// Largest `‖f* − f‖` the deployed policy is handed (feature units); left out, the largest in
+    /// the training data. Stored with the policy.
+    pub error_clip: Option<f32>,
     pub seed: u64,
 }
 
@@ -119,6 +126,8 @@ impl TrainConfig {
             actor_q,
             bc,
             normalize: true,
+            encoding: StateEncoding::Error,
+            error_clip: None,
             seed: 0,
         }
     }
@@ -143,6 +152,11 @@ impl TrainConfig {
         if !(self.actor_lr > 0.0 && self.critic_lr > 0.0) {
             return bad("actor_lr/critic_lr", "must be positive".into());
         }
+        if let Some(c) = self.error_clip
+            && !(c > 0.0)
+        {
+            return bad("error_clip", format!("must be positive, got {c}"));
+        }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad("hidden", "need at least one non-empty hidden layer".into());
         }
@@ -163,18 +177,7 @@ impl TrainConfig {
     /// The preset of `algo` overlaid with the keys of a JSON or TOML file: a file need name only
     /// what it changes. The file may set `algo` itself, which then picks the preset.
     pub fn from_file(path: &std::path::Path, algo: Option<Algo>) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let is_toml = path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("toml"));
-        let value: serde_json::Value = if is_toml {
-            let t: toml::Value = toml::from_str(&text)
-                .map_err(|e| Error::bad_file(path, format!("invalid TOML: {e}")))?;
-            serde_json::to_value(t).map_err(|e| Error::bad_file(path, e.to_string()))?
-        } else {
-            serde_json::from_str(&text)
-                .map_err(|e| Error::bad_file(path, format!("invalid JSON: {e}")))?
-        };
+        let value: serde_json::Value = crate::fsutil::read_settings(path, "training config")?;
         let serde_json::Value::Object(over) = value else {
             return Err(Error::bad_file(
                 path,

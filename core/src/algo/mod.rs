@@ -2,11 +2,13 @@
 
 pub mod checkpoint;
 mod config;
+mod encoding;
 mod policy;
 pub mod run;
 mod trainer;
 
 pub use checkpoint::{load_policy, policy_from_bytes, policy_to_bytes, save_policy};
 pub use config::{ActorQ, Algo, BcWeight, TargetReduce, TrainConfig};
-pub use policy::{DenseLayer, Policy};
+pub use encoding::{InputMap, StateEncoding};
+pub use policy::{DenseLayer, Policy, mlp_forward};
 pub use trainer::{Normalizer, StepStats, Trainer};

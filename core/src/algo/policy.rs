@@ -2,6 +2,7 @@
 //! controllers, `visor act` and the browser run; it needs no backend.
 
 use super::config::TrainConfig;
+use super::encoding::InputMap;
 use super::trainer::Normalizer;
 use crate::error::{Error, Result};
 use crate::rig::RigSpec;
@@ -19,6 +20,8 @@ pub struct DenseLayer {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Policy {
     pub layers: Vec<DenseLayer>,
+    /// Applied to `[f, f*, q]` before `norm`.
+    pub input: InputMap,
     pub norm: Normalizer,
     /// Actions are `action_bound · tanh(·)`.
     pub action_bound: f32,
@@ -69,7 +72,24 @@ impl Policy {
         if self.norm.std.iter().any(|&v| !(v > 0.0)) {
             return Err(Error::config("obs_std", "must be positive"));
         }
+        if !(self.input.error_clip > 0.0) {
+            return Err(Error::config("error_clip", "must be positive"));
+        }
+        if s < 6 {
+            return Err(Error::config(
+                "state_dim",
+                format!("must be at least 6, got {s}"),
+            ));
+        }
         Ok(())
+    }
+
+    /// The network's input for `state` (`[f, f*, q]`) into `x`: the encoding, its clip, then
+    /// the normalisation. The one place the controllers, `visor act` and the browser map a state.
+    pub fn input_into(&self, state: &[f64], x: &mut [f32]) {
+        let s = self.state_dim();
+        self.input.encode(&state[..s], &mut x[..s]);
+        self.norm.apply_in_place(&mut x[..s]);
     }
 
     /// `Δq = bound · π(normalise(s))`, in f32 as trained, into `out`; `scratch` avoids allocation
@@ -86,9 +106,7 @@ impl Policy {
             b.resize(width, 0.0);
         }
         let [x, y] = scratch;
-        for j in 0..s {
-            x[j] = (state[j] as f32 - self.norm.mean[j]) / self.norm.std[j];
-        }
+        self.input_into(state, x);
         let last = self.layers.len() - 1;
         for (li, l) in self.layers.iter().enumerate() {
             for o in 0..l.out {
@@ -126,4 +144,27 @@ impl Policy {
         self.act_into(state, &mut out, &mut scratch);
         Ok(out)
     }
+}
+
+/// A host forward pass through dense layers with ReLU between them: the output layer is `tanh`
+/// for an actor and linear for a critic.
+pub fn mlp_forward(layers: &[DenseLayer], x: &[f32], tanh_out: bool) -> Vec<f32> {
+    let mut cur = x.to_vec();
+    let last = layers.len().saturating_sub(1);
+    for (li, l) in layers.iter().enumerate() {
+        let mut y = l.bias.clone();
+        for (o, yo) in y.iter_mut().enumerate() {
+            let w = &l.weight[o * l.inp..(o + 1) * l.inp];
+            *yo += w.iter().zip(&cur).map(|(a, b)| a * b).sum::<f32>();
+        }
+        if li == last {
+            if tanh_out {
+                y.iter_mut().for_each(|v| *v = v.tanh());
+            }
+        } else {
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+        }
+        cur = y;
+    }
+    cur
 }

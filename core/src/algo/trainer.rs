@@ -6,6 +6,7 @@
 //! nothing and reads nothing back.
 
 use super::config::{ActorQ, BcWeight, TargetReduce, TrainConfig};
+use super::encoding::{InputMap, StateEncoding};
 use crate::dataset::Transitions;
 use crate::error::{Error, Result};
 use crate::nn::StackedMlp;
@@ -28,20 +29,19 @@ pub struct Normalizer {
 }
 
 impl Normalizer {
-    /// Mean and std of the dataset's observations; std + 1e-3 as TD3+BC, so constant
+    /// Mean and std of observation rows of width `s`; std + 1e-3 as TD3+BC, so constant
     /// dimensions do not divide by zero.
-    pub fn from_data(t: &Transitions) -> Self {
-        let s = t.state_dim;
-        let n = t.len().max(1) as f64;
+    pub fn from_rows(rows: &[f32], s: usize) -> Self {
+        let n = (rows.len() / s.max(1)).max(1) as f64;
         let mut mean = vec![0f64; s];
         let mut sq = vec![0f64; s];
-        for row in t.observations.chunks_exact(s) {
+        for row in rows.chunks_exact(s) {
             for j in 0..s {
                 mean[j] += row[j] as f64;
             }
         }
         mean.iter_mut().for_each(|m| *m /= n);
-        for row in t.observations.chunks_exact(s) {
+        for row in rows.chunks_exact(s) {
             for j in 0..s {
                 let d = row[j] as f64 - mean[j];
                 sq[j] += d * d;
@@ -61,9 +61,9 @@ impl Normalizer {
         }
     }
 
-    pub fn apply(&self, s: &[f32], out: &mut [f32]) {
-        for j in 0..s.len() {
-            out[j] = (s[j] - self.mean[j]) / self.std[j];
+    pub fn apply_in_place(&self, x: &mut [f32]) {
+        for (j, v) in x.iter_mut().enumerate() {
+            *v = (*v - self.mean[j]) / self.std[j];
         }
     }
 }
@@ -100,6 +100,8 @@ pub struct Trainer<B: Backend> {
     pub state_dim: usize,
     pub action_dim: usize,
     pub action_bound: f32,
+    /// The state encoding and error clip the deployed policy applies before `norm`.
+    pub input: InputMap,
     pub norm: Normalizer,
     /// Gradient steps done.
     pub step: u64,
@@ -151,16 +153,32 @@ impl<B: Backend> Trainer<B> {
         }
         let (s_dim, a_dim, n) = (data.state_dim, data.action_dim, data.len());
         let (k, m, bsz) = (agents, cfg.critics, cfg.batch);
-        let norm = if cfg.normalize {
-            Normalizer::from_data(data)
-        } else {
-            Normalizer::identity(s_dim)
+        let input = InputMap {
+            encoding: cfg.encoding,
+            error_clip: match cfg.encoding {
+                StateEncoding::Raw => f32::INFINITY,
+                StateEncoding::Error => cfg
+                    .error_clip
+                    .unwrap_or_else(|| InputMap::data_reach(&data.observations, s_dim)),
+            },
         };
         let mut obs = vec![0f32; n * s_dim];
         let mut next_obs = vec![0f32; n * s_dim];
         for i in 0..n {
-            norm.apply(data.obs(i), &mut obs[i * s_dim..(i + 1) * s_dim]);
-            norm.apply(data.next_obs(i), &mut next_obs[i * s_dim..(i + 1) * s_dim]);
+            let row = i * s_dim..(i + 1) * s_dim;
+            input.encode_unclipped(data.obs(i), &mut obs[row.clone()]);
+            input.encode_unclipped(data.next_obs(i), &mut next_obs[row]);
+        }
+        let norm = if cfg.normalize {
+            Normalizer::from_rows(&obs, s_dim)
+        } else {
+            Normalizer::identity(s_dim)
+        };
+        for row in obs
+            .chunks_exact_mut(s_dim)
+            .chain(next_obs.chunks_exact_mut(s_dim))
+        {
+            norm.apply_in_place(row);
         }
         let act: Vec<f32> = data
             .actions
@@ -224,6 +242,7 @@ impl<B: Backend> Trainer<B> {
             state_dim: s_dim,
             action_dim: a_dim,
             action_bound,
+            input,
             norm,
             step: 0,
             data: dev,

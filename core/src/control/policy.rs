@@ -56,10 +56,7 @@ impl Controller for PolicyController {
     fn reset(&mut self) {}
     fn act(&mut self, s: &[f64], dq: &mut [f64]) {
         let p = &self.policy;
-        let n_in = p.state_dim();
-        for j in 0..n_in {
-            self.x[j] = (s[j] as f32 - p.norm.mean[j]) / p.norm.std[j];
-        }
+        p.input_into(s, &mut self.x);
         let last = p.layers.len() - 1;
         for (li, (l, wt)) in p.layers.iter().zip(&self.wt).enumerate() {
             let y = &mut self.y[..l.out];
