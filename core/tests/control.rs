@@ -236,7 +236,10 @@ fn a_trained_policy_beats_the_zero_controller() {
         &rig,
         &EnvConfig::default(),
         &collect,
-        &RecombineConfig { offsets: 1 },
+        &RecombineConfig {
+            offsets: 1,
+            ..RecombineConfig::literal()
+        },
         |_, _| {},
     )
     .unwrap();

@@ -18,7 +18,10 @@ fn small(arm: &str, offsets: usize) -> Dataset {
         &rig,
         &EnvConfig::default(),
         &collect,
-        &RecombineConfig { offsets },
+        &RecombineConfig {
+            offsets,
+            ..RecombineConfig::literal()
+        },
         |_, _| {},
     )
     .unwrap()

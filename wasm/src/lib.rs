@@ -444,7 +444,8 @@ impl BrowserTrainer {
             &rig,
             &env,
             &collect,
-            &RecombineConfig { offsets: 1 },
+            // The default recipe, as `visor dataset` builds it.
+            &RecombineConfig::default(),
             |_, _| {},
         )
         .map_err(js)?;

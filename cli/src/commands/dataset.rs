@@ -5,7 +5,7 @@ use visor_core::Rig;
 use visor_core::dataset::{self, CollectConfig, Format, RecombineConfig, Summary};
 use visor_core::env::EnvConfig;
 
-use crate::args::{DatasetArgs, FormatArg};
+use crate::args::{DatasetArgs, FormatArg, RecombineArg};
 use crate::progress::bar;
 
 pub fn run(a: DatasetArgs) -> anyhow::Result<()> {
@@ -23,7 +23,16 @@ pub fn run(a: DatasetArgs) -> anyhow::Result<()> {
     if let Some(s) = a.seed {
         collect.seed = s;
     }
-    let mut recombine = RecombineConfig::default();
+    let mut recombine = match a.recombine {
+        RecombineArg::Exact => RecombineConfig::exact(),
+        RecombineArg::Literal => RecombineConfig::literal(),
+    };
+    if let Some(j) = a.exact_window {
+        if a.recombine == RecombineArg::Literal {
+            anyhow::bail!("--exact-window needs --recombine exact");
+        }
+        recombine.exact_window = j;
+    }
     if let Some(k) = a.offsets {
         recombine.offsets = k;
     }
@@ -65,8 +74,15 @@ pub fn print_summary(s: &Summary) {
     );
     println!("recorded steps     {} (kept episodes)", s.raw_steps);
     println!(
-        "transitions        {} (offsets k = 1..={})",
-        s.transitions, s.max_offset
+        "transitions        {} (offsets k = 1..={}{}{})",
+        s.transitions,
+        s.max_offset,
+        if s.exact_window > 1 {
+            format!(", exact pairs within {} steps", s.exact_window)
+        } else {
+            String::new()
+        },
+        if s.hold { ", hold" } else { "" }
     );
     println!("state / action dim {} / {}", s.state_dim, s.action_dim);
     let names = ["u (px)", "v (px)", "depth (mm)"];

@@ -58,7 +58,13 @@ pub fn build(
 ) -> Result<Dataset> {
     env.validate()?;
     let col = collect(rig, collect_cfg, progress)?;
-    let transitions = recombine(&col.episodes, recombine_cfg, env.alpha, env.beta)?;
+    let transitions = recombine(
+        &col.episodes,
+        recombine_cfg,
+        env.alpha,
+        env.beta,
+        env.action_bound,
+    )?;
     let meta = DatasetMeta {
         producer: format!("visor {}", env!("CARGO_PKG_VERSION")),
         rig: rig.spec(),
@@ -151,6 +157,8 @@ impl Dataset {
             episodes_discarded: m.episodes_discarded,
             raw_steps: m.raw_steps,
             max_offset: m.recombine.offsets,
+            exact_window: m.recombine.exact_window,
+            hold: m.recombine.hold,
             state_dim: m.state_dim,
             action_dim: m.action_dim,
             feature_range: f_range,
@@ -176,6 +184,9 @@ pub struct Summary {
     pub episodes_discarded: usize,
     pub raw_steps: usize,
     pub max_offset: usize,
+    /// Exact recombination window J (0: none) and whether hold transitions were added.
+    pub exact_window: usize,
+    pub hold: bool,
     pub state_dim: usize,
     pub action_dim: usize,
     /// `[min, max]` of u, v (px) and depth (mm) over the observations.

@@ -7,6 +7,17 @@
 //! (the target *is* the next feature); k = 2..K relabel the same motion with targets further
 //! along the episode (hindsight-style), so the critic also sees non-zero distance rewards while
 //! the action stays the one-step move that was really made.
+//!
+//! Exact recombination (`exact_window` J > 0, `hold`) rests on what makes this task special: the
+//! scene is static and the camera fixed, so the features are a function of the joint angles
+//! alone. Any two recorded states t and t + j of an episode whose joint difference lies within
+//! the action bound are therefore an *exact* one-step transition, in both directions, and the
+//! feature reached is known: `s = [f_t, f_{t+j}, q_t]`, `a = q_{t+j} − q_t`,
+//! `s' = [f_{t+j}, f_{t+j}, q_{t+j}]` (the target held), reward eq. (14) with a zero distance
+//! term because the move reaches it. These give the larger moves, up to the bound, that a smooth
+//! random walk rarely makes in one step, and undo its drift by going both ways. A hold
+//! transition (`a = 0` at the target, `s = s' = [f_t, f_t, q_t]`) states the one fact a
+//! positioning controller needs most: on the target, stand still.
 
 use serde::{Deserialize, Serialize};
 
@@ -16,18 +27,43 @@ use crate::error::{Error, Result};
 
 /// Reorganisation settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+/// Missing fields read as the literal recipe, so a dataset written before exact recombination
+/// existed is described as what it is.
+#[serde(deny_unknown_fields, default = "RecombineConfig::literal")]
 pub struct RecombineConfig {
     /// Largest target offset K (1 = the paper's literal recipe).
     pub offsets: usize,
+    /// Exact recombination: pairs (t, t + j) for j = 2..=J whose joint difference is within the
+    /// action bound become exact one-step transitions both ways (0 = off, the paper's recipe).
+    pub exact_window: usize,
+    /// Add one hold transition (`a = 0` on the target) per recorded step.
+    pub hold: bool,
 }
 
 impl Default for RecombineConfig {
-    /// K = 1, the paper's literal recipe: measured here, MN-MD3+BC tracks the spiral with a mean
-    /// error of 8.2 trained on it, against 21 with K = 3 and 53 with K = 8 (one seed each, 1e5
-    /// steps); `visor reproduce` repeats the comparison over seeds.
+    /// K = 1 plus exact recombination: see [`RecombineConfig::exact`].
     fn default() -> Self {
-        RecombineConfig { offsets: 1 }
+        Self::exact()
+    }
+}
+
+impl RecombineConfig {
+    /// The paper's literal recipe (eq. 16–17): every transition's target is the next feature.
+    pub fn literal() -> Self {
+        RecombineConfig {
+            offsets: 1,
+            exact_window: 0,
+            hold: false,
+        }
+    }
+
+    /// The literal transitions plus exact pairs within 16 recorded steps and hold transitions.
+    pub fn exact() -> Self {
+        RecombineConfig {
+            offsets: 1,
+            exact_window: 16,
+            hold: true,
+        }
     }
 }
 
@@ -115,13 +151,21 @@ impl Transitions {
     }
 }
 
-/// Builds transitions from episodes with offsets k = 1..=K.
+/// Builds transitions from episodes with offsets k = 1..=K, then the exact pairs and hold
+/// transitions the config asks for. `bound` is the per-joint action bound (rad).
 pub fn recombine(
     episodes: &[Episode],
     cfg: &RecombineConfig,
     alpha: f64,
     beta: f64,
+    bound: f64,
 ) -> Result<Transitions> {
+    if cfg.exact_window > u16::MAX as usize {
+        return Err(Error::config(
+            "exact_window",
+            format!("J must be at most 65535, got {}", cfg.exact_window),
+        ));
+    }
     if cfg.offsets == 0 || cfg.offsets > u16::MAX as usize {
         return Err(Error::config(
             "offsets",
@@ -162,6 +206,39 @@ pub fn recombine(
                 );
                 out.terminals.push(0);
                 out.offsets.push(k as u16);
+            }
+        }
+        let push_exact = |from: usize, to: usize, out: &mut Transitions| {
+            let a: Vec<f64> = ep.q[to]
+                .iter()
+                .zip(&ep.q[from])
+                .map(|(a, b)| a - b)
+                .collect();
+            push_state(&mut out.observations, &ep.f[from], &ep.f[to], &ep.q[from]);
+            out.actions.extend(a.iter().map(|&x| x as f32));
+            out.rewards
+                .push(reward(alpha, beta, &ep.f[to], &ep.f[to], &a) as f32);
+            push_state(&mut out.next_observations, &ep.f[to], &ep.f[to], &ep.q[to]);
+            out.terminals.push(0);
+            out.offsets.push(from.abs_diff(to) as u16);
+        };
+        for t in 0..len {
+            for j in 2..=cfg.exact_window {
+                if t + j >= len {
+                    break;
+                }
+                let within = ep.q[t + j]
+                    .iter()
+                    .zip(&ep.q[t])
+                    .all(|(a, b)| (a - b).abs() <= bound);
+                if !within {
+                    continue;
+                }
+                push_exact(t, t + j, &mut out);
+                push_exact(t + j, t, &mut out);
+            }
+            if cfg.hold {
+                push_exact(t, t, &mut out);
             }
         }
     }
