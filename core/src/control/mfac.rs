@@ -23,6 +23,10 @@ pub struct MfacConfig {
     pub lambda: f64,
     /// Probing move per joint for Φ(1) (rad).
     pub probe: f64,
+    /// Features are divided by this before the controller sees them (1 = Table 3's raw pixels
+    /// and millimetres). With Φ in feature units per radian, ‖Φ‖² ≫ λ on raw features and λ stops
+    /// mattering; scaled to units of about 100 px/mm, Φ is of order one and λ damps as intended.
+    pub feature_scale: f64,
 }
 
 impl Default for MfacConfig {
@@ -33,12 +37,14 @@ impl Default for MfacConfig {
             mu: 0.92,
             lambda: 1.56,
             probe: 0.01,
+            feature_scale: 1.0,
         }
     }
 }
 
 pub struct Mfac {
     cfg: MfacConfig,
+    label: String,
     n: usize,
     phi: DMatrix<f64>,
     phi0: DMatrix<f64>,
@@ -49,9 +55,15 @@ pub struct Mfac {
 }
 
 impl Mfac {
+    /// "MFAC" in tables and figures.
     pub fn new(cfg: MfacConfig, n: usize) -> Self {
+        Self::labelled(cfg, n, "MFAC")
+    }
+
+    pub fn labelled(cfg: MfacConfig, n: usize, label: &str) -> Self {
         Mfac {
             cfg,
+            label: label.into(),
             n,
             phi: DMatrix::zeros(3, n),
             phi0: DMatrix::zeros(3, n),
@@ -69,7 +81,7 @@ impl Mfac {
 
 impl Controller for Mfac {
     fn name(&self) -> String {
-        "MFAC".into()
+        self.label.clone()
     }
 
     fn reset(&mut self) {
@@ -81,8 +93,8 @@ impl Controller for Mfac {
     }
 
     fn act(&mut self, s: &[f64], dq: &mut [f64]) {
-        let y = DVector::from_column_slice(&s[..3]);
-        let y_star = DVector::from_column_slice(&s[3..6]);
+        let y = DVector::from_column_slice(&s[..3]) / self.cfg.feature_scale;
+        let y_star = DVector::from_column_slice(&s[3..6]) / self.cfg.feature_scale;
         // Probing: move joint i by +probe, read the response next step, then move back.
         if self.probing < 2 * self.n {
             if let Some(prev) = &self.prev_y

@@ -11,6 +11,10 @@ pub enum Path3 {
     Spiral,
     /// x = 0.4 cos(0.8πt), y = 0.4 sin(0.8πt), z = 0.3, t ∈ [0, 5].
     Circle,
+    /// A Lissajous figure, x = 0.4 sin(0.4πt), y = 0.35 sin(0.8πt + π/4),
+    /// z = 0.5 + 0.2 sin(0.2πt), t ∈ [0, 8]: the path baselines and recipes are tuned on, so
+    /// that no reported experiment is one they were chosen on.
+    Lissajous,
 }
 
 impl Path3 {
@@ -19,6 +23,7 @@ impl Path3 {
         match self {
             Path3::Spiral => 10.0,
             Path3::Circle => 5.0,
+            Path3::Lissajous => 8.0,
         }
     }
 
@@ -38,6 +43,11 @@ impl Path3 {
                 0.4 * (0.8 * PI * t).cos(),
                 0.4 * (0.8 * PI * t).sin(),
                 0.3 - 0.5,
+            ),
+            Path3::Lissajous => Vector3::new(
+                0.4 * (0.4 * PI * t).sin(),
+                0.35 * (0.8 * PI * t + 0.25 * PI).sin(),
+                0.2 * (0.2 * PI * t).sin(),
             ),
         }
     }

@@ -20,6 +20,8 @@ pub enum Experiment {
     Spiral,
     /// eq. (20).
     Circle,
+    /// A Lissajous path used only for tuning (never in the reported tables).
+    Lissajous,
     /// Table 5: start at (440, 254, 870), ten fixed targets, result read at step 50 (wpr1; other
     /// rigs get ten seeded random reachable targets).
     Static,
@@ -34,7 +36,7 @@ pub enum Experiment {
 }
 
 pub const NAMES: &str =
-    "spiral, circle, static, static-random, tracking-linear, tracking-complex, csv:FILE";
+    "spiral, circle, lissajous, static, static-random, tracking-linear, tracking-complex, csv:FILE";
 
 impl Experiment {
     /// Parses `spiral`, `circle`, `static`, `static-random`, `tracking-linear`,
@@ -43,6 +45,7 @@ impl Experiment {
         Ok(match s {
             "spiral" => Experiment::Spiral,
             "circle" => Experiment::Circle,
+            "lissajous" => Experiment::Lissajous,
             "static" => Experiment::Static,
             "static-random" => Experiment::StaticRandom,
             "tracking-linear" => Experiment::TrackingLinear,
@@ -63,6 +66,7 @@ impl Experiment {
         match self {
             Experiment::Spiral => "spiral".into(),
             Experiment::Circle => "circle".into(),
+            Experiment::Lissajous => "lissajous".into(),
             Experiment::Static => "static".into(),
             Experiment::StaticRandom => "static-random".into(),
             Experiment::TrackingLinear => "tracking-linear".into(),
@@ -238,11 +242,11 @@ fn complex() -> Vec<[f64; 3]> {
 /// Builds the episodes of an experiment on a rig; `seed` picks the random targets.
 pub fn episodes(rig: &Rig, exp: &Experiment, seed: u64) -> Result<Vec<Episode>> {
     match exp {
-        Experiment::Spiral | Experiment::Circle => {
-            let path = if *exp == Experiment::Spiral {
-                Path3::Spiral
-            } else {
-                Path3::Circle
+        Experiment::Spiral | Experiment::Circle | Experiment::Lissajous => {
+            let path = match exp {
+                Experiment::Spiral => Path3::Spiral,
+                Experiment::Circle => Path3::Circle,
+                _ => Path3::Lissajous,
             };
             let n = (path.duration() / DT_SIM).round() as usize;
             let pts: Vec<_> = (1..=n)

@@ -20,6 +20,13 @@ pub struct RunMetrics {
     pub component_error: [f64; 3],
     /// Mean |·| over the three components at the last step (Table 5's MAE).
     pub final_mae: f64,
+    /// Mean e_k before the steady state (the convergence phase).
+    pub transient_error: f64,
+    /// Mean |u − u*|, |v − v*|, |d − d*| in the steady state: from the convergence step on, or
+    /// over the second half of a run that never converges (so both phases are always defined).
+    pub steady_component: [f64; 3],
+    /// Mean e_k in the steady state.
+    pub steady_error: f64,
     /// Steps at which the feature was lost (not visible).
     pub feature_losses: usize,
     pub steps: usize,
@@ -56,6 +63,24 @@ pub fn run_metrics(f: &[Features], t: &[Features], lost: &[bool], threshold: f64
             comp[c] += (f[k][c] - t[k][c]).abs() / n as f64;
         }
     }
+    // The steady state starts at the convergence step (k = conv, 1-based), at most half-way.
+    let settle = (conv - 1).min(n / 2);
+    let mean_of = |r: std::ops::Range<usize>| -> f64 {
+        if r.is_empty() {
+            0.0
+        } else {
+            let len = r.len() as f64;
+            errs[r].iter().sum::<f64>() / len
+        }
+    };
+    let transient_error = mean_of(0..settle);
+    let steady_error = mean_of(settle..n);
+    let mut steady_component = [0.0; 3];
+    for k in settle..n {
+        for c in 0..3 {
+            steady_component[c] += (f[k][c] - t[k][c]).abs() / (n - settle) as f64;
+        }
+    }
     let last = n - 1;
     let final_mae = (0..3).map(|c| (f[last][c] - t[last][c]).abs()).sum::<f64>() / 3.0;
     RunMetrics {
@@ -64,6 +89,9 @@ pub fn run_metrics(f: &[Features], t: &[Features], lost: &[bool], threshold: f64
         convergence_steps: conv,
         component_error: comp,
         final_mae,
+        transient_error,
+        steady_component,
+        steady_error,
         feature_losses: lost.iter().filter(|&&l| l).count(),
         steps: n,
     }

@@ -1,13 +1,21 @@
 //! Experiments, metrics and statistics (the paper's §4).
 
+pub mod diagnose;
 pub mod experiments;
+mod groups;
 mod metrics;
 mod runner;
 mod stats;
+mod tune;
 
 pub use experiments::{Episode, Experiment};
+pub use groups::{CONTROLLERS, controller_groups};
 pub use metrics::{RunMetrics, run_metrics};
 pub use runner::{
     ControllerGroup, ControllerResult, ExperimentResult, Trace, evaluate, run_episode,
 };
 pub use stats::{Estimate, estimate, t975};
+pub use tune::{
+    LAMBDA_GRID, MU_GRID, MfacTrial, MfacTuning, RHO_GRID, TUNED_FEATURE_SCALE,
+    TUNING_TARGETS_SEED, tune_mfac,
+};

@@ -78,6 +78,11 @@ pub struct ControllerResult {
     pub convergence_steps: Estimate,
     pub component_error: [Estimate; 3],
     pub final_mae: Estimate,
+    /// Mean error in the convergence phase and in the steady state (see [`RunMetrics`]).
+    pub transient_error: Estimate,
+    pub steady_error: Estimate,
+    /// Per component (u, v, depth) in the steady state.
+    pub steady_component: [Estimate; 3],
     pub feature_losses: usize,
     /// Per episode, the features reached at the last step, first run (Table 5's columns).
     pub final_features: Vec<Features>,
@@ -114,6 +119,11 @@ fn mean_metrics(ms: &[RunMetrics]) -> RunMetrics {
             out.component_error[c] += m.component_error[c] / n;
         }
         out.final_mae += m.final_mae / n;
+        out.transient_error += m.transient_error / n;
+        out.steady_error += m.steady_error / n;
+        for c in 0..3 {
+            out.steady_component[c] += m.steady_component[c] / n;
+        }
         out.feature_losses += m.feature_losses;
         out.steps += m.steps;
     }
@@ -174,6 +184,13 @@ pub fn evaluate(
                 pick(&|m| m.component_error[2]),
             ],
             final_mae: pick(&|m| m.final_mae),
+            transient_error: pick(&|m| m.transient_error),
+            steady_error: pick(&|m| m.steady_error),
+            steady_component: [
+                pick(&|m| m.steady_component[0]),
+                pick(&|m| m.steady_component[1]),
+                pick(&|m| m.steady_component[2]),
+            ],
             feature_losses: per_run.iter().map(|m| m.feature_losses).sum(),
             final_features: first_traces
                 .iter()

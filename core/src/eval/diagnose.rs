@@ -1,0 +1,101 @@
+//! Where the error comes from: a controller as a one-step inverse model.
+//!
+//! From random visible poses, a target is placed where a random joint change of a given size
+//! would put the tool: within one step of the action bound (near), 1–3 steps (mid) or 3–8 steps
+//! away (far). One action is taken, and the share of the feature error it removes is measured:
+//! 1 − ‖f(q + a) − f*‖ / ‖f(q) − f*‖. A perfect one-step inverse model scores 1 on near
+//! targets; on far ones the bound caps what any controller can remove in one step, so the
+//! calibrated IBVS step is the reference there.
+
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use serde::Serialize;
+
+use super::stats::{Estimate, estimate};
+use crate::control::Controller;
+use crate::env::{EnvConfig, ServoEnv};
+use crate::error::Result;
+use crate::rig::Rig;
+
+/// The distance bins, in multiples of the action bound per joint.
+pub const BINS: [(&str, f64, f64); 3] = [("near", 0.2, 1.0), ("mid", 1.0, 3.0), ("far", 3.0, 8.0)];
+
+/// One bin's result for one controller.
+#[derive(Clone, Debug, Serialize)]
+pub struct StepBin {
+    pub bin: String,
+    /// Mean starting error ‖f(q) − f*‖ of the bin's cases.
+    pub start_error: f64,
+    /// Share of the error one action removes (1 = all; negative = the action made it worse).
+    pub removed: Estimate,
+}
+
+/// The one-step test of `ctrl` on `cases` random cases per bin (deterministic in `seed`).
+pub fn one_step(
+    rig: &Rig,
+    ctrl: &mut dyn Controller,
+    cases: usize,
+    seed: u64,
+) -> Result<Vec<StepBin>> {
+    let env_cfg = EnvConfig::default();
+    let bound = env_cfg.action_bound;
+    let mut env = ServoEnv::new(rig.clone(), env_cfg, 0)?;
+    let lims = rig.arm.controlled_limits();
+    let (w, h) = (
+        rig.camera.intrinsics.width as f64,
+        rig.camera.intrinsics.height as f64,
+    );
+    let inside =
+        |f: &[f64; 3]| f[0] > 0.1 * w && f[0] < 0.9 * w && f[1] > 0.1 * h && f[1] < 0.9 * h;
+    let mut out = Vec::new();
+    for (bi, &(name, lo, hi)) in BINS.iter().enumerate() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ ((bi as u64 + 1) << 20));
+        let mut removed = Vec::new();
+        let mut start_sum = 0.0;
+        let mut tries = 0;
+        while removed.len() < cases && tries < cases * 1000 {
+            tries += 1;
+            let q: Vec<f64> = lims.iter().map(|&(a, b)| rng.random_range(a..b)).collect();
+            let o = rig.observe(&q);
+            if !o.visible() || !inside(&o.features) {
+                continue;
+            }
+            // A joint change whose largest component is `scale` bounds.
+            let scale = rng.random_range(lo..hi) * bound;
+            let mut d: Vec<f64> = (0..q.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let m = d.iter().fold(0.0f64, |m, x| m.max(x.abs())).max(1e-9);
+            d.iter_mut().for_each(|x| *x *= scale / m);
+            let q2: Vec<f64> = q.iter().zip(&d).map(|(a, b)| a + b).collect();
+            if q2.iter().zip(&lims).any(|(x, &(a, b))| *x < a || *x > b) {
+                continue;
+            }
+            let target = rig.observe(&q2);
+            if !target.visible() || !inside(&target.features) {
+                continue;
+            }
+            let e0 = dist(&o.features, &target.features);
+            if e0 < 1e-6 {
+                continue;
+            }
+            env.reset(&q)?;
+            env.set_target(target.features);
+            ctrl.reset();
+            let mut a = vec![0.0; q.len()];
+            ctrl.act(&env.state(), &mut a);
+            env.step(&a)?;
+            let e1 = dist(&env.features(), &target.features);
+            removed.push(1.0 - e1 / e0);
+            start_sum += e0;
+        }
+        out.push(StepBin {
+            bin: name.into(),
+            start_error: start_sum / removed.len().max(1) as f64,
+            removed: estimate(&removed),
+        });
+    }
+    Ok(out)
+}
+
+fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    (0..3).map(|c| (a[c] - b[c]).powi(2)).sum::<f64>().sqrt()
+}
