@@ -277,3 +277,70 @@ fn a_trained_policy_beats_the_zero_controller() {
         );
     }
 }
+
+/// A policy that always pushes joint 1 the same way walks off any static target; the step guard
+/// returns the arm to the best pose it reached, so the error ends where it was best (plus the
+/// tolerance) instead of growing. Moving targets are left to the policy.
+#[test]
+fn the_step_guard_keeps_a_bad_policy_from_walking_off_a_static_target() {
+    use visor_core::algo::{DenseLayer, InputMap, Normalizer, Policy, TrainConfig};
+    use visor_core::control::{GuardConfig, PolicyController};
+    let rig = Rig::preset("puma560").unwrap();
+    let constant = Policy {
+        layers: vec![
+            DenseLayer {
+                inp: 9,
+                out: 1,
+                weight: vec![0.0; 9],
+                bias: vec![0.0],
+            },
+            DenseLayer {
+                inp: 1,
+                out: 3,
+                weight: vec![0.0; 3],
+                bias: vec![0.5, 0.0, 0.0],
+            },
+        ],
+        input: InputMap::RAW,
+        norm: Normalizer::identity(9),
+        action_bound: 0.05,
+        rig: rig.spec(),
+        config: TrainConfig {
+            hidden: vec![1],
+            ..TrainConfig::default()
+        },
+        step: 0,
+    };
+    constant.validate().unwrap();
+    let ep = static_episode(&rig, 40);
+    let start = rig.observe(&ep.start_q).features;
+    let goal = ep.targets[0];
+    let d = |a: &[f64; 3]| {
+        ((a[0] - goal[0]).powi(2) + (a[1] - goal[1]).powi(2) + (a[2] - goal[2]).powi(2)).sqrt()
+    };
+    let run = |c: &mut PolicyController| {
+        let tr = run_episode(&rig, &EnvConfig::default(), c, &ep, 0).unwrap();
+        let errs: Vec<f64> = tr.features.iter().map(d).collect();
+        (
+            errs.iter().copied().fold(d(&start), f64::min),
+            *errs.last().unwrap(),
+        )
+    };
+    let mut free = PolicyController::new(constant.clone()).with_guard(GuardConfig {
+        enabled: false,
+        ..GuardConfig::default()
+    });
+    let (_, end_free) = run(&mut free);
+    assert!(
+        end_free > 2.0 * d(&start),
+        "the unguarded policy walks away: {end_free}"
+    );
+    let mut guarded = PolicyController::new(constant);
+    let (best, end) = run(&mut guarded);
+    let g = GuardConfig::default();
+    assert!(
+        end <= best + g.abs + g.rel * best + 1e-9,
+        "guarded: ends at {end}, best {best}"
+    );
+    assert!(end <= d(&start) + g.abs + g.rel * d(&start));
+}

@@ -9,7 +9,7 @@ mod policy;
 
 pub use ibvs::{Ibvs, IbvsConfig};
 pub use mfac::{Mfac, MfacConfig};
-pub use policy::PolicyController;
+pub use policy::{GuardConfig, PolicyController};
 
 /// A feedback controller over the servo state.
 pub trait Controller {

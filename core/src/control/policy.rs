@@ -1,11 +1,62 @@
-//! The learned controller: a trained actor in the loop of the paper's Figure 3.
+//! The learned controller: a trained actor in the loop of the paper's Figure 3, with a step
+//! guard for static targets.
+//!
+//! A learned inverse model is never right everywhere, and a positioning controller must not
+//! walk away from its target. On a static target (the same `f*` as the step before) the guard
+//! remembers the best pose so far: if a step leaves the error more than a small tolerance above
+//! the best error, the next action returns the joints to that pose (the scene is static, so
+//! returning the joints restores the features; the joints are in the state, so the return is
+//! exact even where a limit clamped a move) and the scale of the policy's actions, a trust
+//! region, is halved; each new best grows it back (×1.5, up to 1). So the error never creeps
+//! up, and a policy that keeps stepping the wrong way is stopped by steps that shrink
+//! geometrically. This uses only what an uncalibrated controller measures. Moving targets are
+//! left alone: there the error moves with the target.
+
+use serde::{Deserialize, Serialize};
 
 use super::Controller;
 use crate::algo::{Algo, Policy};
 
+/// The static-target step guard (see the module docs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuardConfig {
+    pub enabled: bool,
+    /// A step counts as worse when the error is more than `abs + rel · best error` above the
+    /// best so far (feature units), so that measurement noise alone rarely triggers a return.
+    pub abs: f64,
+    pub rel: f64,
+    /// The action scale never shrinks below this.
+    pub min_scale: f64,
+}
+
+impl Default for GuardConfig {
+    fn default() -> Self {
+        GuardConfig {
+            enabled: true,
+            abs: 0.5,
+            rel: 0.02,
+            min_scale: 1.0 / 64.0,
+        }
+    }
+}
+
+/// What the guard remembers: the target, and the best error and pose reached for it.
+#[derive(Clone, Debug)]
+struct Best {
+    target: [f64; 3],
+    error: f64,
+    q: Vec<f64>,
+}
+
 pub struct PolicyController {
     pub policy: Policy,
     label: String,
+    guard: GuardConfig,
+    best: Option<Best>,
+    just_undone: bool,
+    /// The guard's current scale of the policy's actions, in (0, 1].
+    scale: f64,
     /// Weights transposed to `[in, out]`, so the inner loop is an axpy over outputs, which
     /// vectorises (a dot product is a float reduction the compiler may not reorder). This is
     /// what keeps one control step in the browser well under 50 µs.
@@ -42,6 +93,10 @@ impl PolicyController {
         PolicyController {
             label: label.into(),
             policy,
+            guard: GuardConfig::default(),
+            best: None,
+            just_undone: false,
+            scale: 1.0,
             wt,
             x: vec![0.0; width],
             y: vec![0.0; width],
@@ -49,12 +104,62 @@ impl PolicyController {
     }
 }
 
+impl PolicyController {
+    /// The same controller with another guard setting.
+    pub fn with_guard(mut self, guard: GuardConfig) -> Self {
+        self.guard = guard;
+        self
+    }
+
+    /// The guard's decision before the policy acts: `true` when `dq` already holds the return
+    /// to the best pose.
+    fn guard_step(&mut self, s: &[f64], dq: &mut [f64]) -> bool {
+        let n = dq.len();
+        let (f, t, q) = (&s[..3], [s[3], s[4], s[5]], &s[6..6 + n]);
+        let e = (0..3).map(|c| (t[c] - f[c]).powi(2)).sum::<f64>().sqrt();
+        let undone = std::mem::take(&mut self.just_undone);
+        match &mut self.best {
+            Some(b) if b.target == t => {
+                if !undone && e > b.error + self.guard.abs + self.guard.rel * b.error {
+                    for j in 0..n {
+                        dq[j] = b.q[j] - q[j];
+                    }
+                    self.scale = (self.scale * 0.5).max(self.guard.min_scale);
+                    self.just_undone = true;
+                    return true;
+                }
+                if e < b.error {
+                    b.error = e;
+                    b.q.copy_from_slice(q);
+                    self.scale = (self.scale * 1.5).min(1.0);
+                }
+            }
+            _ => {
+                self.scale = 1.0;
+                self.best = Some(Best {
+                    target: t,
+                    error: e,
+                    q: q.to_vec(),
+                });
+            }
+        }
+        false
+    }
+}
+
 impl Controller for PolicyController {
     fn name(&self) -> String {
         self.label.clone()
     }
-    fn reset(&mut self) {}
+    fn reset(&mut self) {
+        self.best = None;
+        self.just_undone = false;
+        self.scale = 1.0;
+    }
     fn act(&mut self, s: &[f64], dq: &mut [f64]) {
+        if self.guard.enabled && self.guard_step(s, dq) {
+            return;
+        }
         let p = &self.policy;
         p.input_into(s, &mut self.x);
         let last = p.layers.len() - 1;
@@ -74,7 +179,7 @@ impl Controller for PolicyController {
             std::mem::swap(&mut self.x, &mut self.y);
         }
         for (o, v) in dq.iter_mut().zip(&self.x) {
-            *o = (*v * p.action_bound) as f64;
+            *o = (*v * p.action_bound) as f64 * self.scale;
         }
     }
 }
