@@ -36,6 +36,43 @@ pub enum Command {
     /// The whole paper on embedded defaults: datasets, training over seeds, every experiment,
     /// and a report with our tables beside the paper's.
     Reproduce(ReproduceArgs),
+    /// Train and evaluate a grid of configurations over seeds; rank them with 95% intervals.
+    Sweep(SweepArgs),
+    /// The paper's critic claim measured: estimation bias of M critics (mean or min target)
+    /// against the policy's true return, over training.
+    Bias(BiasArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct BiasArgs {
+    /// Output directory: bias.md, bias.json, bias.svg/png.
+    #[arg(long, default_value = "report/bias")]
+    pub out: PathBuf,
+    /// A smoke-test size (seconds) instead of the study (minutes).
+    #[arg(long)]
+    pub quick: bool,
+    /// Training steps per setting (default 40,000; quick 600).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Training seeds per setting (default 3; quick 2).
+    #[arg(long)]
+    pub seeds: Option<usize>,
+}
+
+#[derive(Args, Debug)]
+pub struct SweepArgs {
+    /// Grid file (TOML or JSON): arm, experiments, seeds, base `dataset`/`train` settings and a
+    /// `[grid]` of dotted keys (e.g. "train.bc.lambda") with the values to try.
+    pub grid: PathBuf,
+    /// Output directory: sweep.md, sweep.json, policies/.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Trainings run at once (default: one per core).
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// Print the JSON report instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Args, Debug)]
@@ -43,8 +80,13 @@ pub struct EvalArgs {
     /// Policy files (repeat for several training seeds); grouped by their algorithm.
     #[arg(long = "policy")]
     pub policies: Vec<PathBuf>,
-    /// Controllers to compare: mnmd3bc, td3bc, mfac, ibvs, zero.
-    #[arg(long, value_delimiter = ',', default_value = "mnmd3bc,td3bc,mfac,ibvs")]
+    /// Controllers to compare: mnmd3bc, td3bc, mfac (Table 3), mfac-tuned (scaled features,
+    /// ρ and λ grid-searched on the lissajous tuning path), ibvs, zero.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "mnmd3bc,td3bc,mfac,mfac-tuned,ibvs"
+    )]
     pub controllers: Vec<String>,
     /// Experiments: spiral, circle, static, static-random, tracking-linear, tracking-complex,
     /// csv:FILE (comma-separated or repeated).
@@ -56,6 +98,10 @@ pub struct EvalArgs {
     /// Noise seeds per policy for the noisy experiments.
     #[arg(long, default_value_t = 3)]
     pub seeds: usize,
+    /// Seed of the random targets (static-random, and static on rigs without Table 5): pick
+    /// another than the default 0 to evaluate on targets the reported tables do not use.
+    #[arg(long, default_value_t = 0)]
+    pub targets_seed: u64,
     /// Output directory (results.json, results.csv, figures/).
     #[arg(long)]
     pub out: PathBuf,
@@ -184,6 +230,12 @@ pub struct BenchTrainArgs {
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum RecombineArg {
+    Exact,
+    Literal,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
 pub enum FormatArg {
     Visor,
     Npz,
@@ -206,6 +258,13 @@ pub struct DatasetArgs {
     /// Largest target offset K of the recombination (1 = the paper's literal recipe).
     #[arg(long)]
     pub offsets: Option<usize>,
+    /// Reorganisation recipe: `exact` (default: the literal transitions plus exact pairs within
+    /// the action bound and hold transitions) or `literal` (the paper's eq. 16-17 alone).
+    #[arg(long, value_enum, default_value = "exact")]
+    pub recombine: RecombineArg,
+    /// Exact recombination window J (recorded steps; with --recombine exact).
+    #[arg(long)]
+    pub exact_window: Option<usize>,
     /// Random seed.
     #[arg(long)]
     pub seed: Option<u64>,

@@ -19,13 +19,17 @@ fn font() {
     });
 }
 
-const COLORS: [RGBColor; 6] = [
+const COLORS: [RGBColor; 10] = [
     RGBColor(214, 39, 40),
     RGBColor(31, 119, 180),
     RGBColor(44, 160, 44),
     RGBColor(255, 127, 14),
     RGBColor(148, 103, 189),
     RGBColor(127, 127, 127),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
 ];
 
 /// Renders the same drawing to `base.svg` and `base.png`; call it through [`both!`], which writes
@@ -182,25 +186,10 @@ fn error_series(r: &ExperimentResult, comp: Option<usize>) -> Vec<(String, Vec<(
         .collect()
 }
 
-/// File-name stem of an experiment's figures: letters, digits and `-` kept, all else `_`, so
-/// that the names work in Markdown links and shells.
-pub fn stem(experiment: &str) -> String {
-    experiment
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect()
-}
-
 /// Writes every figure of one experiment into `dir`; returns the files.
 pub fn experiment_figures(r: &ExperimentResult, dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let name = stem(&r.experiment);
+    let name = visor_core::study::figure_stem(&r.experiment);
     let mut files = Vec::new();
     if r.controllers.is_empty() || r.controllers.iter().any(|c| c.traces.is_empty()) {
         return Ok(files);
@@ -312,4 +301,20 @@ where
         .draw()
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     Ok(())
+}
+
+/// A plain line chart (one line per series) to `base.svg` and `base.png`.
+pub fn line_figure(
+    base: &Path,
+    title: &str,
+    xlabel: &str,
+    ylabel: &str,
+    series: &[(String, Vec<(f64, f64)>)],
+) -> anyhow::Result<Vec<PathBuf>> {
+    if let Some(dir) = base.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    both!(base, (900, 520), |root| lines(
+        root, title, ylabel, series, xlabel
+    ))
 }

@@ -39,3 +39,19 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
         Error::io(path, e)
     })
 }
+
+/// Reads a settings file as TOML (`.toml`) or JSON (anything else) into `T`; errors name the
+/// file, `what` it should hold and the format's own message.
+pub fn read_settings<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let is_toml = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("toml"));
+    if is_toml {
+        toml::from_str(&text)
+            .map_err(|e| Error::bad_file(path, format!("invalid {what} TOML: {e}")))
+    } else {
+        serde_json::from_str(&text)
+            .map_err(|e| Error::bad_file(path, format!("invalid {what} JSON: {e}")))
+    }
+}

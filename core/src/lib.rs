@@ -16,6 +16,7 @@ pub mod geometry;
 pub mod kinematics;
 pub mod nn;
 pub mod rig;
+pub mod study;
 pub mod tensor;
 
 pub use error::{Error, Result};

@@ -79,17 +79,7 @@ impl RigSpec {
 
     /// Reads a rig from a `.json` or `.toml` file.
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let is_toml = path
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("toml"));
-        if is_toml {
-            toml::from_str(&text)
-                .map_err(|e| Error::bad_file(path, format!("invalid rig TOML: {e}")))
-        } else {
-            serde_json::from_str(&text)
-                .map_err(|e| Error::bad_file(path, format!("invalid rig JSON: {e}")))
-        }
+        crate::fsutil::read_settings(path, "rig")
     }
 
     /// A preset name, or else a path to a rig file.

@@ -169,7 +169,9 @@ fn reproduce_quick_runs_end_to_end() {
         "## Table 6",
         "## Table 7",
         "10.443",
-        "k = 1",
+        "literal recipe",
+        "MFAC (tuned)",
+        "one-step inverse model",
         "## Configuration",
         "## Timings",
         "figures/spiral_error.png",
@@ -184,5 +186,136 @@ fn reproduce_quick_runs_end_to_end() {
         out.join("policies/puma560_mnmd3bc_seed1.safetensors")
             .exists()
     );
-    assert!(out.join("data/wpr1_k1.visor").exists());
+    assert!(out.join("data/wpr1_exact.visor").exists());
+    assert!(out.join("data/puma560_literal.visor").exists());
+    assert!(out.join("mfac_tuning.json").exists());
+}
+
+/// `visor sweep` trains every point of a grid over its seeds (stacked), evaluates each seed's
+/// policy and ranks the points; a bad key names the file and the key and writes nothing.
+#[test]
+fn sweep_ranks_a_tiny_grid_and_rejects_bad_keys() {
+    let d = scratch("sweep");
+    let grid = d.join("grid.toml");
+    std::fs::write(
+        &grid,
+        r#"arm = "puma560"
+experiments = ["lissajous", "static-random"]
+seeds = 2
+targets_seed = 7
+
+[dataset.collect]
+episodes = 3
+steps = 300
+
+[train]
+steps = 300
+hidden = [32, 32]
+
+[grid]
+"train.bc.lambda" = [0.0, 0.714]
+"dataset.recombine.exact_window" = [0, 4]
+"#,
+    )
+    .unwrap();
+    let out = d.join("out");
+    let o = visor_ok(&[
+        "sweep",
+        grid.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let md = stdout(&o);
+    assert!(
+        md.contains("| rank |") && md.contains("IBVS (calibrated)"),
+        "{md}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
+    let ranked = v["ranked"].as_array().unwrap();
+    assert_eq!(ranked.len(), 4);
+    let scores: Vec<f64> = ranked
+        .iter()
+        .map(|p| p["score"]["mean"].as_f64().unwrap())
+        .collect();
+    assert!(
+        scores.windows(2).all(|w| w[0] <= w[1]),
+        "ranked best first: {scores:?}"
+    );
+    assert_eq!(ranked[0]["per_seed_score"].as_array().unwrap().len(), 2);
+    assert!(out.join("policies/point3_seed1.safetensors").exists());
+    assert!(out.join("sweep.md").exists());
+
+    let bad = d.join("bad.toml");
+    std::fs::write(
+        &bad,
+        "arm = \"puma560\"\nexperiments = [\"circle\"]\n[grid]\n\"train.bc.lamda\" = [0.1]\n",
+    )
+    .unwrap();
+    let out2 = d.join("out2");
+    visor_err(
+        &[
+            "sweep",
+            bad.to_str().unwrap(),
+            "--out",
+            out2.to_str().unwrap(),
+        ],
+        &["bad.toml", "train.bc.lamda", "lamda"],
+    );
+    assert!(!out2.join("sweep.json").exists());
+    std::fs::write(
+        &bad,
+        "arm = \"puma560\"\nexperiments = [\"circle\"]\n[grid]\n\"train.bc.lambda\" = [1.5]\n",
+    )
+    .unwrap();
+    visor_err(
+        &[
+            "sweep",
+            bad.to_str().unwrap(),
+            "--out",
+            out2.to_str().unwrap(),
+        ],
+        &["bad.toml", "λ must lie in [0, 1]"],
+    );
+}
+
+/// `visor bias` measures each setting's critic estimate against the Monte-Carlo return.
+#[test]
+fn bias_study_writes_table_json_and_figure() {
+    let d = scratch("bias");
+    let out = d.join("b");
+    let o = visor_ok(&[
+        "bias",
+        "--quick",
+        "--steps",
+        "200",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        stdout(&o).contains("| critics M | target |"),
+        "{}",
+        stdout(&o)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("bias.json")).unwrap()).unwrap();
+    let settings = v["settings"].as_array().unwrap();
+    assert_eq!(settings.len(), 4, "quick: M in {{1, 3}} x {{mean, min}}");
+    for s in settings {
+        let p = &s["curve"][0];
+        let (q, g, b) = (
+            p["estimate"]["mean"].as_f64().unwrap(),
+            p["true_return"]["mean"].as_f64().unwrap(),
+            p["bias"]["mean"].as_f64().unwrap(),
+        );
+        assert!(
+            (q - g - b).abs() < 1e-6 * (1.0 + b.abs()),
+            "bias = estimate - return"
+        );
+        assert!(
+            g < 0.0,
+            "eq. 14 rewards are never positive, so is the return"
+        );
+    }
+    assert!(out.join("bias.png").exists() && out.join("bias.svg").exists());
 }

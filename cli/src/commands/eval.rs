@@ -5,61 +5,23 @@ use std::path::Path;
 
 use anyhow::{Context, bail};
 use visor_core::Rig;
-use visor_core::algo::{Algo, Policy, load_policy};
-use visor_core::control::{Controller, Ibvs, IbvsConfig, Mfac, MfacConfig, PolicyController, Zero};
-use visor_core::eval::{ControllerGroup, Experiment, ExperimentResult, evaluate};
+use visor_core::algo::{Policy, load_policy};
+use visor_core::eval::{
+    ControllerGroup, Experiment, ExperimentResult, controller_groups, evaluate,
+};
 use visor_core::fsutil::atomic_write;
 
 use crate::args::EvalArgs;
 use crate::figures::experiment_figures;
 
-/// Builds the controller groups named in `names` from the policies and the rig.
+/// The controller groups named in `names` (see `visor_core::eval::controller_groups`).
 pub fn groups(
     names: &[String],
     policies: &[(String, Policy)],
     rig: &Rig,
 ) -> anyhow::Result<Vec<ControllerGroup>> {
-    let mut out = Vec::new();
-    for name in names {
-        let g = match name.as_str() {
-            "mnmd3bc" | "td3bc" => {
-                let algo = if name == "mnmd3bc" {
-                    Algo::Mnmd3bc
-                } else {
-                    Algo::Td3bc
-                };
-                let insts: Vec<Box<dyn Controller>> = policies
-                    .iter()
-                    .filter(|(_, p)| p.config.algo == algo)
-                    .map(|(_, p)| Box::new(PolicyController::new(p.clone())) as Box<dyn Controller>)
-                    .collect();
-                if insts.is_empty() {
-                    bail!("--controllers {name}: no --policy file was trained with --algo {name}");
-                }
-                ControllerGroup {
-                    label: insts[0].name(),
-                    instances: insts,
-                }
-            }
-            "mfac" => ControllerGroup {
-                label: "MFAC".into(),
-                instances: vec![Box::new(Mfac::new(MfacConfig::default(), rig.arm.n()))],
-            },
-            "ibvs" => ControllerGroup {
-                label: "IBVS (calibrated)".into(),
-                instances: vec![Box::new(Ibvs::new(rig.clone(), IbvsConfig::default()))],
-            },
-            "zero" => ControllerGroup {
-                label: "zero".into(),
-                instances: vec![Box::new(Zero)],
-            },
-            other => bail!(
-                "--controllers: unknown controller `{other}` (known: mnmd3bc, td3bc, mfac, ibvs, zero)"
-            ),
-        };
-        out.push(g);
-    }
-    Ok(out)
+    let pols: Vec<Policy> = policies.iter().map(|(_, p)| p.clone()).collect();
+    Ok(controller_groups(names, &pols, rig).context("--controllers")?)
 }
 
 /// A Table-4-like text table.
@@ -166,7 +128,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     for e in &exps {
         let mut gs = groups(&a.controllers, &policies, &rig)?;
         results.push(
-            evaluate(&rig, e, &mut gs, a.seeds, 0)
+            evaluate(&rig, e, &mut gs, a.seeds, a.targets_seed)
                 .with_context(|| format!("experiment {}", e.name()))?,
         );
     }

@@ -2,11 +2,13 @@
 
 mod act;
 mod bench;
+mod bias;
 mod dataset;
 mod eval;
 mod inspect;
 mod reproduce;
 mod serve;
+mod sweep;
 mod train;
 
 use crate::args::{Cli, Command};
@@ -21,5 +23,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(a) => eval::run(a),
         Command::Reproduce(a) => reproduce::run(a),
         Command::Serve(a) => serve::run(a),
+        Command::Sweep(a) => sweep::run(a),
+        Command::Bias(a) => bias::run(a),
     }
 }

@@ -1,0 +1,107 @@
+//! Training jobs run on the cores at hand: one trainer per thread, each on a one-thread CPU
+//! backend (two trainers on two cores beat one trainer split over both, and never contend).
+//! `visor reproduce` and `visor sweep` both train through here.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+use crate::algo::run::{RunOptions, run as run_training};
+use crate::algo::{Policy, TrainConfig, Trainer, save_policy};
+use crate::dataset::Dataset;
+use crate::error::{Error, Result};
+use crate::tensor::Cpu;
+
+/// One training run: `agents` stacked agents (seeds `cfg.seed ..`) of one config on one dataset.
+#[derive(Clone, Debug)]
+pub struct TrainJob {
+    /// Index into the datasets handed to [`train_all`].
+    pub dataset: usize,
+    pub cfg: TrainConfig,
+    pub agents: usize,
+    /// Where agent k's policy is written (`agents` paths), or nothing.
+    pub outs: Vec<PathBuf>,
+}
+
+/// Runs `jobs` on `threads` threads (at least 1); returns each job's policies, in job order.
+/// `progress` is called with the training steps each log point adds (summed over jobs, not
+/// agents). The first failure is returned once the other jobs have finished.
+pub fn train_all(
+    datasets: &[Dataset],
+    jobs: Vec<TrainJob>,
+    threads: usize,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<Vec<Vec<Policy>>> {
+    for (i, j) in jobs.iter().enumerate() {
+        if j.dataset >= datasets.len() {
+            return Err(Error::config(
+                "jobs",
+                format!("job {i} names dataset {}", j.dataset),
+            ));
+        }
+        if !j.outs.is_empty() && j.outs.len() != j.agents {
+            return Err(Error::config(
+                "jobs",
+                format!(
+                    "job {i}: {} output paths for {} agents",
+                    j.outs.len(),
+                    j.agents
+                ),
+            ));
+        }
+    }
+    let n = jobs.len();
+    let queue = Mutex::new(jobs.into_iter().enumerate().rev().collect::<Vec<_>>());
+    let results: Mutex<Vec<(usize, Result<Vec<Policy>>)>> = Mutex::new(Vec::new());
+    std::thread::scope(|s| {
+        for _ in 0..threads.clamp(1, n.max(1)) {
+            s.spawn(|| {
+                loop {
+                    let Some((i, job)) = queue.lock().expect("queue").pop() else {
+                        break;
+                    };
+                    let r = train_one(&datasets[job.dataset], &job, progress);
+                    results.lock().expect("results").push((i, r));
+                }
+            });
+        }
+    });
+    let mut rs = results.into_inner().expect("results");
+    rs.sort_by_key(|(i, _)| *i);
+    rs.into_iter().map(|(_, r)| r).collect()
+}
+
+fn train_one(ds: &Dataset, job: &TrainJob, progress: &(dyn Fn(u64) + Sync)) -> Result<Vec<Policy>> {
+    let mut be = Cpu::new();
+    let mut tr = Trainer::new(
+        &mut be,
+        job.cfg.clone(),
+        job.agents,
+        &ds.transitions,
+        ds.meta.env.action_bound as f32,
+    )?;
+    // The same loop as `visor train` (NaN/Inf guard at every log point).
+    let opts = RunOptions {
+        log_every: 1000,
+        ..Default::default()
+    };
+    let mut done = 0;
+    run_training(&mut be, &mut tr, &ds.meta.rig, &opts, |st| {
+        progress(st.step - done);
+        done = st.step;
+    })
+    .map_err(|e| {
+        Error::config(
+            "training",
+            format!("{:?} seed {}: {e}", job.cfg.algo, job.cfg.seed),
+        )
+    })?;
+    let mut out = Vec::new();
+    for k in 0..job.agents {
+        let p = tr.policy(&mut be, k, &ds.meta.rig);
+        if let Some(path) = job.outs.get(k) {
+            save_policy(&p, path)?;
+        }
+        out.push(p);
+    }
+    Ok(out)
+}

@@ -1,0 +1,518 @@
+//! `visor sweep`: a grid of configurations × training seeds, trained and evaluated in one run,
+//! ranked with 95% intervals.
+//!
+//! The grid file (TOML or JSON) names the rig, the experiments, the seeds, base settings for the
+//! dataset (`collect`, `recombine`, `env`) and the training config, and a `[grid]` table whose
+//! keys are dotted paths into those settings (`"train.bc.lambda"`, `"dataset.recombine.exact_window"`,
+//! `"train.encoding"`, any field) with the values to try. Every point of the Cartesian product is
+//! a plan entry; its seeds train as stacked agents of one trainer (they share every setting but
+//! the seed), points train in parallel on the cores, and each seed's policy is evaluated on every
+//! experiment. The plan is data ([`SweepPlan`]), so another runner can execute the same points
+//! and produce the same files.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use super::jobs::{TrainJob, train_all};
+use crate::algo::{Algo, Policy, TrainConfig};
+use crate::control::{Controller, Ibvs, IbvsConfig, PolicyController};
+use crate::dataset::{self, CollectConfig, Dataset, RecombineConfig};
+use crate::env::EnvConfig;
+use crate::error::{Error, Result};
+use crate::eval::{ControllerGroup, Estimate, Experiment, estimate, evaluate};
+use crate::rig::Rig;
+
+/// Everything that makes a dataset: what `dataset.*` keys address.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DatasetSpec {
+    pub collect: CollectConfig,
+    pub recombine: RecombineConfig,
+    pub env: EnvConfig,
+}
+
+impl Default for DatasetSpec {
+    fn default() -> Self {
+        DatasetSpec {
+            collect: CollectConfig::default(),
+            recombine: RecombineConfig::default(),
+            env: EnvConfig::default(),
+        }
+    }
+}
+
+/// The grid file.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepFile {
+    /// Arm preset or rig file.
+    pub arm: String,
+    /// Experiments every point is evaluated on (`visor eval --experiment` names).
+    pub experiments: Vec<String>,
+    /// Training seeds per point (seeds `train.seed ..`).
+    #[serde(default = "default_seeds")]
+    pub seeds: usize,
+    /// Noise seeds per policy on the noisy experiments.
+    #[serde(default = "default_noise_seeds")]
+    pub noise_seeds: usize,
+    /// Seed of the random targets (static-random); pick one the reported tables do not use.
+    #[serde(default)]
+    pub targets_seed: u64,
+    /// The algorithm whose preset the `train` settings overlay.
+    #[serde(default = "default_algo")]
+    pub algo: Algo,
+    /// Base dataset settings (`collect`, `recombine`, `env`), overlaid on the defaults.
+    #[serde(default)]
+    pub dataset: serde_json::Map<String, Value>,
+    /// Base training settings, overlaid on the algorithm's preset.
+    #[serde(default)]
+    pub train: serde_json::Map<String, Value>,
+    /// Dotted path → values to try.
+    #[serde(default)]
+    pub grid: BTreeMap<String, Vec<Value>>,
+}
+
+fn default_seeds() -> usize {
+    3
+}
+fn default_noise_seeds() -> usize {
+    2
+}
+fn default_algo() -> Algo {
+    Algo::Mnmd3bc
+}
+
+/// One point of the grid, resolved.
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepPoint {
+    /// The grid values of this point, by key.
+    pub params: BTreeMap<String, Value>,
+    pub dataset: DatasetSpec,
+    pub train: TrainConfig,
+}
+
+/// The whole plan: what to build, train and evaluate.
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepPlan {
+    pub arm: String,
+    pub experiments: Vec<String>,
+    pub seeds: usize,
+    pub noise_seeds: usize,
+    pub targets_seed: u64,
+    pub points: Vec<SweepPoint>,
+}
+
+/// Per point: the score and every experiment's result, over training seeds.
+#[derive(Clone, Debug, Serialize)]
+pub struct PointResult {
+    pub point: usize,
+    pub params: BTreeMap<String, Value>,
+    /// Mean over the experiments of the mean feature error divided by calibrated IBVS's on the
+    /// same experiment (1 = as good as the calibrated reference), over training seeds. Relative,
+    /// so that an experiment with large errors does not decide the ranking alone.
+    pub score: Estimate,
+    pub per_seed_score: Vec<f64>,
+    /// Experiment name → mean feature error over training seeds.
+    pub mean_error: BTreeMap<String, Estimate>,
+    /// Experiment name → final MAE (Table 5's measure) over training seeds.
+    pub final_mae: BTreeMap<String, Estimate>,
+    /// Experiment name → convergence steps over training seeds.
+    pub convergence_steps: BTreeMap<String, Estimate>,
+}
+
+/// The sweep's outcome, points ranked best first.
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepReport {
+    pub plan: SweepPlan,
+    pub ranked: Vec<PointResult>,
+    /// Calibrated IBVS on the same experiments (the model-based reference).
+    pub ibvs: BTreeMap<String, f64>,
+    pub seconds: f64,
+}
+
+fn set_path(root: &mut Value, path: &[&str], v: Value, key: &str, file: &Path) -> Result<()> {
+    let mut cur = root;
+    for (i, seg) in path.iter().enumerate() {
+        let Value::Object(map) = cur else {
+            return Err(Error::bad_file(
+                file,
+                format!(
+                    "grid key `{key}`: `{}` is not a table of settings",
+                    path[..i].join(".")
+                ),
+            ));
+        };
+        if !map.contains_key(*seg) {
+            let known: Vec<&str> = map.keys().map(String::as_str).collect();
+            return Err(Error::bad_file(
+                file,
+                format!(
+                    "grid key `{key}`: no setting `{seg}` (known here: {})",
+                    known.join(", ")
+                ),
+            ));
+        }
+        if i + 1 == path.len() {
+            map.insert((*seg).to_string(), v);
+            return Ok(());
+        }
+        cur = map.get_mut(*seg).expect("checked");
+    }
+    Ok(())
+}
+
+fn overlay(
+    base: &mut Value,
+    over: &serde_json::Map<String, Value>,
+    prefix: &str,
+    file: &Path,
+) -> Result<()> {
+    for (k, v) in over {
+        // Tables merge key by key, so `[train.bc]` may name only `lambda`… unless the
+        // target is an enum tag table, which is replaced whole.
+        match (v, base.get(k)) {
+            (Value::Object(inner), Some(Value::Object(_))) if !inner.contains_key("kind") => {
+                let mut sub = base[k].clone();
+                overlay(&mut sub, inner, &format!("{prefix}{k}."), file)?;
+                base[k] = sub;
+            }
+            _ => set_path(
+                base,
+                &[k.as_str()],
+                v.clone(),
+                &format!("{prefix}{k}"),
+                file,
+            )?,
+        }
+    }
+    Ok(())
+}
+
+impl SweepFile {
+    /// Reads a grid file (`.toml` or `.json`).
+    pub fn load(path: &Path) -> Result<Self> {
+        crate::fsutil::read_settings(path, "grid")
+    }
+
+    /// Resolves every point of the grid; errors name the file and the key.
+    pub fn plan(&self, path: &Path) -> Result<SweepPlan> {
+        if self.seeds == 0 {
+            return Err(Error::bad_file(path, "`seeds` must be at least 1"));
+        }
+        if self.experiments.is_empty() {
+            return Err(Error::bad_file(path, "`experiments` is empty"));
+        }
+        for e in &self.experiments {
+            Experiment::parse(e).map_err(|err| Error::bad_file(path, err.to_string()))?;
+        }
+        let mut base_ds = to_json(&DatasetSpec::default(), path)?;
+        overlay(&mut base_ds, &self.dataset, "dataset.", path)?;
+        let mut base_tr = to_json(&TrainConfig::preset(self.algo), path)?;
+        overlay(&mut base_tr, &self.train, "train.", path)?;
+        for (k, vals) in &self.grid {
+            if vals.is_empty() {
+                return Err(Error::bad_file(
+                    path,
+                    format!("grid key `{k}` has no values"),
+                ));
+            }
+        }
+        // The Cartesian product, in key order, last key fastest.
+        let keys: Vec<&String> = self.grid.keys().collect();
+        let mut combos: Vec<Vec<usize>> = vec![vec![]];
+        for k in &keys {
+            let n = self.grid[*k].len();
+            combos = combos
+                .into_iter()
+                .flat_map(|c| {
+                    (0..n).map(move |i| {
+                        let mut c = c.clone();
+                        c.push(i);
+                        c
+                    })
+                })
+                .collect();
+        }
+        let mut points = Vec::new();
+        for combo in combos {
+            let (mut ds, mut tr) = (base_ds.clone(), base_tr.clone());
+            let mut params = BTreeMap::new();
+            for (k, &i) in keys.iter().zip(&combo) {
+                let v = self.grid[*k][i].clone();
+                let segs: Vec<&str> = k.split('.').collect();
+                match segs.first() {
+                    Some(&"dataset") if segs.len() > 1 => {
+                        set_path(&mut ds, &segs[1..], v.clone(), k, path)?
+                    }
+                    Some(&"train") if segs.len() > 1 => {
+                        set_path(&mut tr, &segs[1..], v.clone(), k, path)?
+                    }
+                    _ => {
+                        return Err(Error::bad_file(
+                            path,
+                            format!("grid key `{k}` must start with `train.` or `dataset.`"),
+                        ));
+                    }
+                }
+                params.insert((*k).clone(), v);
+            }
+            let what =
+                |e: serde_json::Error| Error::bad_file(path, format!("point {params:?}: {e}"));
+            let dataset: DatasetSpec = serde_json::from_value(ds).map_err(what)?;
+            let train: TrainConfig = serde_json::from_value(tr).map_err(what)?;
+            train
+                .validate()
+                .map_err(|e| Error::bad_file(path, format!("point {params:?}: {e}")))?;
+            dataset
+                .env
+                .validate()
+                .map_err(|e| Error::bad_file(path, format!("point {params:?}: {e}")))?;
+            points.push(SweepPoint {
+                params,
+                dataset,
+                train,
+            });
+        }
+        Ok(SweepPlan {
+            arm: self.arm.clone(),
+            experiments: self.experiments.clone(),
+            seeds: self.seeds,
+            noise_seeds: self.noise_seeds.max(1),
+            targets_seed: self.targets_seed,
+            points,
+        })
+    }
+}
+
+fn to_json<T: Serialize>(v: &T, path: &Path) -> Result<Value> {
+    serde_json::to_value(v).map_err(|e| Error::bad_file(path, e.to_string()))
+}
+
+/// Progress of a sweep, for the binary's bars.
+pub trait SweepProgress: Sync {
+    /// Total training steps, once known.
+    fn start(&self, total_steps: u64);
+    fn trained(&self, steps: u64);
+    fn evaluated(&self, point: usize);
+}
+
+/// Runs the plan: datasets (each distinct one built once), training on `threads` threads, then
+/// every seed's policy on every experiment. Policies go to `out/policies/` when `out` is given.
+pub fn run_sweep(
+    plan: &SweepPlan,
+    out: Option<&Path>,
+    threads: usize,
+    progress: &dyn SweepProgress,
+) -> Result<SweepReport> {
+    let t0 = std::time::Instant::now();
+    let rig = Rig::resolve(&plan.arm)?;
+    let mut datasets: Vec<Dataset> = Vec::new();
+    let mut keys: Vec<DatasetSpec> = Vec::new();
+    let mut jobs = Vec::new();
+    for (i, p) in plan.points.iter().enumerate() {
+        let d = match keys.iter().position(|k| *k == p.dataset) {
+            Some(d) => d,
+            None => {
+                let ds = dataset::build(
+                    &rig,
+                    &p.dataset.env,
+                    &p.dataset.collect,
+                    &p.dataset.recombine,
+                    |_, _| {},
+                )?;
+                if ds.transitions.is_empty() {
+                    return Err(Error::config(
+                        "dataset",
+                        format!("point {i}: every episode lost the feature; no transitions"),
+                    ));
+                }
+                datasets.push(ds);
+                keys.push(p.dataset.clone());
+                datasets.len() - 1
+            }
+        };
+        let outs: Vec<PathBuf> = match out {
+            Some(dir) => (0..plan.seeds)
+                .map(|s| {
+                    dir.join("policies").join(format!(
+                        "point{i}_seed{}.safetensors",
+                        p.train.seed + s as u64
+                    ))
+                })
+                .collect(),
+            None => Vec::new(),
+        };
+        jobs.push(TrainJob {
+            dataset: d,
+            cfg: p.train.clone(),
+            agents: plan.seeds,
+            outs,
+        });
+    }
+    if let Some(dir) = out {
+        let d = dir.join("policies");
+        std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
+    }
+    progress.start(jobs.iter().map(|j| j.cfg.steps).sum());
+    let trained = train_all(&datasets, jobs, threads, &|n| progress.trained(n))?;
+    let exps: Vec<Experiment> = plan
+        .experiments
+        .iter()
+        .map(|e| Experiment::parse(e))
+        .collect::<Result<_>>()?;
+    let mut ibvs = BTreeMap::new();
+    for e in &exps {
+        let mut g = vec![ControllerGroup {
+            label: "IBVS (calibrated)".into(),
+            instances: vec![Box::new(Ibvs::new(rig.clone(), IbvsConfig::default()))],
+        }];
+        let r = evaluate(&rig, e, &mut g, plan.noise_seeds, plan.targets_seed)?;
+        ibvs.insert(e.name(), r.controllers[0].mean_error.mean);
+    }
+    let mut ranked = Vec::new();
+    for (i, (p, pols)) in plan.points.iter().zip(&trained).enumerate() {
+        ranked.push(evaluate_point(&rig, plan, &exps, &ibvs, i, p, pols)?);
+        progress.evaluated(i);
+    }
+    ranked.sort_by(|a, b| a.score.mean.total_cmp(&b.score.mean));
+    Ok(SweepReport {
+        plan: plan.clone(),
+        ranked,
+        ibvs,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+fn evaluate_point(
+    rig: &Rig,
+    plan: &SweepPlan,
+    exps: &[Experiment],
+    ibvs: &BTreeMap<String, f64>,
+    i: usize,
+    p: &SweepPoint,
+    pols: &[Policy],
+) -> Result<PointResult> {
+    // [seed][experiment] → (mean error, final MAE, convergence steps)
+    let mut cells = vec![Vec::new(); pols.len()];
+    for (s, pol) in pols.iter().enumerate() {
+        for e in exps {
+            let mut g = vec![ControllerGroup {
+                label: "policy".into(),
+                instances: vec![Box::new(PolicyController::new(pol.clone())) as Box<dyn Controller>],
+            }];
+            let r = evaluate(rig, e, &mut g, plan.noise_seeds, plan.targets_seed)?;
+            let c = &r.controllers[0];
+            cells[s].push((
+                c.mean_error.mean,
+                c.final_mae.mean,
+                c.convergence_steps.mean,
+            ));
+        }
+    }
+    let per_seed_score: Vec<f64> = cells
+        .iter()
+        .map(|row| {
+            row.iter()
+                .zip(exps)
+                .map(|(c, e)| c.0 / ibvs.get(&e.name()).copied().unwrap_or(1.0).max(1e-6))
+                .sum::<f64>()
+                / row.len().max(1) as f64
+        })
+        .collect();
+    let col = |j: usize, f: fn(&(f64, f64, f64)) -> f64| -> Estimate {
+        estimate(&cells.iter().map(|row| f(&row[j])).collect::<Vec<_>>())
+    };
+    let name = |j: usize| exps[j].name();
+    Ok(PointResult {
+        point: i,
+        params: p.params.clone(),
+        score: estimate(&per_seed_score),
+        per_seed_score,
+        mean_error: (0..exps.len())
+            .map(|j| (name(j), col(j, |c| c.0)))
+            .collect(),
+        final_mae: (0..exps.len())
+            .map(|j| (name(j), col(j, |c| c.1)))
+            .collect(),
+        convergence_steps: (0..exps.len())
+            .map(|j| (name(j), col(j, |c| c.2)))
+            .collect(),
+    })
+}
+
+fn est(e: &Estimate) -> String {
+    if !e.mean.is_finite() {
+        // A run that lost the feature has no finite error.
+        "lost".into()
+    } else if e.n > 1 {
+        format!("{:.3} ± {:.3}", e.mean, e.ci95)
+    } else {
+        format!("{:.3}", e.mean)
+    }
+}
+
+fn value(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+impl SweepReport {
+    /// The ranking as a Markdown table: one row per point, best first.
+    pub fn markdown(&self) -> String {
+        let mut s = String::new();
+        let exps = &self.plan.experiments;
+        let keys: Vec<&String> = self
+            .plan
+            .points
+            .first()
+            .map(|p| p.params.keys().collect())
+            .unwrap_or_default();
+        let _ = writeln!(
+            s,
+            "Sweep on `{}`: {} points × {} training seeds, ranked by the score: the mean feature error relative to calibrated IBVS's, averaged over {} (mean ± 95% CI over seeds; 1 = as good as IBVS). Columns per experiment: mean feature error. {:.0} s.\n",
+            self.plan.arm,
+            self.plan.points.len(),
+            self.plan.seeds,
+            exps.join(", "),
+            self.seconds
+        );
+        let _ = write!(s, "| rank | point |");
+        for k in &keys {
+            let _ = write!(s, " {k} |");
+        }
+        let _ = write!(s, " score (× IBVS) |");
+        for e in exps {
+            let _ = write!(s, " {e} |");
+        }
+        let _ = writeln!(s);
+        let _ = writeln!(s, "|{}", "---|".repeat(3 + keys.len() + exps.len()));
+        for (r, p) in self.ranked.iter().enumerate() {
+            let _ = write!(s, "| {} | {} |", r + 1, p.point);
+            for k in &keys {
+                let _ = write!(s, " {} |", p.params.get(*k).map_or("–".into(), value));
+            }
+            let _ = write!(s, " {} |", est(&p.score));
+            for e in exps {
+                let _ = write!(s, " {} |", p.mean_error.get(e).map_or("–".into(), est));
+            }
+            let _ = writeln!(s);
+        }
+        let _ = write!(s, "| – | IBVS (calibrated) |{}", " |".repeat(keys.len()));
+        let _ = write!(s, " 1 |");
+        for e in exps {
+            let _ = write!(
+                s,
+                " {} |",
+                self.ibvs.get(e).map_or("–".into(), |v| format!("{v:.3}"))
+            );
+        }
+        let _ = writeln!(s);
+        s
+    }
+}
