@@ -1,7 +1,7 @@
 //! Controllers by name, as `visor eval --controllers`, `reproduce` and `sweep` name them.
 
 use super::runner::ControllerGroup;
-use super::tune::tune_mfac;
+use super::tune::tune_mfac_cached;
 use crate::algo::{Algo, Policy};
 use crate::control::{Controller, Ibvs, IbvsConfig, Mfac, MfacConfig, PolicyController, Zero};
 use crate::error::{Error, Result};
@@ -48,7 +48,7 @@ pub fn controller_groups(
                 instances: vec![Box::new(Mfac::new(MfacConfig::default(), rig.arm.n()))],
             },
             "mfac-tuned" => {
-                let t = tune_mfac(rig)?;
+                let t = tune_mfac_cached(rig)?;
                 ControllerGroup {
                     label: "MFAC (tuned)".into(),
                     instances: vec![Box::new(Mfac::labelled(

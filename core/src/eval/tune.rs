@@ -49,6 +49,22 @@ pub struct MfacTuning {
     pub trials: Vec<MfacTrial>,
 }
 
+/// [`tune_mfac`], once per rig per process: the search is deterministic, and `reproduce` asks for
+/// it on every experiment.
+pub fn tune_mfac_cached(rig: &Rig) -> Result<MfacTuning> {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    static CACHE: OnceLock<Mutex<HashMap<String, MfacTuning>>> = OnceLock::new();
+    let key = serde_json::to_string(&rig.spec()).unwrap_or_default();
+    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+    if let Some(t) = cache.lock().expect("cache").get(&key) {
+        return Ok(t.clone());
+    }
+    let t = tune_mfac(rig)?;
+    cache.lock().expect("cache").insert(key, t.clone());
+    Ok(t)
+}
+
 /// Grid-searches (ρ, λ, μ) of MFAC with scaled features on `rig`'s tuning runs: the Lissajous
 /// path with the camera's noise on (the tracking experiments are noisy, and a gain that only
 /// works on clean features is no fair baseline), and ten noise-free static targets.

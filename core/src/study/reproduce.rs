@@ -15,7 +15,7 @@ use crate::error::Result;
 use crate::eval::diagnose::{StepBin, one_step};
 use crate::eval::{
     ControllerResult, Estimate, Experiment, ExperimentResult, MfacTuning, controller_groups,
-    evaluate, tune_mfac,
+    evaluate, tune_mfac_cached,
 };
 
 /// Settings of one reproduce run.
@@ -225,7 +225,7 @@ pub fn run_reproduce(
         }
     }
     // 4. Diagnostics: the tuned MFAC's search, and the one-step test of the seed-0 policies.
-    let mfac = vec![tune_mfac(&puma)?, tune_mfac(&wpr1)?];
+    let mfac = vec![tune_mfac_cached(&puma)?, tune_mfac_cached(&wpr1)?];
     let mut one = Vec::new();
     for (rig, ds, lit) in [(&puma, 0, Some(1)), (&wpr1, 2, None)] {
         let mut named: Vec<(String, Vec<Policy>)> = vec![("default".into(), pick(ds))];
