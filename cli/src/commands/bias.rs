@@ -46,7 +46,11 @@ pub fn run(a: BiasArgs) -> anyhow::Result<()> {
         .iter()
         .map(|s| {
             (
-                format!("M = {}, {:?}", s.critics, s.reduce).to_lowercase(),
+                format!(
+                    "M = {}, {}",
+                    s.critics,
+                    format!("{:?}", s.reduce).to_lowercase()
+                ),
                 s.curve
                     .iter()
                     .map(|p| (p.step as f64, p.bias.mean))
