@@ -11,6 +11,7 @@ use std::path::PathBuf;
 
 use visor_core::Rig;
 use visor_core::algo::load_policy;
+use visor_core::camera::feature_distance as dist;
 use visor_core::control::PolicyController;
 use visor_core::env::EnvConfig;
 use visor_core::eval::experiments::random_targets;
@@ -60,10 +61,6 @@ fn cases(rig: &Rig, runs: usize, seed: u64) -> Vec<Case> {
         })
         .take(runs)
         .collect()
-}
-
-fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    (0..3).map(|c| (a[c] - b[c]).powi(2)).sum::<f64>().sqrt()
 }
 
 fn check(arm: &str, algo: &str, runs: usize, seed: u64) {

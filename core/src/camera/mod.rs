@@ -4,5 +4,6 @@ mod pinhole;
 pub mod presets;
 
 pub use pinhole::{
-    Camera, CameraSpec, Features, Intrinsics, NoiseSpec, Projection, Visibility, normal,
+    Camera, CameraSpec, Features, Intrinsics, NoiseSpec, Projection, Visibility, feature_distance,
+    normal,
 };

@@ -13,6 +13,16 @@ use crate::geometry::Pose;
 /// Table 5, which keeps the feature distance of eq. (15) from being dominated by u and v.
 pub type Features = [f64; 3];
 
+/// The feature distance of eq. (15): `‖a − b‖₂` over (u, v, depth).
+///
+/// # Example
+/// ```
+/// assert_eq!(visor_core::camera::feature_distance(&[3.0, 4.0, 0.0], &[0.0; 3]), 5.0);
+/// ```
+pub fn feature_distance(a: &Features, b: &Features) -> f64 {
+    (0..3).map(|c| (a[c] - b[c]).powi(2)).sum::<f64>().sqrt()
+}
+
 /// Intrinsics in pixels.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

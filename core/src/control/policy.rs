@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Controller;
 use crate::algo::{Algo, Policy};
+use crate::camera::feature_distance;
 
 /// The static-target step guard (see the module docs).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -115,8 +116,8 @@ impl PolicyController {
     /// to the best pose.
     fn guard_step(&mut self, s: &[f64], dq: &mut [f64]) -> bool {
         let n = dq.len();
-        let (f, t, q) = (&s[..3], [s[3], s[4], s[5]], &s[6..6 + n]);
-        let e = (0..3).map(|c| (t[c] - f[c]).powi(2)).sum::<f64>().sqrt();
+        let (f, t, q) = ([s[0], s[1], s[2]], [s[3], s[4], s[5]], &s[6..6 + n]);
+        let e = feature_distance(&f, &t);
         let undone = std::mem::take(&mut self.just_undone);
         match &mut self.best {
             Some(b) if b.target == t => {
@@ -134,7 +135,15 @@ impl PolicyController {
                     self.scale = (self.scale * 1.5).min(1.0);
                 }
             }
-            _ => {
+            // A new target (every step, when it moves): start over, reusing the pose buffer so
+            // that tracking allocates nothing per step.
+            Some(b) => {
+                self.scale = 1.0;
+                b.target = t;
+                b.error = e;
+                b.q.copy_from_slice(q);
+            }
+            None => {
                 self.scale = 1.0;
                 self.best = Some(Best {
                     target: t,

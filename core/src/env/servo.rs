@@ -5,7 +5,7 @@ use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 
-use crate::camera::Features;
+use crate::camera::{Features, feature_distance};
 use crate::error::{Error, Result};
 use crate::rig::Rig;
 
@@ -66,12 +66,7 @@ impl EnvConfig {
 /// assert_eq!(r, -5.0 - 1.0);
 /// ```
 pub fn reward(alpha: f64, beta: f64, f_next: &Features, f_target: &Features, dq: &[f64]) -> f64 {
-    let dist = f_next
-        .iter()
-        .zip(f_target)
-        .map(|(a, b)| (a - b) * (a - b))
-        .sum::<f64>()
-        .sqrt();
+    let dist = feature_distance(f_next, f_target);
     let act = dq.iter().map(|d| d * d).sum::<f64>();
     -alpha * dist - beta * act
 }

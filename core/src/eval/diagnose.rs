@@ -12,7 +12,9 @@ use rand::{RngExt, SeedableRng};
 use serde::Serialize;
 
 use super::stats::{Estimate, estimate};
+use crate::camera::feature_distance;
 use crate::control::Controller;
+use crate::dataset::random_visible_joints;
 use crate::env::{EnvConfig, ServoEnv};
 use crate::error::Result;
 use crate::rig::Rig;
@@ -41,6 +43,7 @@ pub fn one_step(
     let bound = env_cfg.action_bound;
     let mut env = ServoEnv::new(rig.clone(), env_cfg, 0)?;
     let lims = rig.arm.controlled_limits();
+    // Targets are kept away from the image border, as the start poses are.
     let (w, h) = (
         rig.camera.intrinsics.width as f64,
         rig.camera.intrinsics.height as f64,
@@ -55,11 +58,8 @@ pub fn one_step(
         let mut tries = 0;
         while removed.len() < cases && tries < cases * 1000 {
             tries += 1;
-            let q: Vec<f64> = lims.iter().map(|&(a, b)| rng.random_range(a..b)).collect();
+            let q = random_visible_joints(rig, 0.1, &mut rng)?;
             let o = rig.observe(&q);
-            if !o.visible() || !inside(&o.features) {
-                continue;
-            }
             // A joint change whose largest component is `scale` bounds.
             let scale = rng.random_range(lo..hi) * bound;
             let mut d: Vec<f64> = (0..q.len()).map(|_| rng.random_range(-1.0..1.0)).collect();
@@ -73,7 +73,7 @@ pub fn one_step(
             if !target.visible() || !inside(&target.features) {
                 continue;
             }
-            let e0 = dist(&o.features, &target.features);
+            let e0 = feature_distance(&o.features, &target.features);
             if e0 < 1e-6 {
                 continue;
             }
@@ -83,7 +83,7 @@ pub fn one_step(
             let mut a = vec![0.0; q.len()];
             ctrl.act(&env.state(), &mut a);
             env.step(&a)?;
-            let e1 = dist(&env.features(), &target.features);
+            let e1 = feature_distance(&env.features(), &target.features);
             removed.push(1.0 - e1 / e0);
             start_sum += e0;
         }
@@ -94,8 +94,4 @@ pub fn one_step(
         });
     }
     Ok(out)
-}
-
-fn dist(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    (0..3).map(|c| (a[c] - b[c]).powi(2)).sum::<f64>().sqrt()
 }

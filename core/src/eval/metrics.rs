@@ -2,7 +2,7 @@
 
 use serde::Serialize;
 
-use crate::camera::Features;
+use crate::camera::{Features, feature_distance};
 
 /// Metrics of one run of one controller on one experiment.
 ///
@@ -39,14 +39,7 @@ pub fn run_metrics(f: &[Features], t: &[Features], lost: &[bool], threshold: f64
     if n == 0 {
         return RunMetrics::default();
     }
-    let errs: Vec<f64> = (0..n)
-        .map(|k| {
-            ((f[k][0] - t[k][0]).powi(2)
-                + (f[k][1] - t[k][1]).powi(2)
-                + (f[k][2] - t[k][2]).powi(2))
-            .sqrt()
-        })
-        .collect();
+    let errs: Vec<f64> = (0..n).map(|k| feature_distance(&f[k], &t[k])).collect();
     let mean = errs.iter().sum::<f64>() / n as f64;
     let var = errs.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n as f64;
     let mut conv = n + 1;
