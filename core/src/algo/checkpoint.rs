@@ -482,7 +482,7 @@ pub fn policy_to_bytes(p: &Policy) -> Result<Vec<u8>> {
     }
     t.push(named("obs_mean".into(), vec![p.state_dim()], &p.norm.mean));
     t.push(named("obs_std".into(), vec![p.state_dim()], &p.norm.std));
-    let meta = base_meta(
+    let mut meta = base_meta(
         "policy",
         &p.config,
         &p.rig,
@@ -492,7 +492,6 @@ pub fn policy_to_bytes(p: &Policy) -> Result<Vec<u8>> {
         p.step,
         1,
     )?;
-    let mut meta = meta;
     meta.insert("error_clip".into(), p.input.error_clip.to_string());
     serialize(&t, meta)
 }

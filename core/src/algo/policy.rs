@@ -107,18 +107,7 @@ impl Policy {
         }
         let [x, y] = scratch;
         self.input_into(state, x);
-        let last = self.layers.len() - 1;
-        for (li, l) in self.layers.iter().enumerate() {
-            for o in 0..l.out {
-                let w = &l.weight[o * l.inp..(o + 1) * l.inp];
-                let mut acc = l.bias[o];
-                for i in 0..l.inp {
-                    acc += w[i] * x[i];
-                }
-                y[o] = if li == last { acc.tanh() } else { acc.max(0.0) };
-            }
-            std::mem::swap(x, y);
-        }
+        forward_in_place(&self.layers, x, y, true);
         for (o, v) in out.iter_mut().zip(x.iter()) {
             *o = (*v * self.action_bound) as f64;
         }
@@ -146,25 +135,42 @@ impl Policy {
     }
 }
 
-/// A host forward pass through dense layers with ReLU between them: the output layer is `tanh`
-/// for an actor and linear for a critic.
-pub fn mlp_forward(layers: &[DenseLayer], x: &[f32], tanh_out: bool) -> Vec<f32> {
-    let mut cur = x.to_vec();
+/// The dense layers' forward pass on `x` (ReLU between layers; the output layer `tanh` for an
+/// actor, linear for a critic), with `y` as the other buffer; both must hold the widest layer.
+/// The output is left in `x[..last.out]`.
+fn forward_in_place(layers: &[DenseLayer], x: &mut Vec<f32>, y: &mut Vec<f32>, tanh_out: bool) {
     let last = layers.len().saturating_sub(1);
     for (li, l) in layers.iter().enumerate() {
-        let mut y = l.bias.clone();
-        for (o, yo) in y.iter_mut().enumerate() {
+        for o in 0..l.out {
             let w = &l.weight[o * l.inp..(o + 1) * l.inp];
-            *yo += w.iter().zip(&cur).map(|(a, b)| a * b).sum::<f32>();
-        }
-        if li == last {
-            if tanh_out {
-                y.iter_mut().for_each(|v| *v = v.tanh());
+            let mut acc = l.bias[o];
+            for i in 0..l.inp {
+                acc += w[i] * x[i];
             }
-        } else {
-            y.iter_mut().for_each(|v| *v = v.max(0.0));
+            y[o] = if li < last {
+                acc.max(0.0)
+            } else if tanh_out {
+                acc.tanh()
+            } else {
+                acc
+            };
         }
-        cur = y;
+        std::mem::swap(x, y);
     }
-    cur
+}
+
+/// A host forward pass of `x` through dense layers, allocating: for studies that evaluate an
+/// actor or a critic away from the training step (see [`forward_in_place`]).
+pub fn mlp_forward(layers: &[DenseLayer], x: &[f32], tanh_out: bool) -> Vec<f32> {
+    let width = layers
+        .iter()
+        .map(|l| l.inp.max(l.out))
+        .max()
+        .unwrap_or(0)
+        .max(x.len());
+    let (mut a, mut b) = (vec![0f32; width], vec![0f32; width]);
+    a[..x.len()].copy_from_slice(x);
+    forward_in_place(layers, &mut a, &mut b, tanh_out);
+    a.truncate(layers.last().map_or(x.len(), |l| l.out));
+    a
 }
