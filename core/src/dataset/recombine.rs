@@ -186,59 +186,48 @@ pub fn recombine(
     };
     for ep in episodes {
         let len = ep.f.len();
-        for k in 1..=cfg.offsets {
-            // s' needs f_{t+1+k}, so t + 1 + k <= len - 1.
-            for t in 0..len.saturating_sub(k + 1) {
-                let a: Vec<f64> = ep.q[t + 1]
+        // One transition: the move from recorded step `from` to `to`, aimed at `target`, with
+        // `next_target` the target in s'; `k` is the offset recorded for it.
+        let mut push =
+            |from: usize, to: usize, target: &[f64; 3], next_target: &[f64; 3], k: usize| {
+                let a: Vec<f64> = ep.q[to]
                     .iter()
-                    .zip(&ep.q[t])
+                    .zip(&ep.q[from])
                     .map(|(a, b)| a - b)
                     .collect();
-                push_state(&mut out.observations, &ep.f[t], &ep.f[t + k], &ep.q[t]);
+                push_state(&mut out.observations, &ep.f[from], target, &ep.q[from]);
                 out.actions.extend(a.iter().map(|&x| x as f32));
                 out.rewards
-                    .push(reward(alpha, beta, &ep.f[t + 1], &ep.f[t + k], &a) as f32);
+                    .push(reward(alpha, beta, &ep.f[to], target, &a) as f32);
                 push_state(
                     &mut out.next_observations,
-                    &ep.f[t + 1],
-                    &ep.f[t + 1 + k],
-                    &ep.q[t + 1],
+                    &ep.f[to],
+                    next_target,
+                    &ep.q[to],
                 );
                 out.terminals.push(0);
                 out.offsets.push(k as u16);
+            };
+        for k in 1..=cfg.offsets {
+            // s' needs f_{t+1+k}, so t + 1 + k <= len - 1.
+            for t in 0..len.saturating_sub(k + 1) {
+                push(t, t + 1, &ep.f[t + k], &ep.f[t + 1 + k], k);
             }
         }
-        let push_exact = |from: usize, to: usize, out: &mut Transitions| {
-            let a: Vec<f64> = ep.q[to]
-                .iter()
-                .zip(&ep.q[from])
-                .map(|(a, b)| a - b)
-                .collect();
-            push_state(&mut out.observations, &ep.f[from], &ep.f[to], &ep.q[from]);
-            out.actions.extend(a.iter().map(|&x| x as f32));
-            out.rewards
-                .push(reward(alpha, beta, &ep.f[to], &ep.f[to], &a) as f32);
-            push_state(&mut out.next_observations, &ep.f[to], &ep.f[to], &ep.q[to]);
-            out.terminals.push(0);
-            out.offsets.push(from.abs_diff(to) as u16);
-        };
+        // Exact pairs both ways, and holds: the target is the feature reached, and stays.
         for t in 0..len {
-            for j in 2..=cfg.exact_window {
-                if t + j >= len {
-                    break;
-                }
+            for j in 2..=cfg.exact_window.min(len - 1 - t) {
                 let within = ep.q[t + j]
                     .iter()
                     .zip(&ep.q[t])
                     .all(|(a, b)| (a - b).abs() <= bound);
-                if !within {
-                    continue;
+                if within {
+                    push(t, t + j, &ep.f[t + j], &ep.f[t + j], j);
+                    push(t + j, t, &ep.f[t], &ep.f[t], j);
                 }
-                push_exact(t, t + j, &mut out);
-                push_exact(t + j, t, &mut out);
             }
             if cfg.hold {
-                push_exact(t, t, &mut out);
+                push(t, t, &ep.f[t], &ep.f[t], 0);
             }
         }
     }
