@@ -1,24 +1,12 @@
 //! `visor bias`: runs the library's critic-bias study, writes its table, JSON and figure.
 
 use anyhow::Context;
-use indicatif::ProgressBar;
 use visor_core::fsutil::atomic_write;
-use visor_core::study::{BiasConfig, BiasProgress, run_bias};
+use visor_core::study::{BiasConfig, run_bias};
 
 use crate::args::BiasArgs;
 use crate::figures::line_figure;
-use crate::progress::bar;
-
-struct Bar(ProgressBar);
-
-impl BiasProgress for Bar {
-    fn start(&self, total: u64) {
-        self.0.set_length(total);
-    }
-    fn trained(&self, steps: u64) {
-        self.0.inc(steps);
-    }
-}
+use crate::progress::StageBars;
 
 pub fn run(a: BiasArgs) -> anyhow::Result<()> {
     let mut cfg = BiasConfig::new(a.quick);
@@ -38,9 +26,9 @@ pub fn run(a: BiasArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("--out: creating {}", a.out.display()))?;
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let pb = Bar(bar(0, "training"));
-    let report = run_bias(&cfg, threads, &pb)?;
-    pb.0.finish_and_clear();
+    let bars = StageBars::default();
+    let report = run_bias(&cfg, threads, &bars)?;
+    bars.finish();
     let series: Vec<(String, Vec<(f64, f64)>)> = report
         .settings
         .iter()

@@ -5,24 +5,12 @@ use std::path::Path;
 
 use anyhow::{Context, bail};
 use visor_core::Rig;
-use visor_core::algo::{Policy, load_policy};
-use visor_core::eval::{
-    ControllerGroup, Experiment, ExperimentResult, controller_groups, evaluate,
-};
+use visor_core::algo::load_policy;
+use visor_core::eval::{Experiment, ExperimentResult, controller_groups, evaluate};
 use visor_core::fsutil::atomic_write;
 
 use crate::args::EvalArgs;
 use crate::figures::experiment_figures;
-
-/// The controller groups named in `names` (see `visor_core::eval::controller_groups`).
-pub fn groups(
-    names: &[String],
-    policies: &[(String, Policy)],
-    rig: &Rig,
-) -> anyhow::Result<Vec<ControllerGroup>> {
-    let pols: Vec<Policy> = policies.iter().map(|(_, p)| p.clone()).collect();
-    Ok(controller_groups(names, &pols, rig).context("--controllers")?)
-}
 
 /// A Table-4-like text table.
 pub fn table(results: &[ExperimentResult]) -> String {
@@ -102,14 +90,15 @@ pub fn write_outputs(results: &[ExperimentResult], out: &Path) -> anyhow::Result
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let mut policies = Vec::new();
     for p in &a.policies {
-        policies.push((p.display().to_string(), load_policy(p).context("--policy")?));
+        policies.push(load_policy(p).context("--policy")?);
     }
     let rig = match (&a.arm, policies.first()) {
         (Some(arm), _) => Rig::resolve(arm).context("--arm")?,
-        (None, Some((_, p))) => Rig::from_spec(p.rig.clone())?,
+        (None, Some(p)) => Rig::from_spec(p.rig.clone())?,
         (None, None) => Rig::preset("puma560")?,
     };
-    for (path, p) in &policies {
+    for (path, p) in a.policies.iter().zip(&policies) {
+        let path = path.display();
         if p.rig.arm.name != rig.arm.name || p.state_dim() != rig.state_dim() {
             bail!(
                 "--policy {path}: trained for arm `{}`, but the experiments run on `{}`",
@@ -126,7 +115,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         .context("--experiment")?;
     let mut results = Vec::new();
     for e in &exps {
-        let mut gs = groups(&a.controllers, &policies, &rig)?;
+        let mut gs = controller_groups(&a.controllers, &policies, &rig).context("--controllers")?;
         results.push(
             evaluate(&rig, e, &mut gs, a.seeds, a.targets_seed)
                 .with_context(|| format!("experiment {}", e.name()))?,

@@ -1,47 +1,25 @@
 //! `visor reproduce`: parses, draws progress, runs the library's reproduce plan, writes the
 //! figures and the report, prints the table.
 
-use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::Context;
-use indicatif::ProgressBar;
 use visor_core::fsutil::atomic_write;
-use visor_core::study::{ReproducePlan, ReproduceProgress, report, run_reproduce};
+use visor_core::study::{ReproducePlan, report, run_reproduce};
 
 use super::eval::{table, write_outputs};
 use crate::args::ReproduceArgs;
-use crate::progress::bar;
-
-/// One bar per stage.
-struct Bars(Mutex<Option<ProgressBar>>);
-
-impl ReproduceProgress for Bars {
-    fn stage(&self, name: &str, total: u64) {
-        let mut b = self.0.lock().expect("bar");
-        if let Some(old) = b.take() {
-            old.finish_and_clear();
-        }
-        *b = Some(bar(total, name));
-    }
-    fn advance(&self, units: u64) {
-        if let Some(b) = self.0.lock().expect("bar").as_ref() {
-            b.inc(units);
-        }
-    }
-}
+use crate::progress::StageBars;
 
 pub fn run(a: ReproduceArgs) -> anyhow::Result<()> {
     let plan = ReproducePlan::new(a.quick, a.seeds, a.steps);
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .clamp(1, 4);
-    let bars = Bars(Mutex::new(None));
+    let bars = StageBars::default();
     let mut r = run_reproduce(&plan, &a.out, threads, &bars)
         .with_context(|| format!("reproduce into {}", a.out.display()))?;
-    if let Some(b) = bars.0.lock().expect("bar").take() {
-        b.finish_and_clear();
-    }
+    bars.finish();
     let t0 = Instant::now();
     write_outputs(&r.results, &a.out)?;
     atomic_write(

@@ -1,28 +1,11 @@
 //! `visor sweep`: parses, runs the library's sweep, prints and writes the ranking.
 
 use anyhow::Context;
-use indicatif::ProgressBar;
 use visor_core::fsutil::atomic_write;
-use visor_core::study::{SweepFile, SweepProgress, run_sweep};
+use visor_core::study::{SweepFile, run_sweep};
 
 use crate::args::SweepArgs;
-use crate::progress::bar;
-
-struct Bars {
-    train: ProgressBar,
-}
-
-impl SweepProgress for Bars {
-    fn start(&self, total: u64) {
-        self.train.set_length(total);
-    }
-    fn trained(&self, steps: u64) {
-        self.train.inc(steps);
-    }
-    fn evaluated(&self, point: usize) {
-        self.train.set_message(format!("evaluated point {point}"));
-    }
-}
+use crate::progress::StageBars;
 
 pub fn run(a: SweepArgs) -> anyhow::Result<()> {
     let file = SweepFile::load(&a.grid)?;
@@ -42,11 +25,9 @@ pub fn run(a: SweepArgs) -> anyhow::Result<()> {
         plan.arm,
         jobs
     );
-    let bars = Bars {
-        train: bar(0, "training"),
-    };
+    let bars = StageBars::default();
     let report = run_sweep(&plan, Some(&a.out), jobs, &bars)?;
-    bars.train.finish_and_clear();
+    bars.finish();
     let md = report.markdown();
     let json = serde_json::to_string_pretty(&report)?;
     atomic_write(&a.out.join("sweep.md"), md.as_bytes())?;

@@ -212,3 +212,20 @@ pub fn evaluate(
         targets: eps.iter().map(|e| e.targets[0]).collect(),
     })
 }
+
+/// One controller on one experiment: [`evaluate`] with a group of one.
+pub fn evaluate_one(
+    rig: &Rig,
+    exp: &Experiment,
+    ctrl: Box<dyn Controller>,
+    seeds: usize,
+    episode_seed: u64,
+) -> Result<ControllerResult> {
+    let mut g = vec![ControllerGroup {
+        label: ctrl.name(),
+        instances: vec![ctrl],
+    }];
+    Ok(evaluate(rig, exp, &mut g, seeds, episode_seed)?
+        .controllers
+        .remove(0))
+}

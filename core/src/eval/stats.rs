@@ -12,6 +12,20 @@ pub struct Estimate {
     pub n: usize,
 }
 
+/// `mean ± ci95` to three decimals (the mean alone for a single run); `lost` where the mean is
+/// not finite (a run that lost the feature has no error to average).
+impl std::fmt::Display for Estimate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if !self.mean.is_finite() {
+            write!(f, "lost")
+        } else if self.n > 1 {
+            write!(f, "{:.3} ± {:.3}", self.mean, self.ci95)
+        } else {
+            write!(f, "{:.3}", self.mean)
+        }
+    }
+}
+
 /// Two-sided 97.5% quantile of Student's t with `df` degrees of freedom.
 pub fn t975(df: usize) -> f64 {
     const T: [f64; 30] = [

@@ -1,9 +1,9 @@
 //! "MFAC (tuned)": the fair version of the paper's baseline. Table 3's MFAC works on raw pixels
 //! and millimetres, where its step corrects about ρ / 3 of the error (see `control/mfac.rs`), so
 //! it lags far behind the paper's own MFAC figures. Here the features are scaled to units of
-//! 100 px/mm and (ρ, λ) are chosen by a grid search on tuning runs that no reported table uses:
-//! the Lissajous path and ten static targets from a seed of their own. The search is
-//! deterministic and takes milliseconds, so it runs for whatever rig is evaluated.
+//! 100 px/mm and (ρ, λ, μ) are chosen by a grid search on tuning runs that no reported table
+//! uses: the Lissajous path and ten static targets from a seed of their own. The search is
+//! deterministic and takes under a second, so it runs for whatever rig is evaluated.
 
 use serde::Serialize;
 

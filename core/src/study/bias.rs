@@ -11,13 +11,13 @@
 
 use serde::Serialize;
 
-use super::jobs::TrainJob;
+use super::jobs::{Progress, parallel_map};
 use crate::algo::{DenseLayer, Policy, TargetReduce, TrainConfig, Trainer, mlp_forward};
 use crate::control::{Controller, PolicyController};
-use crate::dataset::{self, CollectConfig, Episode, RecombineConfig};
+use crate::dataset::{self, CollectConfig, Episode, RecombineConfig, Transitions, recombine};
 use crate::env::{EnvConfig, ServoEnv};
 use crate::error::{Error, Result};
-use crate::eval::{ControllerGroup, Estimate, Experiment, estimate, evaluate};
+use crate::eval::{Estimate, Experiment, estimate, evaluate_one};
 use crate::rig::Rig;
 use crate::tensor::Cpu;
 
@@ -99,18 +99,8 @@ pub struct BiasReport {
     pub seconds: f64,
 }
 
-/// Progress: steps trained.
-pub trait BiasProgress: Sync {
-    fn start(&self, total_steps: u64);
-    fn trained(&self, steps: u64);
-}
-
 /// Runs the study on `threads` threads (one setting per thread at a time).
-pub fn run_bias(
-    cfg: &BiasConfig,
-    threads: usize,
-    progress: &dyn BiasProgress,
-) -> Result<BiasReport> {
+pub fn run_bias(cfg: &BiasConfig, threads: usize, progress: &dyn Progress) -> Result<BiasReport> {
     let t0 = std::time::Instant::now();
     if cfg.critics.is_empty() || cfg.reduces.is_empty() || cfg.seeds == 0 || cfg.states == 0 {
         return Err(Error::config(
@@ -120,53 +110,34 @@ pub fn run_bias(
     }
     let rig = Rig::resolve(&cfg.arm)?;
     let env = EnvConfig::default();
+    // One collection: its episodes for the roll-outs, its literal transitions for training.
+    env.validate()?;
     let col = dataset::collect(&rig, &cfg.collect, |_, _| {})?;
-    let ds = dataset::build(
-        &rig,
-        &env,
-        &cfg.collect,
+    let data = recombine(
+        &col.episodes,
         &RecombineConfig::literal(),
-        |_, _| {},
+        env.alpha,
+        env.beta,
+        env.action_bound,
     )?;
     // The measured states: evenly spread over episodes, each with a horizon of recorded targets.
     let starts = pick_states(&col.episodes, cfg.states, cfg.horizon)?;
     let exp = Experiment::parse(&cfg.experiment)?;
-    let mut jobs = Vec::new();
+    let mut settings = Vec::new();
     for &m in &cfg.critics {
         for &reduce in &cfg.reduces {
-            jobs.push(TrainJob {
-                dataset: 0,
-                cfg: TrainConfig {
-                    critics: m,
-                    target: reduce,
-                    steps: cfg.steps,
-                    ..TrainConfig::default()
-                },
-                agents: cfg.seeds,
-                outs: Vec::new(),
+            settings.push(TrainConfig {
+                critics: m,
+                target: reduce,
+                steps: cfg.steps,
+                ..TrainConfig::default()
             });
         }
     }
-    progress.start(jobs.iter().map(|j| j.cfg.steps).sum());
-    let queue = std::sync::Mutex::new(jobs.into_iter().enumerate().rev().collect::<Vec<_>>());
-    let results = std::sync::Mutex::new(Vec::new());
-    std::thread::scope(|s| {
-        for _ in 0..threads.max(1) {
-            s.spawn(|| {
-                loop {
-                    let Some((i, job)) = queue.lock().expect("queue").pop() else {
-                        break;
-                    };
-                    let r =
-                        one_setting(&rig, &ds, &col.episodes, &starts, cfg, &job, &exp, progress);
-                    results.lock().expect("results").push((i, r));
-                }
-            });
-        }
-    });
-    let mut rs = results.into_inner().expect("results");
-    rs.sort_by_key(|(i, _)| *i);
-    let settings = rs.into_iter().map(|(_, r)| r).collect::<Result<Vec<_>>>()?;
+    progress.stage("training", settings.len() as u64 * cfg.steps);
+    let setting =
+        |tc: TrainConfig| one_setting(&rig, &data, &col.episodes, &starts, cfg, tc, &exp, progress);
+    let settings = parallel_map(settings, threads, setting)?;
     Ok(BiasReport {
         config: cfg.clone(),
         settings,
@@ -199,50 +170,46 @@ fn pick_states(eps: &[Episode], n: usize, horizon: usize) -> Result<Vec<(usize, 
 #[allow(clippy::too_many_arguments)]
 fn one_setting(
     rig: &Rig,
-    ds: &dataset::Dataset,
+    data: &Transitions,
     eps: &[Episode],
     starts: &[(usize, usize)],
     cfg: &BiasConfig,
-    job: &TrainJob,
+    tc: TrainConfig,
     exp: &Experiment,
-    progress: &dyn BiasProgress,
+    progress: &dyn Progress,
 ) -> Result<BiasSetting> {
     let mut be = Cpu::new();
-    let k = job.agents;
-    let mut tr = Trainer::new(
-        &mut be,
-        job.cfg.clone(),
-        k,
-        &ds.transitions,
-        ds.meta.env.action_bound as f32,
-    )?;
-    let gamma = job.cfg.gamma as f64;
+    let (k, spec) = (cfg.seeds, rig.spec());
+    let bound = EnvConfig::default().action_bound as f32;
+    let mut tr = Trainer::new(&mut be, tc.clone(), k, data, bound)?;
+    let gamma = tc.gamma as f64;
     let mut curve = Vec::new();
-    while tr.step < job.cfg.steps {
-        let next = (tr.step + cfg.eval_every).min(job.cfg.steps);
+    while tr.step < tc.steps {
+        let next = (tr.step + cfg.eval_every).min(tc.steps);
         let from = tr.step;
         while tr.step < next {
             tr.step(&mut be);
         }
-        progress.trained(next - from);
+        progress.advance(next - from);
         let stats = tr.stats(&mut be);
         if !stats.critic_loss.is_finite() {
             return Err(Error::config(
                 "training",
                 format!(
                     "M = {} critic loss not finite at step {}",
-                    job.cfg.critics, tr.step
+                    tc.critics, tr.step
                 ),
             ));
         }
         let (mut est, mut ret, mut bias, mut rel) = (vec![], vec![], vec![], vec![]);
         for a in 0..k {
-            let pol = tr.policy(&mut be, a, &ds.meta.rig);
+            let pol = tr.policy(&mut be, a, &spec);
             let critics = tr.critics_of(&mut be, a);
+            let mut ctrl = PolicyController::new(pol.clone());
             let (mut e_sum, mut g_sum, mut r_sum) = (0.0, 0.0, 0.0);
             for &(e, t) in starts {
-                let q = estimate_q(&pol, &critics, job.cfg.target, &eps[e], t);
-                let g = rollout_return(rig, &pol, &eps[e], t, cfg.horizon, gamma)?;
+                let q = estimate_q(&pol, &critics, tc.target, &eps[e], t);
+                let g = rollout_return(rig, &mut ctrl, &eps[e], t, cfg.horizon, gamma)?;
                 e_sum += q;
                 g_sum += g;
                 r_sum += (q - g) / g.abs().max(1e-9);
@@ -263,20 +230,12 @@ fn one_setting(
     }
     let mut errs = Vec::new();
     for a in 0..k {
-        let pol = tr.policy(&mut be, a, &ds.meta.rig);
-        let mut g = vec![ControllerGroup {
-            label: "policy".into(),
-            instances: vec![Box::new(PolicyController::new(pol)) as Box<dyn Controller>],
-        }];
-        errs.push(
-            evaluate(rig, exp, &mut g, 1, 0)?.controllers[0]
-                .mean_error
-                .mean,
-        );
+        let ctrl = Box::new(PolicyController::new(tr.policy(&mut be, a, &spec)));
+        errs.push(evaluate_one(rig, exp, ctrl, 1, 0)?.mean_error.mean);
     }
     Ok(BiasSetting {
-        critics: job.cfg.critics,
-        reduce: job.cfg.target,
+        critics: tc.critics,
+        reduce: tc.target,
         curve,
         tracking_error: estimate(&errs),
     })
@@ -312,7 +271,7 @@ fn estimate_q(
 /// `f_{t+1}, f_{t+2}, …` for `horizon` steps, with eq. (14)'s reward.
 fn rollout_return(
     rig: &Rig,
-    pol: &Policy,
+    ctrl: &mut PolicyController,
     ep: &Episode,
     t: usize,
     horizon: usize,
@@ -320,7 +279,7 @@ fn rollout_return(
 ) -> Result<f64> {
     let mut env = ServoEnv::new(rig.clone(), EnvConfig::default(), 0)?;
     env.reset(&ep.q[t])?;
-    let mut ctrl = PolicyController::new(pol.clone());
+    ctrl.reset();
     let mut dq = vec![0.0; rig.arm.n()];
     let (mut g, mut disc) = (0.0, 1.0);
     for i in 0..horizon {

@@ -49,17 +49,35 @@ pub fn train_all(
             ));
         }
     }
-    let n = jobs.len();
-    let queue = Mutex::new(jobs.into_iter().enumerate().rev().collect::<Vec<_>>());
-    let results: Mutex<Vec<(usize, Result<Vec<Policy>>)>> = Mutex::new(Vec::new());
+    parallel_map(jobs, threads, |job| {
+        train_one(&datasets[job.dataset], &job, progress)
+    })
+}
+
+/// Progress of a study, for the binary's bars: stages, each `total` units long.
+pub trait Progress: Sync {
+    fn stage(&self, name: &str, total: u64);
+    fn advance(&self, units: u64);
+}
+
+/// Maps `f` over `items` on `threads` threads (at least 1), each taking the next item when it
+/// is free; results come back in item order, and the first error once every item has run.
+pub fn parallel_map<T: Send, R: Send>(
+    items: Vec<T>,
+    threads: usize,
+    f: impl Fn(T) -> Result<R> + Sync,
+) -> Result<Vec<R>> {
+    let n = items.len();
+    let queue = Mutex::new(items.into_iter().enumerate().rev().collect::<Vec<_>>());
+    let results: Mutex<Vec<(usize, Result<R>)>> = Mutex::new(Vec::new());
     std::thread::scope(|s| {
         for _ in 0..threads.clamp(1, n.max(1)) {
             s.spawn(|| {
                 loop {
-                    let Some((i, job)) = queue.lock().expect("queue").pop() else {
+                    let Some((i, item)) = queue.lock().expect("queue").pop() else {
                         break;
                     };
-                    let r = train_one(&datasets[job.dataset], &job, progress);
+                    let r = f(item);
                     results.lock().expect("results").push((i, r));
                 }
             });

@@ -7,12 +7,9 @@ pub mod jobs;
 pub mod reproduce;
 pub mod sweep;
 
-pub use bias::{BiasConfig, BiasProgress, BiasReport, run_bias};
-pub use jobs::{TrainJob, train_all};
-pub use reproduce::{
-    ReproducePlan, ReproduceProgress, Reproduction, figure_stem, report, run_reproduce,
-};
+pub use bias::{BiasConfig, BiasReport, run_bias};
+pub use jobs::{Progress, TrainJob, parallel_map, train_all};
+pub use reproduce::{ReproducePlan, Reproduction, figure_stem, report, run_reproduce};
 pub use sweep::{
-    DatasetSpec, PointResult, SweepFile, SweepPlan, SweepPoint, SweepProgress, SweepReport,
-    run_sweep,
+    DatasetSpec, PointResult, SweepFile, SweepPlan, SweepPoint, SweepReport, run_sweep,
 };

@@ -6,9 +6,10 @@ use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
 
-use super::jobs::{TrainJob, train_all};
+use super::jobs::{Progress, TrainJob, train_all};
 use crate::Rig;
 use crate::algo::{Algo, Policy, StateEncoding, TrainConfig};
+use crate::control::{Controller, Ibvs, IbvsConfig, PolicyController};
 use crate::dataset::{self, CollectConfig, Dataset, Format, RecombineConfig};
 use crate::env::EnvConfig;
 use crate::error::Result;
@@ -25,7 +26,6 @@ pub struct ReproducePlan {
     pub seeds: usize,
     pub steps: u64,
     pub wpr1_seeds: usize,
-    pub wpr1_steps: u64,
     /// Training seeds of the paper's literal recipe (k = 1 data, raw `[f, f*, q]` input),
     /// reported beside the default recipe.
     pub compare_seeds: usize,
@@ -43,7 +43,6 @@ impl ReproducePlan {
             seeds,
             steps,
             wpr1_seeds: if quick { seeds.min(2) } else { seeds.min(3) },
-            wpr1_steps: steps,
             compare_seeds: if quick { seeds.min(2) } else { seeds.min(3) },
             collect: if quick {
                 CollectConfig {
@@ -70,13 +69,6 @@ pub struct Reproduction {
     pub timings: Vec<(String, f64)>,
 }
 
-/// Progress of a reproduce run, for the binary's bars.
-pub trait ReproduceProgress: Sync {
-    /// A stage begins, `total` units long.
-    fn stage(&self, name: &str, total: u64);
-    fn advance(&self, units: u64);
-}
-
 /// File-name stem of an experiment's figures: letters, digits and `-` kept, all else `_`, so
 /// that the names work in Markdown links and shells.
 pub fn figure_stem(experiment: &str) -> String {
@@ -98,7 +90,7 @@ pub fn run_reproduce(
     plan: &ReproducePlan,
     out: &Path,
     threads: usize,
-    progress: &dyn ReproduceProgress,
+    progress: &dyn Progress,
 ) -> Result<Reproduction> {
     let pol_dir = out.join("policies");
     let data_dir = out.join("data");
@@ -111,16 +103,32 @@ pub fn run_reproduce(
     // 1. Datasets: the default recipe on both rigs, and the paper's literal one on the puma560.
     let t0 = Instant::now();
     let env = EnvConfig::default();
+    // The literal recipe is the paper's whole input too: its dataset trains on the raw state.
     let specs = [
-        ("puma560", "exact", RecombineConfig::exact()),
-        ("puma560", "literal", RecombineConfig::literal()),
-        ("wpr1", "exact", RecombineConfig::exact()),
+        (
+            "puma560",
+            "exact",
+            RecombineConfig::exact(),
+            StateEncoding::Error,
+        ),
+        (
+            "puma560",
+            "literal",
+            RecombineConfig::literal(),
+            StateEncoding::Raw,
+        ),
+        (
+            "wpr1",
+            "exact",
+            RecombineConfig::exact(),
+            StateEncoding::Error,
+        ),
     ];
     progress.stage("datasets", specs.len() as u64);
     let mut datasets: Vec<Dataset> = Vec::new();
-    for (arm, tag, recipe) in specs {
+    for (arm, tag, recipe, _) in &specs {
         let rig = Rig::preset(arm)?;
-        let ds = dataset::build(&rig, &env, &plan.collect, &recipe, |_, _| {})?;
+        let ds = dataset::build(&rig, &env, &plan.collect, recipe, |_, _| {})?;
         dataset::save(
             &ds,
             &data_dir.join(format!("{arm}_{tag}.visor")),
@@ -135,11 +143,7 @@ pub fn run_reproduce(
     let t0 = Instant::now();
     let mut jobs = Vec::new();
     let mut push = |dataset: usize, algo: Algo, seeds: usize, steps: u64, tag: &str| {
-        let encoding = if tag.ends_with("literal") {
-            StateEncoding::Raw
-        } else {
-            StateEncoding::Error
-        };
+        let encoding = specs[dataset].3;
         for s in 0..seeds {
             let name = format!(
                 "{tag}_{}_seed{s}.safetensors",
@@ -171,8 +175,8 @@ pub fn run_reproduce(
         plan.steps,
         "puma560_literal",
     );
-    push(2, Algo::Mnmd3bc, plan.wpr1_seeds, plan.wpr1_steps, "wpr1");
-    push(2, Algo::Td3bc, plan.wpr1_seeds, plan.wpr1_steps, "wpr1");
+    push(2, Algo::Mnmd3bc, plan.wpr1_seeds, plan.steps, "wpr1");
+    push(2, Algo::Td3bc, plan.wpr1_seeds, plan.steps, "wpr1");
     let total: u64 = jobs.iter().map(|j| j.cfg.steps).sum();
     let n_jobs = jobs.len();
     let tags: Vec<usize> = jobs.iter().map(|j| j.dataset).collect();
@@ -224,47 +228,26 @@ pub fn run_reproduce(
             c.controller = "MN-MD3+BC, literal recipe".into();
         }
     }
-    // 4. Diagnostics: the tuned MFAC's search, and the one-step test of the seed-0 policies.
+    // 4. Diagnostics: the tuned MFAC's search, and the one-step test of the seed-0 policies
+    // (the first of each algorithm and recipe) beside IBVS's.
     let mfac = vec![tune_mfac_cached(&puma)?, tune_mfac_cached(&wpr1)?];
     let mut one = Vec::new();
-    for (rig, ds, lit) in [(&puma, 0, Some(1)), (&wpr1, 2, None)] {
-        let mut named: Vec<(String, Vec<Policy>)> = vec![("default".into(), pick(ds))];
-        if let Some(l) = lit {
-            named.push(("literal recipe".into(), pick(l)));
-        }
-        for (tag, pols) in named {
-            for algo in ["mnmd3bc", "td3bc"] {
-                let mine: Vec<Policy> = pols
-                    .iter()
-                    .filter(|p| {
-                        p.config.algo
-                            == if algo == "mnmd3bc" {
-                                Algo::Mnmd3bc
-                            } else {
-                                Algo::Td3bc
-                            }
-                    })
-                    .take(1)
-                    .cloned()
-                    .collect();
-                if mine.is_empty() {
-                    continue;
+    for (rig, recipes) in [
+        (&puma, vec![("default", 0), ("literal recipe", 1)]),
+        (&wpr1, vec![("default", 2)]),
+    ] {
+        let arm = rig.arm.name.clone();
+        for (tag, ds) in recipes {
+            for algo in [Algo::Mnmd3bc, Algo::Td3bc] {
+                if let Some(p) = pick(ds).into_iter().find(|p| p.config.algo == algo) {
+                    let mut c = PolicyController::new(p);
+                    let label = format!("{}, {tag}", c.name());
+                    one.push((arm.clone(), label, one_step(rig, &mut c, 200, 11)?));
                 }
-                let mut g = controller_groups(&[algo.to_string()], &mine, rig)?;
-                let label = format!("{}, {tag}", g[0].label);
-                one.push((
-                    rig.arm.name.clone(),
-                    label,
-                    one_step(rig, g[0].instances[0].as_mut(), 200, 11)?,
-                ));
             }
         }
-        let mut g = controller_groups(&["ibvs".to_string()], &[], rig)?;
-        one.push((
-            rig.arm.name.clone(),
-            g[0].label.clone(),
-            one_step(rig, g[0].instances[0].as_mut(), 200, 11)?,
-        ));
+        let mut ibvs = Ibvs::new(rig.clone(), IbvsConfig::default());
+        one.push((arm, ibvs.name(), one_step(rig, &mut ibvs, 200, 11)?));
         progress.advance(1);
     }
     timings.push((
@@ -278,14 +261,6 @@ pub fn run_reproduce(
         one_step: one,
         timings,
     })
-}
-
-fn fmt(e: &Estimate) -> String {
-    if e.n > 1 {
-        format!("{:.3} ± {:.3}", e.mean, e.ci95)
-    } else {
-        format!("{:.3}", e.mean)
-    }
 }
 
 fn find<'a>(r: &'a ExperimentResult, label: &str) -> Option<&'a ControllerResult> {
@@ -350,10 +325,7 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
                 let _ = writeln!(
                     s,
                     "| {exp} | {} | {} | {} | {} | {pm} | {pv} |",
-                    c.controller,
-                    c.runs,
-                    fmt(&c.mean_error),
-                    fmt(&c.error_variance)
+                    c.controller, c.runs, c.mean_error, c.error_variance
                 );
             }
         }
@@ -375,7 +347,7 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
         } else {
             "**not** below"
         };
-        let td_s = fmt(&td.mean_error);
+        let td_s = td.mean_error;
         let vs_td = if !separated(&mn.mean_error, &td.mean_error) {
             format!("not distinguishable from TD3+BC's ({td_s}) at 95%: the intervals overlap")
         } else if mn.mean_error.mean < td.mean_error.mean {
@@ -386,7 +358,7 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
         let _ = writeln!(
             s,
             "- **{exp}**: MN-MD3+BC's mean error {} is {vs_mfac} MFAC's ({:.3}) and {vs_td}. The calibrated IBVS reference reaches {:.3}: {}.",
-            fmt(&mn.mean_error),
+            mn.mean_error,
             mf.mean_error.mean,
             ib.mean_error.mean,
             if ib.mean_error.mean < mn.mean_error.mean {
@@ -423,8 +395,7 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
             let _ = writeln!(
                 s,
                 "| {exp} | {} | {} ({winner}) |",
-                fmt(&a.mean_error),
-                fmt(&b.mean_error)
+                a.mean_error, b.mean_error
             );
         }
     }
@@ -458,7 +429,7 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
         }
         let _ = write!(s, "| MAE (ours) | |");
         for c in &r.controllers {
-            let _ = write!(s, " {} |", fmt(&c.final_mae));
+            let _ = write!(s, " {} |", c.final_mae);
         }
         let _ = writeln!(
             s,
@@ -486,8 +457,8 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
                 s,
                 "| {} | {} | {} | {} | {} |",
                 c.controller,
-                fmt(&c.mean_error),
-                fmt(&c.convergence_steps),
+                c.mean_error,
+                c.convergence_steps,
                 p.map_or("–".into(), |p| format!("{:.3}", p.1)),
                 p.map_or("–".into(), |p| format!("{:.2}", p.2))
             );
@@ -513,11 +484,7 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
                 let _ = writeln!(
                     s,
                     "| {exp} | {} | {} | {} | {} | {} |",
-                    c.controller,
-                    c.runs,
-                    fmt(&c.mean_error),
-                    fmt(&c.convergence_steps),
-                    fmt(&c.error_variance)
+                    c.controller, c.runs, c.mean_error, c.convergence_steps, c.error_variance
                 );
             }
         }
@@ -543,8 +510,8 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
                 "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} |",
                 r.experiment,
                 c.controller,
-                fmt(&c.transient_error),
-                fmt(&c.steady_error),
+                c.transient_error,
+                c.steady_error,
                 c.steady_component[0].mean,
                 c.steady_component[1].mean,
                 c.steady_component[2].mean

@@ -17,13 +17,13 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use super::jobs::{TrainJob, train_all};
+use super::jobs::{Progress, TrainJob, train_all};
 use crate::algo::{Algo, Policy, TrainConfig};
-use crate::control::{Controller, Ibvs, IbvsConfig, PolicyController};
+use crate::control::{Ibvs, IbvsConfig, PolicyController};
 use crate::dataset::{self, CollectConfig, Dataset, RecombineConfig};
 use crate::env::EnvConfig;
 use crate::error::{Error, Result};
-use crate::eval::{ControllerGroup, Estimate, Experiment, estimate, evaluate};
+use crate::eval::{Estimate, Experiment, estimate, evaluate_one};
 use crate::rig::Rig;
 
 /// Everything that makes a dataset: what `dataset.*` keys address.
@@ -174,11 +174,9 @@ fn overlay(
     for (k, v) in over {
         // Tables merge key by key, so `[train.bc]` may name only `lambda`… unless the
         // target is an enum tag table, which is replaced whole.
-        match (v, base.get(k)) {
-            (Value::Object(inner), Some(Value::Object(_))) if !inner.contains_key("kind") => {
-                let mut sub = base[k].clone();
-                overlay(&mut sub, inner, &format!("{prefix}{k}."), file)?;
-                base[k] = sub;
+        match (v, base.get_mut(k)) {
+            (Value::Object(inner), Some(sub @ Value::Object(_))) if !inner.contains_key("kind") => {
+                overlay(sub, inner, &format!("{prefix}{k}."), file)?;
             }
             _ => set_path(
                 base,
@@ -292,21 +290,13 @@ fn to_json<T: Serialize>(v: &T, path: &Path) -> Result<Value> {
     serde_json::to_value(v).map_err(|e| Error::bad_file(path, e.to_string()))
 }
 
-/// Progress of a sweep, for the binary's bars.
-pub trait SweepProgress: Sync {
-    /// Total training steps, once known.
-    fn start(&self, total_steps: u64);
-    fn trained(&self, steps: u64);
-    fn evaluated(&self, point: usize);
-}
-
 /// Runs the plan: datasets (each distinct one built once), training on `threads` threads, then
 /// every seed's policy on every experiment. Policies go to `out/policies/` when `out` is given.
 pub fn run_sweep(
     plan: &SweepPlan,
     out: Option<&Path>,
     threads: usize,
-    progress: &dyn SweepProgress,
+    progress: &dyn Progress,
 ) -> Result<SweepReport> {
     let t0 = std::time::Instant::now();
     let rig = Rig::resolve(&plan.arm)?;
@@ -357,8 +347,8 @@ pub fn run_sweep(
         let d = dir.join("policies");
         std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
     }
-    progress.start(jobs.iter().map(|j| j.cfg.steps).sum());
-    let trained = train_all(&datasets, jobs, threads, &|n| progress.trained(n))?;
+    progress.stage("training", jobs.iter().map(|j| j.cfg.steps).sum());
+    let trained = train_all(&datasets, jobs, threads, &|n| progress.advance(n))?;
     let exps: Vec<Experiment> = plan
         .experiments
         .iter()
@@ -366,17 +356,15 @@ pub fn run_sweep(
         .collect::<Result<_>>()?;
     let mut ibvs = BTreeMap::new();
     for e in &exps {
-        let mut g = vec![ControllerGroup {
-            label: "IBVS (calibrated)".into(),
-            instances: vec![Box::new(Ibvs::new(rig.clone(), IbvsConfig::default()))],
-        }];
-        let r = evaluate(&rig, e, &mut g, plan.noise_seeds, plan.targets_seed)?;
-        ibvs.insert(e.name(), r.controllers[0].mean_error.mean);
+        let c = Box::new(Ibvs::new(rig.clone(), IbvsConfig::default()));
+        let r = evaluate_one(&rig, e, c, plan.noise_seeds, plan.targets_seed)?;
+        ibvs.insert(e.name(), r.mean_error.mean);
     }
+    progress.stage("evaluating", plan.points.len() as u64);
     let mut ranked = Vec::new();
     for (i, (p, pols)) in plan.points.iter().zip(&trained).enumerate() {
         ranked.push(evaluate_point(&rig, plan, &exps, &ibvs, i, p, pols)?);
-        progress.evaluated(i);
+        progress.advance(1);
     }
     ranked.sort_by(|a, b| a.score.mean.total_cmp(&b.score.mean));
     Ok(SweepReport {
@@ -400,12 +388,8 @@ fn evaluate_point(
     let mut cells = vec![Vec::new(); pols.len()];
     for (s, pol) in pols.iter().enumerate() {
         for e in exps {
-            let mut g = vec![ControllerGroup {
-                label: "policy".into(),
-                instances: vec![Box::new(PolicyController::new(pol.clone())) as Box<dyn Controller>],
-            }];
-            let r = evaluate(rig, e, &mut g, plan.noise_seeds, plan.targets_seed)?;
-            let c = &r.controllers[0];
+            let ctrl = Box::new(PolicyController::new(pol.clone()));
+            let c = evaluate_one(rig, e, ctrl, plan.noise_seeds, plan.targets_seed)?;
             cells[s].push((
                 c.mean_error.mean,
                 c.final_mae.mean,
@@ -442,17 +426,6 @@ fn evaluate_point(
             .map(|j| (name(j), col(j, |c| c.2)))
             .collect(),
     })
-}
-
-fn est(e: &Estimate) -> String {
-    if !e.mean.is_finite() {
-        // A run that lost the feature has no finite error.
-        "lost".into()
-    } else if e.n > 1 {
-        format!("{:.3} ± {:.3}", e.mean, e.ci95)
-    } else {
-        format!("{:.3}", e.mean)
-    }
 }
 
 fn value(v: &Value) -> String {
@@ -497,9 +470,13 @@ impl SweepReport {
             for k in &keys {
                 let _ = write!(s, " {} |", p.params.get(*k).map_or("–".into(), value));
             }
-            let _ = write!(s, " {} |", est(&p.score));
+            let _ = write!(s, " {} |", p.score);
             for e in exps {
-                let _ = write!(s, " {} |", p.mean_error.get(e).map_or("–".into(), est));
+                let _ = write!(
+                    s,
+                    " {} |",
+                    p.mean_error.get(e).map_or("–".into(), |x| x.to_string())
+                );
             }
             let _ = writeln!(s);
         }
