@@ -200,8 +200,8 @@ fn random_fills_are_seeded_and_distributed() {
     let mut be = Cpu::new();
     let mut a = vec![0.0; 20000];
     let mut b = vec![0.0; 20000];
-    be.fill_normal(&mut a, 5, 7 << 32, 2.0);
-    be.fill_normal(&mut b, 5, 7 << 32, 2.0);
+    be.fill_normal(&mut a, &[5], 7 << 32, 2.0);
+    be.fill_normal(&mut b, &[5], 7 << 32, 2.0);
     assert_eq!(a, b);
     let mean = a.iter().sum::<f32>() / a.len() as f32;
     let sd = (a.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / a.len() as f32).sqrt();
@@ -209,17 +209,17 @@ fn random_fills_are_seeded_and_distributed() {
         mean.abs() < 0.05 && (sd - 2.0).abs() < 0.05,
         "mean {mean} sd {sd}"
     );
-    be.fill_normal(&mut b, 6, 7 << 32, 2.0);
+    be.fill_normal(&mut b, &[6], 7 << 32, 2.0);
     assert_ne!(a, b);
     let mut idx = vec![0u32; 10000];
-    be.fill_indices(&mut idx, 1, 0, 7);
+    be.fill_indices(&mut idx, &[1], 0, 7);
     let mut counts = [0; 7];
     idx.iter().for_each(|&i| counts[i as usize] += 1);
     assert!(
         counts.iter().all(|&c| (1200..1700).contains(&c)),
         "{counts:?}"
     );
-    be.fill_uniform(&mut a, 3, 0, -1.0, 1.0);
+    be.fill_uniform(&mut a, &[3], 0, -1.0, 1.0);
     assert!(a.iter().all(|&v| (-1.0..1.0).contains(&v)));
 }
 

@@ -168,29 +168,43 @@ fn mean_and_min_targets_follow_the_config() {
     assert_eq!(TrainConfig::preset(Algo::Td3bc).critics, 2);
 }
 
-/// K stacked agents: agent k starts from the weights a lone run with seed `seed + k` has.
+/// K stacked agents: agent k starts from, and trains to, the weights a lone run with seed
+/// `seed + k` has, bit for bit, so a sweep may stack its seeds or run each alone (on another
+/// machine) and get the same policies.
 #[test]
-fn stacked_agents_initialise_like_lone_runs() {
+fn stacked_agents_train_like_lone_runs() {
     let data = toy(300);
-    let mut be = Cpu::new();
-    let cfg = small_cfg(Algo::Td3bc, 10);
-    let stacked = Trainer::new(&mut be, cfg.clone(), 3, &data, 0.05).unwrap();
-    let lone = Trainer::new(
-        &mut be,
-        TrainConfig {
-            seed: cfg.seed + 2,
-            ..cfg
-        },
-        1,
-        &data,
-        0.05,
-    )
-    .unwrap();
     let rig = RigSpec::preset("puma560").unwrap();
-    assert_eq!(
-        stacked.policy(&mut be, 2, &rig).layers,
-        lone.policy(&mut be, 0, &rig).layers
-    );
+    for (algo, threads) in [(Algo::Td3bc, 1), (Algo::Mnmd3bc, 1), (Algo::Mnmd3bc, 2)] {
+        let cfg = small_cfg(algo, 60);
+        let mut be = Cpu::with_threads(threads);
+        let mut stacked = Trainer::new(&mut be, cfg.clone(), 3, &data, 0.05).unwrap();
+        let mut lone = Trainer::new(
+            &mut be,
+            TrainConfig {
+                seed: cfg.seed + 2,
+                ..cfg
+            },
+            1,
+            &data,
+            0.05,
+        )
+        .unwrap();
+        assert_eq!(
+            stacked.policy(&mut be, 2, &rig).layers,
+            lone.policy(&mut be, 0, &rig).layers,
+            "{algo:?}: initial weights"
+        );
+        for _ in 0..60 {
+            stacked.step(&mut be);
+            lone.step(&mut be);
+        }
+        assert_eq!(
+            stacked.policy(&mut be, 2, &rig).layers,
+            lone.policy(&mut be, 0, &rig).layers,
+            "{algo:?}, {threads} threads: trained weights"
+        );
+    }
 }
 
 fn tmp(name: &str) -> std::path::PathBuf {

@@ -43,6 +43,17 @@ fn p(u0: [u32; 4], u1: [u32; 4], f0: [f32; 4]) -> Params {
     Params { u0, u1, f0 }
 }
 
+/// `(offset, len, seed)` of each of `seeds.len()` equal blocks of a `len`-element fill, as the
+/// CPU backend cuts them.
+fn blocks(len: usize, seeds: &[u64]) -> impl Iterator<Item = (usize, usize, u64)> + '_ {
+    let block = len.div_ceil(seeds.len().max(1)).max(1);
+    seeds
+        .iter()
+        .enumerate()
+        .map(move |(j, &s)| (j * block, block.min(len.saturating_sub(j * block)), s))
+        .filter(|b| b.1 > 0)
+}
+
 impl GpuBackend {
     /// Opens the first adapter; fails with a hint when there is none.
     pub fn new() -> Result<Self, GpuError> {
@@ -106,24 +117,29 @@ impl GpuBackend {
         }
     }
 
-    fn fill_float(&mut self, dst: &mut GpuBuf, seed: u64, counter: u64, mode: u32, f: [f32; 2]) {
-        let params = p(
-            [
-                dst.len as u32,
-                rng::key(seed, counter),
-                counter as u32,
-                mode,
-            ],
-            [0; 4],
-            [f[0], f[1], 0.0, 0.0],
-        );
-        self.ctx.dispatch(
-            tag("fill_random", [dst.len, 0, 0, 0]),
-            krng::FILL_FLOAT,
-            params,
-            &[(&dst.buf, dst.id)],
-            groups_1d(dst.len),
-        );
+    /// One dispatch per block (stacked agent): block j starts at `offset` and has its own key.
+    fn fill_float(
+        &mut self,
+        dst: &mut GpuBuf,
+        seeds: &[u64],
+        counter: u64,
+        mode: u32,
+        f: [f32; 2],
+    ) {
+        for (offset, len, seed) in blocks(dst.len, seeds) {
+            let params = p(
+                [len as u32, rng::key(seed, counter), counter as u32, mode],
+                [0, offset as u32, 0, 0],
+                [f[0], f[1], 0.0, 0.0],
+            );
+            self.ctx.dispatch(
+                tag("fill_random", [len, offset, 0, 0]),
+                krng::FILL_FLOAT,
+                params,
+                &[(&dst.buf, dst.id)],
+                groups_1d(len),
+            );
+        }
     }
 }
 
@@ -451,27 +467,29 @@ impl Backend for GpuBackend {
         );
     }
 
-    fn fill_normal(&mut self, dst: &mut GpuBuf, seed: u64, counter: u64, std: f32) {
-        self.fill_float(dst, seed, counter, 0, [std, 0.0]);
+    fn fill_normal(&mut self, dst: &mut GpuBuf, seeds: &[u64], counter: u64, std: f32) {
+        self.fill_float(dst, seeds, counter, 0, [std, 0.0]);
     }
 
-    fn fill_uniform(&mut self, dst: &mut GpuBuf, seed: u64, counter: u64, lo: f32, hi: f32) {
-        self.fill_float(dst, seed, counter, 1, [lo, hi]);
+    fn fill_uniform(&mut self, dst: &mut GpuBuf, seeds: &[u64], counter: u64, lo: f32, hi: f32) {
+        self.fill_float(dst, seeds, counter, 1, [lo, hi]);
     }
 
-    fn fill_indices(&mut self, dst: &mut GpuBuf, seed: u64, counter: u64, n: u32) {
-        let params = p(
-            [dst.len as u32, rng::key(seed, counter), counter as u32, 2],
-            [n, 0, 0, 0],
-            [0.0; 4],
-        );
-        self.ctx.dispatch(
-            tag("fill_indices", [dst.len, n as usize, 0, 0]),
-            krng::FILL_INDEX,
-            params,
-            &[(&dst.buf, dst.id)],
-            groups_1d(dst.len),
-        );
+    fn fill_indices(&mut self, dst: &mut GpuBuf, seeds: &[u64], counter: u64, n: u32) {
+        for (offset, len, seed) in blocks(dst.len, seeds) {
+            let params = p(
+                [len as u32, rng::key(seed, counter), counter as u32, 2],
+                [n, offset as u32, 0, 0],
+                [0.0; 4],
+            );
+            self.ctx.dispatch(
+                tag("fill_indices", [len, n as usize, offset, 0]),
+                krng::FILL_INDEX,
+                params,
+                &[(&dst.buf, dst.id)],
+                groups_1d(len),
+            );
+        }
     }
 
     fn adam(

@@ -128,6 +128,9 @@ pub struct Trainer<B: Backend> {
     critic_loss: B::Buf,
     bc_loss: B::Buf,
     q_sum: B::Buf,
+    /// Per agent: the minibatch and target-noise streams of its seed.
+    index_seeds: Vec<u64>,
+    noise_seeds: Vec<u64>,
 }
 
 impl<B: Backend> Trainer<B> {
@@ -268,6 +271,12 @@ impl<B: Backend> Trainer<B> {
             critic_loss: be.zeros(k),
             bc_loss: be.zeros(k),
             q_sum: be.zeros(1),
+            index_seeds: (0..k as u64)
+                .map(|j| (cfg.seed + j) ^ STREAM_INDEX)
+                .collect(),
+            noise_seeds: (0..k as u64)
+                .map(|j| (cfg.seed + j) ^ STREAM_NOISE)
+                .collect(),
             cfg,
         })
     }
@@ -291,12 +300,12 @@ impl<B: Backend> Trainer<B> {
         let (sd, ad) = (self.state_dim, self.action_dim);
         let rows = k * bsz;
         let t = self.step;
-        let seed = self.cfg.seed;
 
-        // Sample a minibatch per agent (uniform with replacement, as TD3+BC).
+        // Sample a minibatch per agent (uniform with replacement, as TD3+BC), each agent from
+        // its own seed's stream: agent j of a stack trains exactly as seed `seed + j` alone.
         be.fill_indices(
             &mut self.idx,
-            seed ^ STREAM_INDEX,
+            &self.index_seeds,
             t << 32,
             self.data.n as u32,
         );
@@ -309,7 +318,7 @@ impl<B: Backend> Trainer<B> {
         // Target: y = r + γ · reduce_i Q'_i(s', clip(π'(s') + clip(ε, −c, c), −1, 1))  (eq. 6).
         be.fill_normal(
             &mut self.noise,
-            seed ^ STREAM_NOISE,
+            &self.noise_seeds,
             t << 32,
             self.cfg.policy_noise,
         );

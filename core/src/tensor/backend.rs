@@ -188,13 +188,15 @@ pub trait Backend {
     /// `Σ x` into `out[0]` (accumulating when `accumulate`).
     fn sum_into(&mut self, x: &Self::Buf, out: &mut Self::Buf, slot: usize, accumulate: bool);
 
-    /// Standard normals from the counter-based generator `(seed, counter)`: element i gets
-    /// stream position `counter + i`, so every backend draws the same numbers.
-    fn fill_normal(&mut self, dst: &mut Self::Buf, seed: u64, counter: u64, std: f32);
-    /// Uniform `[lo, hi)` from the same generator.
-    fn fill_uniform(&mut self, dst: &mut Self::Buf, seed: u64, counter: u64, lo: f32, hi: f32);
-    /// Uniform integers in `[0, n)` from the same generator.
-    fn fill_indices(&mut self, dst: &mut Self::Idx, seed: u64, counter: u64, n: u32);
+    /// Standard normals from the counter-based generator. `dst` is `seeds.len()` equal blocks
+    /// (one per stacked agent); element i of block j gets stream position `counter + i` under
+    /// `seeds[j]`, so every backend draws the same numbers and a stacked agent draws exactly
+    /// what a run of its seed alone would.
+    fn fill_normal(&mut self, dst: &mut Self::Buf, seeds: &[u64], counter: u64, std: f32);
+    /// Uniform `[lo, hi)` from the same generator, blocks as in `fill_normal`.
+    fn fill_uniform(&mut self, dst: &mut Self::Buf, seeds: &[u64], counter: u64, lo: f32, hi: f32);
+    /// Uniform integers in `[0, n)` from the same generator, blocks as in `fill_normal`.
+    fn fill_indices(&mut self, dst: &mut Self::Idx, seeds: &[u64], counter: u64, n: u32);
 
     /// One Adam update of `param` from `grad` with moment buffers `m`, `v`.
     fn adam(

@@ -183,9 +183,9 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         let data = rand_vec(50 * 4, 10);
         let db = be.upload(&data);
         let mut ib = be.idx_zeros(12);
-        be.fill_indices(&mut ib, 9, 3 << 32, 50);
+        be.fill_indices(&mut ib, &[9, 4], 3 << 32, 50);
         let mut ic = vec![0u32; 12];
-        cpu.fill_indices(&mut ic, 9, 3 << 32, 50);
+        cpu.fill_indices(&mut ic, &[9, 4], 3 << 32, 50);
         if be.read_idx(&ib) != ic {
             return Err("fill_indices: indices differ from the CPU's".into());
         }
@@ -254,12 +254,12 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
     }
     {
         let mut nb = be.zeros(4096);
-        be.fill_normal(&mut nb, 5, 7 << 32, 0.5);
+        be.fill_normal(&mut nb, &[5, 6, 7, 8], 7 << 32, 0.5);
         let mut nc = vec![0.0; 4096];
-        cpu.fill_normal(&mut nc, 5, 7 << 32, 0.5);
+        cpu.fill_normal(&mut nc, &[5, 6, 7, 8], 7 << 32, 0.5);
         close("fill_normal", &be.read(&nb), &nc, 1e-4, 1e-5)?;
-        be.fill_uniform(&mut nb, 5, 9, -1.0, 3.0);
-        cpu.fill_uniform(&mut nc, 5, 9, -1.0, 3.0);
+        be.fill_uniform(&mut nb, &[5], 9, -1.0, 3.0);
+        cpu.fill_uniform(&mut nc, &[5], 9, -1.0, 3.0);
         close("fill_uniform", &be.read(&nb), &nc, 1e-6, 1e-6)?;
     }
     {

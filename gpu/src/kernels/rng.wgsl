@@ -1,6 +1,7 @@
 // The counter-based generator of visor-core's tensor::rng, bit for bit: PCG hash, two words
 // per stream position, Box–Muller (cosine branch). u0 = (len, key, lo, mode), mode 0 normal
-// (f0.x = std), 1 uniform [f0.x, f0.y), 2 indices in [0, u1.x).
+// (f0.x = std), 1 uniform [f0.x, f0.y), 2 indices in [0, u1.x); the block is written from
+// element u1.y on (one dispatch per stacked agent, each with its own key).
 @group(0) @binding(1) var<storage, read_write> rn_f: array<f32>;
 @group(0) @binding(1) var<storage, read_write> rn_u: array<u32>;
 
@@ -24,9 +25,9 @@ fn fill_float(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
     if (P.u0.w == 0u) {
         let u1 = 1.0 - unit(x1);
         let u2 = unit(x2);
-        rn_f[i] = P.f0.x * sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
+        rn_f[P.u1.y + i] = P.f0.x * sqrt(-2.0 * log(u1)) * cos(6.283185307179586 * u2);
     } else {
-        rn_f[i] = P.f0.x + (P.f0.y - P.f0.x) * unit(x1);
+        rn_f[P.u1.y + i] = P.f0.x + (P.f0.y - P.f0.x) * unit(x1);
     }
 }
 
@@ -45,5 +46,5 @@ fn fill_index(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgr
     let lo_hi = a_lo * b_hi;
     let hi_hi = a_hi * b_hi;
     let cross = (lo_lo >> 16u) + (hi_lo & 0xffffu) + (lo_hi & 0xffffu);
-    rn_u[i] = hi_hi + (hi_lo >> 16u) + (lo_hi >> 16u) + (cross >> 16u);
+    rn_u[P.u1.y + i] = hi_hi + (hi_lo >> 16u) + (lo_hi >> 16u) + (cross >> 16u);
 }

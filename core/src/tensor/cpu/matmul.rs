@@ -5,9 +5,10 @@
 //! columns), row `i` of a stacked `[G, in, out]` weight always goes to the same part, and that part
 //! is the half of the flat buffer that Adam and the soft update give the same thread. So at batch
 //! 8, where every product is a pass over a weight, each core keeps reading and writing its own half
-//! of every weight, gradient and moment, and only the small activations cross between cores. The
-//! one group cut by the split has its forward product summed over two halves of k (the second
-//! into a scratch buffer, added after). Large-batch forward products split C's rows instead.
+//! of every weight, gradient and moment, and only the small activations cross between cores. Every
+//! group's thin forward product is summed over two halves of k (the second into a scratch buffer,
+//! added after), so the cut between the cores falls between halves and no sum depends on the
+//! number of groups. Large-batch forward products split C's rows instead.
 //!
 //! With AVX-512 every product goes to the unpacked kernels (at batch 256 they run about twice as
 //! fast as `matrixmultiply`'s packed AVX2 sgemm on one core); with AVX2 only thin products do,
@@ -197,11 +198,14 @@ pub fn batched(
     let (rsa, csa) = if mm.a_t { (1, m) } else { (k, 1) };
     let (rsb, csb) = if mm.b_t { (1, k) } else { (n, 1) };
     let k_split = !mm.a_t && !mm.b_t && m < ROW_SPLIT;
-    // The group whose k range the split cuts (forward products only): its second half goes to
-    // the scratch buffer.
-    let cut = (k_split && k > 0 && !(groups * k / 2).is_multiple_of(k)).then(|| groups * k / 2 / k);
-    if cut.is_some() && scratch.len() < c_sz {
-        scratch.resize(c_sz, 0.0);
+    // Thin forward products: every group is summed as two halves of k, the second into its own
+    // scratch block and added after, whether or not the cores split there. The order of every
+    // sum is then a function of the group's shape alone, so a group computes the same bits in a
+    // stack of any size (a stacked agent trains exactly as a lone run of its seed).
+    let half = k / 2;
+    let halves = k_split && k > 1;
+    if halves && scratch.len() < groups * c_sz {
+        scratch.resize(groups * c_sz, 0.0);
     }
     let (ap, bp) = (a.as_ptr() as usize, b.as_ptr() as usize);
     let cp = SendPtr(c.as_mut_ptr());
@@ -230,17 +234,35 @@ pub fn batched(
             };
             let nonempty = |(lo, hi): (usize, usize)| (lo < hi).then_some((lo, hi));
             match (mm.a_t, mm.b_t) {
-                (false, false) if k_split => {
-                    let (k0, k1) = nonempty(part_rows(p, g, groups, k))?;
-                    let into_scratch = cut == Some(g) && p == 1;
-                    Some(Sub {
-                        k: k1 - k0,
-                        a: ag.add(k0),
-                        b: bg.add(k0 * n),
-                        c: if into_scratch { sp.ptr() } else { cg },
-                        acc: mm.accumulate && !into_scratch,
-                        ..whole
-                    })
+                (false, false) if halves => {
+                    // Half h of group g is half-product 2g + h; part 0 runs the first `groups`
+                    // of them (the first half of the flat weight buffer), part 1 the rest.
+                    let (h0, h1) = if p == 0 {
+                        (0, groups)
+                    } else {
+                        (groups, 2 * groups)
+                    };
+                    let own = |h: usize| (h0..h1).contains(&(2 * g + h));
+                    let sub = |h: usize| {
+                        let (k0, k1) = if h == 0 { (0, half) } else { (half, k) };
+                        Sub {
+                            k: k1 - k0,
+                            a: ag.add(k0),
+                            b: bg.add(k0 * n),
+                            c: if h == 1 { sp.ptr().add(g * c_sz) } else { cg },
+                            acc: mm.accumulate && h == 0,
+                            ..whole
+                        }
+                    };
+                    match (own(0), own(1)) {
+                        (true, true) => {
+                            run_sub(simd, &sub(0));
+                            Some(sub(1))
+                        }
+                        (true, false) => Some(sub(0)),
+                        (false, true) => Some(sub(1)),
+                        (false, false) => None,
+                    }
                 }
                 (false, false) => {
                     let (i0, i1) = part_rows(p, 0, 1, m);
@@ -281,11 +303,11 @@ pub fn batched(
             }
         }
     });
-    if let Some(g) = cut {
-        // The second half of the cut group's k range, added in a fixed order.
-        let dst = &mut c[g * c_sz..(g + 1) * c_sz];
-        dst.iter_mut()
-            .zip(&scratch[..c_sz])
+    if halves {
+        // Every group's second half of k, added in a fixed order.
+        c[..groups * c_sz]
+            .iter_mut()
+            .zip(&scratch[..groups * c_sz])
             .for_each(|(d, s)| *d += s);
     }
 }

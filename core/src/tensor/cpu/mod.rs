@@ -283,28 +283,25 @@ impl Backend for Cpu {
         out[slot] = if accumulate { out[slot] + s } else { s };
     }
 
-    fn fill_normal(&mut self, dst: &mut Vec<f32>, seed: u64, counter: u64, std: f32) {
-        let key = rng::key(seed, counter);
-        let lo = counter as u32;
-        for (i, v) in dst.iter_mut().enumerate() {
-            *v = std * rng::normal(key, lo.wrapping_add(i as u32));
-        }
+    fn fill_normal(&mut self, dst: &mut Vec<f32>, seeds: &[u64], counter: u64, std: f32) {
+        fill_blocks(dst, seeds, counter, |key, lo| std * rng::normal(key, lo));
     }
 
-    fn fill_uniform(&mut self, dst: &mut Vec<f32>, seed: u64, counter: u64, lo_v: f32, hi_v: f32) {
-        let key = rng::key(seed, counter);
-        let lo = counter as u32;
-        for (i, v) in dst.iter_mut().enumerate() {
-            *v = lo_v + (hi_v - lo_v) * rng::unit(rng::words(key, lo.wrapping_add(i as u32)).0);
-        }
+    fn fill_uniform(
+        &mut self,
+        dst: &mut Vec<f32>,
+        seeds: &[u64],
+        counter: u64,
+        lo_v: f32,
+        hi_v: f32,
+    ) {
+        fill_blocks(dst, seeds, counter, |key, lo| {
+            lo_v + (hi_v - lo_v) * rng::unit(rng::words(key, lo).0)
+        });
     }
 
-    fn fill_indices(&mut self, dst: &mut Vec<u32>, seed: u64, counter: u64, n: u32) {
-        let key = rng::key(seed, counter);
-        let lo = counter as u32;
-        for (i, v) in dst.iter_mut().enumerate() {
-            *v = rng::index(key, lo.wrapping_add(i as u32), n);
-        }
+    fn fill_indices(&mut self, dst: &mut Vec<u32>, seeds: &[u64], counter: u64, n: u32) {
+        fill_blocks(dst, seeds, counter, |key, lo| rng::index(key, lo, n));
     }
 
     fn adam(
@@ -327,5 +324,20 @@ impl Backend for Cpu {
             let (p, m, v) = unsafe { (pp.slice(lo, hi), mp.slice(lo, hi), vp.slice(lo, hi)) };
             adam::adam(simd, p, &grad[lo..hi], m, v, st);
         });
+    }
+}
+
+/// Fills `dst` as `seeds.len()` equal blocks, block j from the stream of `seeds[j]`.
+fn fill_blocks<T>(dst: &mut [T], seeds: &[u64], counter: u64, draw: impl Fn(u32, u32) -> T) {
+    if seeds.is_empty() || dst.is_empty() {
+        return;
+    }
+    let block = dst.len().div_ceil(seeds.len());
+    let lo = counter as u32;
+    for (chunk, &seed) in dst.chunks_mut(block).zip(seeds) {
+        let key = rng::key(seed, counter);
+        for (i, v) in chunk.iter_mut().enumerate() {
+            *v = draw(key, lo.wrapping_add(i as u32));
+        }
     }
 }
