@@ -13,6 +13,10 @@ command -v cargo >/dev/null || { echo "cargo not found: install Rust with rustup
 if ! python3 -c "import numpy, safetensors" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check numpy safetensors
 fi
+# The cluster test starts a real Ray head on 127.0.0.1 (cluster/ray_sweep.py is the driver).
+if ! python3 -c "import ray" 2>/dev/null; then
+  python3 -m pip install --quiet --disable-pip-version-check "ray==2.61.0"
+fi
 
 # GPU conformance runs on Mesa's lavapipe (Vulkan on the CPU) where there is no GPU; under
 # CI=true a missing adapter fails the GPU tests.

@@ -63,16 +63,64 @@ pub struct BiasArgs {
 pub struct SweepArgs {
     /// Grid file (TOML or JSON): arm, experiments, seeds, base `dataset`/`train` settings and a
     /// `[grid]` of dotted keys (e.g. "train.bc.lambda") with the values to try.
-    pub grid: PathBuf,
-    /// Output directory: sweep.md, sweep.json, policies/.
-    #[arg(long)]
-    pub out: PathBuf,
-    /// Trainings run at once (default: one per core).
+    #[arg(required_unless_present = "job")]
+    pub grid: Option<PathBuf>,
+    /// Sweep directory: sweep.md, sweep.json, policies/, jobs/. Jobs already there are skipped.
+    #[arg(long, required_unless_present = "list_jobs")]
+    pub out: Option<PathBuf>,
+    /// Trainings run at once on this machine (default: one per core).
     #[arg(long)]
     pub jobs: Option<usize>,
     /// Print the JSON report instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Where the jobs run: this machine's cores, or an existing Ray cluster (one task per
+    /// (point, seed) job, through cluster/ray_sweep.py; needs python3 with `ray`).
+    #[arg(long, value_enum, default_value = "local")]
+    pub on: SweepOn,
+    /// Ray cluster address HOST:PORT (default: RAY_ADDRESS, else the cluster `ray start` left).
+    #[arg(long)]
+    pub address: Option<String>,
+    /// Ray: upload this binary to the nodes with the job's runtime environment (otherwise every
+    /// node runs this binary's path).
+    #[arg(long)]
+    pub ship: bool,
+    /// Python interpreter with `ray` installed, for `--on ray`.
+    #[arg(long, default_value = "python3")]
+    pub python: String,
+    /// Run exactly job N of the grid (point N / seeds, seed N % seeds) and write only its files:
+    /// for job arrays (SLURM_ARRAY_TASK_ID, JOB_COMPLETION_INDEX). Deterministic; safe to rerun.
+    #[arg(long, conflicts_with_all = ["job", "list_jobs", "emit"])]
+    pub index: Option<usize>,
+    /// Run the one job in this file (an entry of --list-jobs; what cluster tasks run).
+    #[arg(long, conflicts_with_all = ["list_jobs", "emit"])]
+    pub job: Option<PathBuf>,
+    /// Print every job of the grid as JSON, marked done where --out already holds it.
+    #[arg(long)]
+    pub list_jobs: bool,
+    /// Write a job-array script for a batch scheduler into --out (`sweep.slurm`).
+    #[arg(long, value_enum)]
+    pub emit: Option<EmitArg>,
+    /// CPU threads of each job's backend (1 or 2) with --index, --job and --on ray (there, also
+    /// the CPUs each task asks of Ray).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Tensor backend of each job with --index, --job and --on ray (gpu: each Ray task asks
+    /// for a GPU). The local runner trains on the CPU.
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: BackendArg,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SweepOn {
+    Local,
+    Ray,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum EmitArg {
+    /// A Slurm job array: one array task per job, `visor sweep --index $SLURM_ARRAY_TASK_ID`.
+    Slurm,
 }
 
 #[derive(Args, Debug)]

@@ -36,6 +36,36 @@ pub fn scratch(name: &str) -> PathBuf {
     d
 }
 
+/// A tiny sweep grid file in `dir` (created): puma560, two experiments, 2 seeds, 3 short
+/// episodes, `steps` training steps of a 32×32 network, and `grid` as the `[grid]` table's body.
+pub fn tiny_grid(dir: &std::path::Path, steps: u64, grid: &str) -> PathBuf {
+    std::fs::create_dir_all(dir).expect("grid dir");
+    let g = dir.join("grid.toml");
+    std::fs::write(
+        &g,
+        format!(
+            r#"arm = "puma560"
+experiments = ["lissajous", "static-random"]
+seeds = 2
+targets_seed = 7
+
+[dataset.collect]
+episodes = 3
+steps = 300
+
+[train]
+steps = {steps}
+hidden = [32, 32]
+
+[grid]
+{grid}
+"#
+        ),
+    )
+    .expect("grid file");
+    g
+}
+
 /// stdout as a string.
 pub fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()

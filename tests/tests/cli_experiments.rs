@@ -1,6 +1,6 @@
 //! `visor eval` and `visor reproduce --quick`, end to end on tiny settings.
 
-use visor_tests::{scratch, stderr, stdout, visor, visor_err, visor_ok};
+use visor_tests::{scratch, stderr, stdout, tiny_grid, visor, visor_err, visor_ok};
 
 #[test]
 fn eval_writes_results_json_csv_and_figures() {
@@ -196,28 +196,11 @@ fn reproduce_quick_runs_end_to_end() {
 #[test]
 fn sweep_ranks_a_tiny_grid_and_rejects_bad_keys() {
     let d = scratch("sweep");
-    let grid = d.join("grid.toml");
-    std::fs::write(
-        &grid,
-        r#"arm = "puma560"
-experiments = ["lissajous", "static-random"]
-seeds = 2
-targets_seed = 7
-
-[dataset.collect]
-episodes = 3
-steps = 300
-
-[train]
-steps = 300
-hidden = [32, 32]
-
-[grid]
-"train.bc.lambda" = [0.0, 0.714]
-"dataset.recombine.exact_window" = [0, 4]
-"#,
-    )
-    .unwrap();
+    let grid = tiny_grid(
+        &d,
+        300,
+        "\"train.bc.lambda\" = [0.0, 0.714]\n\"dataset.recombine.exact_window\" = [0, 4]",
+    );
     let out = d.join("out");
     let o = visor_ok(&[
         "sweep",

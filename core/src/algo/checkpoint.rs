@@ -55,8 +55,32 @@ fn serialize(tensors: &[Named], meta: HashMap<String, String>) -> Result<Vec<u8>
             ))
         })
         .collect::<Result<_>>()?;
-    safetensors::serialize(views, Some(meta))
-        .map_err(|e| Error::config("safetensors", e.to_string()))
+    let bytes = safetensors::serialize(views, Some(meta))
+        .map_err(|e| Error::config("safetensors", e.to_string()))?;
+    canonical_header(bytes)
+}
+
+/// safetensors writes `__metadata__` in `HashMap` order, which differs from process to process.
+/// A file's bytes must be a function of its contents (a sweep's policies are compared bit for bit
+/// wherever they were trained), so the header is written again with its keys sorted: the same
+/// JSON, the same length, the same data offsets.
+fn canonical_header(mut bytes: Vec<u8>) -> Result<Vec<u8>> {
+    let bad = |r: String| Error::config("safetensors header", r);
+    let n = bytes
+        .get(..8)
+        .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")) as usize)
+        .filter(|&n| 8 + n <= bytes.len())
+        .ok_or_else(|| bad("shorter than its length field".into()))?;
+    // serde_json's maps are ordered by key (no `preserve_order`), so this sorts every level.
+    let header: serde_json::Value =
+        serde_json::from_slice(&bytes[8..8 + n]).map_err(|e| bad(e.to_string()))?;
+    let mut text = serde_json::to_vec(&header).map_err(|e| bad(e.to_string()))?;
+    if text.len() > n {
+        return Err(bad(format!("sorted header {} > {n} bytes", text.len())));
+    }
+    text.resize(n, b' ');
+    bytes[8..8 + n].copy_from_slice(&text);
+    Ok(bytes)
 }
 
 /// `[in, out]` member g of a stacked weight → PyTorch `[out, in]`.

@@ -9,7 +9,7 @@ use crate::algo::run::{RunOptions, run as run_training};
 use crate::algo::{Policy, TrainConfig, Trainer, save_policy};
 use crate::dataset::Dataset;
 use crate::error::{Error, Result};
-use crate::tensor::Cpu;
+use crate::tensor::{Backend, Cpu};
 
 /// One training run: `agents` stacked agents (seeds `cfg.seed ..`) of one config on one dataset.
 #[derive(Clone, Debug)]
@@ -50,7 +50,7 @@ pub fn train_all(
         }
     }
     parallel_map(jobs, threads, |job| {
-        train_one(&datasets[job.dataset], &job, progress)
+        train_stack(&mut Cpu::new(), &datasets[job.dataset], &job, progress)
     })
 }
 
@@ -88,10 +88,15 @@ pub fn parallel_map<T: Send, R: Send>(
     rs.into_iter().map(|(_, r)| r).collect()
 }
 
-fn train_one(ds: &Dataset, job: &TrainJob, progress: &(dyn Fn(u64) + Sync)) -> Result<Vec<Policy>> {
-    let mut be = Cpu::new();
+/// Trains one job's stacked agents on `be` (any backend), writing each policy to its path.
+pub fn train_stack<B: Backend>(
+    be: &mut B,
+    ds: &Dataset,
+    job: &TrainJob,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<Vec<Policy>> {
     let mut tr = Trainer::new(
-        &mut be,
+        be,
         job.cfg.clone(),
         job.agents,
         &ds.transitions,
@@ -103,7 +108,7 @@ fn train_one(ds: &Dataset, job: &TrainJob, progress: &(dyn Fn(u64) + Sync)) -> R
         ..Default::default()
     };
     let mut done = 0;
-    run_training(&mut be, &mut tr, &ds.meta.rig, &opts, |st| {
+    run_training(be, &mut tr, &ds.meta.rig, &opts, |st| {
         progress(st.step - done);
         done = st.step;
     })
@@ -115,7 +120,7 @@ fn train_one(ds: &Dataset, job: &TrainJob, progress: &(dyn Fn(u64) + Sync)) -> R
     })?;
     let mut out = Vec::new();
     for k in 0..job.agents {
-        let p = tr.policy(&mut be, k, &ds.meta.rig);
+        let p = tr.policy(be, k, &ds.meta.rig);
         if let Some(path) = job.outs.get(k) {
             save_policy(&p, path)?;
         }

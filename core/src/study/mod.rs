@@ -6,10 +6,13 @@ pub mod bias;
 pub mod jobs;
 pub mod reproduce;
 pub mod sweep;
+pub mod sweep_run;
 
 pub use bias::{BiasConfig, BiasReport, run_bias};
-pub use jobs::{Progress, TrainJob, parallel_map, train_all};
+pub use jobs::{Progress, TrainJob, parallel_map, train_all, train_stack};
 pub use reproduce::{ReproducePlan, Reproduction, figure_stem, report, run_reproduce};
-pub use sweep::{
-    DatasetSpec, PointResult, SweepFile, SweepPlan, SweepPoint, SweepReport, run_sweep,
+pub use sweep::{DatasetSpec, PointResult, SweepFile, SweepPlan, SweepPoint, SweepReport};
+pub use sweep_run::{
+    Cell, JobListing, JobResult, SweepJob, assemble, finished, ibvs_reference, list_jobs, run_job,
+    run_sweep,
 };

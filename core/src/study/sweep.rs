@@ -7,24 +7,23 @@
 //! `"train.encoding"`, any field) with the values to try. Every point of the Cartesian product is
 //! a plan entry; its seeds train as stacked agents of one trainer (they share every setting but
 //! the seed), points train in parallel on the cores, and each seed's policy is evaluated on every
-//! experiment. The plan is data ([`SweepPlan`]), so another runner can execute the same points
-//! and produce the same files.
+//! experiment. The plan is data ([`SweepPlan`]) and cuts into self-contained (point, seed) jobs
+//! (`sweep_run`), so another runner (a Ray cluster, a Slurm array) executes the same jobs and
+//! produces the same files.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use super::jobs::{Progress, TrainJob, train_all};
-use crate::algo::{Algo, Policy, TrainConfig};
-use crate::control::{Ibvs, IbvsConfig, PolicyController};
-use crate::dataset::{self, CollectConfig, Dataset, RecombineConfig};
+use crate::algo::{Algo, TrainConfig};
+use crate::dataset::{CollectConfig, RecombineConfig};
 use crate::env::EnvConfig;
 use crate::error::{Error, Result};
-use crate::eval::{Estimate, Experiment, estimate, evaluate_one};
-use crate::rig::Rig;
+use crate::eval::{Estimate, Experiment};
+use crate::rig::RigSpec;
 
 /// Everything that makes a dataset: what `dataset.*` keys address.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -99,6 +98,8 @@ pub struct SweepPoint {
 #[derive(Clone, Debug, Serialize)]
 pub struct SweepPlan {
     pub arm: String,
+    /// The rig `arm` names, resolved once, so that a job carries it to any machine.
+    pub rig: RigSpec,
     pub experiments: Vec<String>,
     pub seeds: usize,
     pub noise_seeds: usize,
@@ -275,8 +276,11 @@ impl SweepFile {
                 train,
             });
         }
+        let rig = RigSpec::resolve(&self.arm)
+            .map_err(|e| Error::bad_file(path, format!("`arm`: {e}")))?;
         Ok(SweepPlan {
             arm: self.arm.clone(),
+            rig,
             experiments: self.experiments.clone(),
             seeds: self.seeds,
             noise_seeds: self.noise_seeds.max(1),
@@ -288,144 +292,6 @@ impl SweepFile {
 
 fn to_json<T: Serialize>(v: &T, path: &Path) -> Result<Value> {
     serde_json::to_value(v).map_err(|e| Error::bad_file(path, e.to_string()))
-}
-
-/// Runs the plan: datasets (each distinct one built once), training on `threads` threads, then
-/// every seed's policy on every experiment. Policies go to `out/policies/` when `out` is given.
-pub fn run_sweep(
-    plan: &SweepPlan,
-    out: Option<&Path>,
-    threads: usize,
-    progress: &dyn Progress,
-) -> Result<SweepReport> {
-    let t0 = std::time::Instant::now();
-    let rig = Rig::resolve(&plan.arm)?;
-    let mut datasets: Vec<Dataset> = Vec::new();
-    let mut keys: Vec<DatasetSpec> = Vec::new();
-    let mut jobs = Vec::new();
-    for (i, p) in plan.points.iter().enumerate() {
-        let d = match keys.iter().position(|k| *k == p.dataset) {
-            Some(d) => d,
-            None => {
-                let ds = dataset::build(
-                    &rig,
-                    &p.dataset.env,
-                    &p.dataset.collect,
-                    &p.dataset.recombine,
-                    |_, _| {},
-                )?;
-                if ds.transitions.is_empty() {
-                    return Err(Error::config(
-                        "dataset",
-                        format!("point {i}: every episode lost the feature; no transitions"),
-                    ));
-                }
-                datasets.push(ds);
-                keys.push(p.dataset.clone());
-                datasets.len() - 1
-            }
-        };
-        let outs: Vec<PathBuf> = match out {
-            Some(dir) => (0..plan.seeds)
-                .map(|s| {
-                    dir.join("policies").join(format!(
-                        "point{i}_seed{}.safetensors",
-                        p.train.seed + s as u64
-                    ))
-                })
-                .collect(),
-            None => Vec::new(),
-        };
-        jobs.push(TrainJob {
-            dataset: d,
-            cfg: p.train.clone(),
-            agents: plan.seeds,
-            outs,
-        });
-    }
-    if let Some(dir) = out {
-        let d = dir.join("policies");
-        std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
-    }
-    progress.stage("training", jobs.iter().map(|j| j.cfg.steps).sum());
-    let trained = train_all(&datasets, jobs, threads, &|n| progress.advance(n))?;
-    let exps: Vec<Experiment> = plan
-        .experiments
-        .iter()
-        .map(|e| Experiment::parse(e))
-        .collect::<Result<_>>()?;
-    let mut ibvs = BTreeMap::new();
-    for e in &exps {
-        let c = Box::new(Ibvs::new(rig.clone(), IbvsConfig::default()));
-        let r = evaluate_one(&rig, e, c, plan.noise_seeds, plan.targets_seed)?;
-        ibvs.insert(e.name(), r.mean_error.mean);
-    }
-    progress.stage("evaluating", plan.points.len() as u64);
-    let mut ranked = Vec::new();
-    for (i, (p, pols)) in plan.points.iter().zip(&trained).enumerate() {
-        ranked.push(evaluate_point(&rig, plan, &exps, &ibvs, i, p, pols)?);
-        progress.advance(1);
-    }
-    ranked.sort_by(|a, b| a.score.mean.total_cmp(&b.score.mean));
-    Ok(SweepReport {
-        plan: plan.clone(),
-        ranked,
-        ibvs,
-        seconds: t0.elapsed().as_secs_f64(),
-    })
-}
-
-fn evaluate_point(
-    rig: &Rig,
-    plan: &SweepPlan,
-    exps: &[Experiment],
-    ibvs: &BTreeMap<String, f64>,
-    i: usize,
-    p: &SweepPoint,
-    pols: &[Policy],
-) -> Result<PointResult> {
-    // [seed][experiment] → (mean error, final MAE, convergence steps)
-    let mut cells = vec![Vec::new(); pols.len()];
-    for (s, pol) in pols.iter().enumerate() {
-        for e in exps {
-            let ctrl = Box::new(PolicyController::new(pol.clone()));
-            let c = evaluate_one(rig, e, ctrl, plan.noise_seeds, plan.targets_seed)?;
-            cells[s].push((
-                c.mean_error.mean,
-                c.final_mae.mean,
-                c.convergence_steps.mean,
-            ));
-        }
-    }
-    let per_seed_score: Vec<f64> = cells
-        .iter()
-        .map(|row| {
-            row.iter()
-                .zip(exps)
-                .map(|(c, e)| c.0 / ibvs.get(&e.name()).copied().unwrap_or(1.0).max(1e-6))
-                .sum::<f64>()
-                / row.len().max(1) as f64
-        })
-        .collect();
-    let col = |j: usize, f: fn(&(f64, f64, f64)) -> f64| -> Estimate {
-        estimate(&cells.iter().map(|row| f(&row[j])).collect::<Vec<_>>())
-    };
-    let name = |j: usize| exps[j].name();
-    Ok(PointResult {
-        point: i,
-        params: p.params.clone(),
-        score: estimate(&per_seed_score),
-        per_seed_score,
-        mean_error: (0..exps.len())
-            .map(|j| (name(j), col(j, |c| c.0)))
-            .collect(),
-        final_mae: (0..exps.len())
-            .map(|j| (name(j), col(j, |c| c.1)))
-            .collect(),
-        convergence_steps: (0..exps.len())
-            .map(|j| (name(j), col(j, |c| c.2)))
-            .collect(),
-    })
 }
 
 fn value(v: &Value) -> String {
@@ -448,12 +314,11 @@ impl SweepReport {
             .unwrap_or_default();
         let _ = writeln!(
             s,
-            "Sweep on `{}`: {} points × {} training seeds, ranked by the score: the mean feature error relative to calibrated IBVS's, averaged over {} (mean ± 95% CI over seeds; 1 = as good as IBVS). Columns per experiment: mean feature error. {:.0} s.\n",
+            "Sweep on `{}`: {} points × {} training seeds, ranked by the score: the mean feature error relative to calibrated IBVS's, averaged over {} (mean ± 95% CI over seeds; 1 = as good as IBVS). Columns per experiment: mean feature error.\n",
             self.plan.arm,
             self.plan.points.len(),
             self.plan.seeds,
             exps.join(", "),
-            self.seconds
         );
         let _ = write!(s, "| rank | point |");
         for k in &keys {
