@@ -254,6 +254,9 @@ pub struct ActArgs {
 pub enum BenchCommand {
     /// Training throughput: steps/s and GFLOP/s per configuration.
     Train(BenchTrainArgs),
+    /// One busy process for `bench train --contend`: spins until killed.
+    #[command(hide = true)]
+    Spin,
 }
 
 #[derive(Args, Debug)]
@@ -272,6 +275,10 @@ pub struct BenchTrainArgs {
     /// CPU backend threads, one row each (default: 2 where there are two cores).
     #[arg(long, value_delimiter = ',')]
     pub threads: Option<Vec<usize>>,
+    /// Run with N busy processes of the benchmark's own on the machine (each spins on one
+    /// core), so that a busy machine is measured the same way everywhere.
+    #[arg(long, default_value_t = 0)]
+    pub contend: usize,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,

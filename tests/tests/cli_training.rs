@@ -328,3 +328,46 @@ fn gpu_backend_trains_stacked_agents_or_explains() {
         stderr(&o)
     );
 }
+
+/// `visor bench train --contend N` runs beside N busy processes of its own, reports what the
+/// two-thread split did, and leaves no busy process behind.
+#[test]
+fn bench_contend_runs_beside_its_own_busy_processes() {
+    let o = visor_ok(&[
+        "bench",
+        "train",
+        "--contend",
+        "1",
+        "--batch",
+        "8",
+        "--critics",
+        "2",
+        "--threads",
+        "1,2",
+        "--steps",
+        "30",
+        "--json",
+    ]);
+    let rows: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert!(rows.iter().all(|r| r["contend"] == 1));
+    assert!(rows[0]["split"].is_null(), "one thread has no split");
+    let split = &rows[1]["split"];
+    let runs = split["runs"].as_u64().unwrap();
+    assert!(runs > 0, "{split}");
+    assert!(split["stolen"].as_u64().unwrap() <= runs);
+    assert!(split["solo"].as_u64().unwrap() <= runs);
+    assert!(stderr(&o).contains("1 busy processes"), "{}", stderr(&o));
+    // The busy children were killed and reaped before visor exited.
+    let me = visor_tests::visor_bin();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        if let Ok(cmd) = std::fs::read(e.path().join("cmdline")) {
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            assert!(
+                !(cmd.starts_with(&*me.to_string_lossy()) && cmd.contains("bench spin")),
+                "left behind: {cmd}"
+            );
+        }
+    }
+}

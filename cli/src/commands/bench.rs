@@ -7,7 +7,7 @@ use visor_core::Rig;
 use visor_core::algo::{TrainConfig, Trainer};
 use visor_core::dataset::{self, CollectConfig, RecombineConfig};
 use visor_core::env::EnvConfig;
-use visor_core::tensor::{Backend, Cpu, peak_gflops};
+use visor_core::tensor::{Backend, Cpu, SplitStats, peak_gflops};
 
 use crate::args::{BenchCommand, BenchTrainArgs};
 use crate::backend::{Chosen, choose};
@@ -15,6 +15,8 @@ use crate::backend::{Chosen, choose};
 #[derive(Serialize)]
 struct Row {
     backend: String,
+    /// Busy processes beside the benchmark (`--contend`).
+    contend: usize,
     batch: usize,
     critics: usize,
     agents: usize,
@@ -25,15 +27,63 @@ struct Row {
     /// The measured FMA peak of the threads this row used (CPU only), and gflops / peak.
     peak_gflops: Option<f64>,
     of_peak: Option<f64>,
+    /// CPU, 2 threads: what the split did in the timed steps (runs handed over and taken back
+    /// from a late worker, runs done solo because that measured faster).
+    split: Option<SplitStats>,
 }
 
 pub fn run(c: BenchCommand) -> anyhow::Result<()> {
     match c {
         BenchCommand::Train(a) => train(a),
+        BenchCommand::Spin => spin(),
+    }
+}
+
+/// The busy process of `--contend`: a core's worth of integer work, forever.
+fn spin() -> anyhow::Result<()> {
+    let mut x = 1u64;
+    loop {
+        x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+    }
+}
+
+/// `--contend N`: N spinning copies of this binary, killed when dropped (also on an error).
+struct Contenders(Vec<std::process::Child>);
+
+impl Contenders {
+    fn start(n: usize) -> anyhow::Result<Self> {
+        let exe = std::env::current_exe()?;
+        let mut c = Contenders(Vec::new());
+        for _ in 0..n {
+            c.0.push(
+                std::process::Command::new(&exe)
+                    .args(["bench", "spin"])
+                    .stdin(std::process::Stdio::null())
+                    .stdout(std::process::Stdio::null())
+                    .spawn()
+                    .map_err(|e| anyhow::anyhow!("--contend: starting a busy process: {e}"))?,
+            );
+        }
+        if n > 0 {
+            eprintln!("bench: {n} busy processes of its own are running beside the benchmark");
+            // Let the scheduler place them before anything is timed.
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        Ok(c)
+    }
+}
+
+impl Drop for Contenders {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
     }
 }
 
 fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
+    let _contenders = Contenders::start(a.contend)?;
     let rows = match choose(a.backend)? {
         Chosen::Cpu => {
             let threads = match &a.threads {
@@ -45,7 +95,8 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
                 let t = crate::backend::cpu_threads(Some(t))?;
                 let mut be = Cpu::with_threads(t);
                 let peak = peak_gflops(be.simd(), t, Duration::from_millis(300));
-                for mut r in train_on(&mut be, &a)? {
+                let stats = |b: &Cpu| (b.threads() == 2).then(|| b.split_stats());
+                for mut r in train_on(&mut be, &a, stats)? {
                     r.peak_gflops = Some(peak);
                     r.of_peak = Some(r.gflops / peak);
                     rows.push(r);
@@ -53,12 +104,16 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
             }
             rows
         }
-        Chosen::Gpu(mut g) => train_on(&mut g, &a)?,
+        Chosen::Gpu(mut g) => train_on(&mut g, &a, |_| None)?,
     };
     print_rows(&rows, a.json)
 }
 
-fn train_on<B: Backend>(be: &mut B, a: &BenchTrainArgs) -> anyhow::Result<Vec<Row>> {
+fn train_on<B: Backend>(
+    be: &mut B,
+    a: &BenchTrainArgs,
+    stats: impl Fn(&B) -> Option<SplitStats>,
+) -> anyhow::Result<Vec<Row>> {
     let rig = Rig::preset("puma560")?;
     let collect = CollectConfig {
         episodes: 4,
@@ -88,6 +143,7 @@ fn train_on<B: Backend>(be: &mut B, a: &BenchTrainArgs) -> anyhow::Result<Vec<Ro
                     tr.step(be);
                 }
                 be.sync();
+                let before = stats(be);
                 let t0 = Instant::now();
                 for _ in 0..a.steps {
                     tr.step(be);
@@ -97,10 +153,16 @@ fn train_on<B: Backend>(be: &mut B, a: &BenchTrainArgs) -> anyhow::Result<Vec<Ro
                     anyhow::bail!("benchmark agents {agents} batch {batch} critics {critics}: {e}");
                 }
                 let secs = t0.elapsed().as_secs_f64();
+                let split = stats(be).zip(before).map(|(a, b)| SplitStats {
+                    runs: a.runs - b.runs,
+                    stolen: a.stolen - b.stolen,
+                    solo: a.solo - b.solo,
+                });
                 let sps = a.steps as f64 / secs;
                 let flops = tr.flops_per_step();
                 rows.push(Row {
                     backend: be.name(),
+                    contend: a.contend,
                     batch,
                     critics,
                     agents,
@@ -110,6 +172,7 @@ fn train_on<B: Backend>(be: &mut B, a: &BenchTrainArgs) -> anyhow::Result<Vec<Ro
                     gflops: flops * sps / 1e9,
                     peak_gflops: None,
                     of_peak: None,
+                    split,
                 });
             }
         }
@@ -122,15 +185,23 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(rows)?);
     } else {
         println!(
-            "backend              agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s  of measured peak"
+            "backend              agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s  of measured peak  split: taken back / solo"
         );
         for r in rows {
             let of_peak = match (r.of_peak, r.peak_gflops) {
                 (Some(f), Some(p)) => format!("{:>5.1}% of {p:.0}", 100.0 * f),
                 _ => "-".into(),
             };
+            let split = match r.split {
+                Some(s) if s.runs > 0 => format!(
+                    "{:>5.1}% / {:>5.1}%",
+                    100.0 * s.stolen as f64 / s.runs as f64,
+                    100.0 * s.solo as f64 / s.runs as f64
+                ),
+                _ => "-".into(),
+            };
             println!(
-                "{:<19}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}  {of_peak}",
+                "{:<19}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}  {of_peak:<16}  {split}",
                 r.backend,
                 r.agents,
                 r.batch,

@@ -10,6 +10,7 @@ mod pool;
 mod simd;
 
 pub use peak::peak_gflops;
+pub use pool::SplitStats;
 pub use simd::Simd;
 #[cfg(target_arch = "x86_64")]
 mod small_gemm;
@@ -72,6 +73,12 @@ impl Cpu {
 
     pub fn threads(&self) -> usize {
         self.pool.threads()
+    }
+
+    /// The two-thread split's record: parallel runs, those whose second part the caller took
+    /// back from a late worker, and how many of them ran solo because that measured faster.
+    pub fn split_stats(&self) -> SplitStats {
+        self.pool.stats()
     }
 
     /// Runs `f(lo, hi)` on the two halves of `[0, len)`, cut at a multiple of `align` (16 for

@@ -5,11 +5,18 @@
 //! coming and parks only after [`SPIN`] idle polls (about 100 µs), so an idle process does not hold
 //! a core. Every op is split into exactly two parts whatever the thread count, so one thread and
 //! two give the same bits (the single-threaded pool runs both parts in order).
+//!
+//! On a busy machine the worker is often not running when a job is posted. Two things keep the
+//! split from then running slower than one thread: the caller takes part 1 back when the worker
+//! has not claimed it by the time part 0 is done (an atomic claim decides who runs it), and
+//! [`Adapt`] measures both modes now and then and runs solo (the worker parked) while that is
+//! faster, which is what a worker descheduled *inside* part 1 calls for.
 
 use std::cell::UnsafeCell;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 /// Idle polls before the worker parks.
 const SPIN: u32 = 20_000;
@@ -19,6 +26,10 @@ type Job = *const (dyn Fn(usize) + Sync);
 struct Shared {
     /// Bumped by the caller to post a job.
     posted: AtomicU64,
+    /// The last generation whose part 1 was taken: by the worker, or by the caller when the
+    /// worker had not started it by the time the caller finished part 0. Whoever moves it from
+    /// g − 1 to g runs part 1 of generation g; the other leaves it alone.
+    claimed: AtomicU64,
     /// Set to the job's generation by the worker when it finishes.
     done: AtomicU64,
     /// Whether the worker is (about to be) parked and needs an unpark.
@@ -42,6 +53,9 @@ pub struct Pool {
     shared: Option<Arc<Shared>>,
     worker: Option<JoinHandle<()>>,
     generation: u64,
+    /// Parallel runs whose part 1 the caller took back from a late worker.
+    stolen: u64,
+    adapt: Adapt,
 }
 
 impl std::fmt::Debug for Pool {
@@ -59,10 +73,13 @@ impl Pool {
                 shared: None,
                 worker: None,
                 generation: 0,
+                stolen: 0,
+                adapt: Adapt::new(),
             };
         }
         let shared = Arc::new(Shared {
             posted: AtomicU64::new(0),
+            claimed: AtomicU64::new(0),
             done: AtomicU64::new(0),
             sleeping: AtomicBool::new(false),
             quit: AtomicBool::new(false),
@@ -79,12 +96,16 @@ impl Pool {
                 shared: Some(shared),
                 worker: Some(w),
                 generation: 0,
+                stolen: 0,
+                adapt: Adapt::new(),
             },
             // No thread to be had: run both parts here.
             None => Pool {
                 shared: None,
                 worker: None,
                 generation: 0,
+                stolen: 0,
+                adapt: Adapt::new(),
             },
         }
     }
@@ -104,12 +125,36 @@ impl Pool {
         }
     }
 
-    /// Runs `f(0)` and `f(1)`, concurrently when there is a worker; returns when both are done.
+    /// Runs `f(0)` and `f(1)`, concurrently when there is a worker and handing part 1 over
+    /// measures faster; returns when both are done.
     pub fn run2(&mut self, f: &(dyn Fn(usize) + Sync)) {
-        let Some(sh) = &self.shared else {
+        if self.shared.is_none() {
             f(0);
             f(1);
             return;
+        }
+        let t0 = Instant::now();
+        if self.adapt.solo {
+            f(0);
+            f(1);
+        } else {
+            self.hand_off(f);
+        }
+        self.adapt.record(t0, Instant::now());
+    }
+
+    /// See [`SplitStats`].
+    pub fn stats(&self) -> SplitStats {
+        SplitStats {
+            runs: self.adapt.total,
+            stolen: self.stolen,
+            solo: self.adapt.solo_runs,
+        }
+    }
+
+    fn hand_off(&mut self, f: &(dyn Fn(usize) + Sync)) {
+        let Some(sh) = &self.shared else {
+            unreachable!("hand_off without a worker");
         };
         self.generation += 1;
         let g = self.generation;
@@ -126,17 +171,38 @@ impl Pool {
         {
             w.thread().unpark();
         }
-        struct Wait<'a>(&'a Shared, u64);
+        // Taking part 1 back: when the worker has not claimed it yet (descheduled on a busy
+        // machine, or still waking), the caller runs it instead of waiting, so a late worker
+        // costs nothing and the split never runs slower than one thread doing both parts.
+        let steal = |sh: &Shared| {
+            sh.claimed
+                .compare_exchange(g - 1, g, Ordering::AcqRel, Ordering::Acquire)
+                .is_ok()
+        };
+        struct Wait<'a>(&'a Shared, u64, &'a dyn Fn(&Shared) -> bool);
         impl Drop for Wait<'_> {
             fn drop(&mut self) {
+                // Unwinding from part 0: take part 1 away from the worker, or wait for it, so
+                // that the job outlives every use.
+                if (self.2)(self.0) {
+                    return;
+                }
                 while self.0.done.load(Ordering::Acquire) != self.1 {
                     std::hint::spin_loop();
                 }
             }
         }
-        let wait = Wait(sh, g);
+        let wait = Wait(sh, g, &steal);
         f(0);
-        drop(wait);
+        std::mem::forget(wait);
+        if steal(sh) {
+            self.stolen += 1;
+            f(1);
+        } else {
+            while sh.done.load(Ordering::Acquire) != g {
+                std::hint::spin_loop();
+            }
+        }
         if sh.panicked.swap(false, Ordering::AcqRel) {
             panic!("a CPU backend worker panicked (see the message above)");
         }
@@ -168,8 +234,16 @@ fn worker_loop(sh: &Shared) {
             }
         };
         seen = g;
-        // SAFETY: the caller wrote `job` before bumping `posted` (Acquire above) and keeps the
-        // closure alive until we store `done`.
+        if sh
+            .claimed
+            .compare_exchange(g - 1, g, Ordering::AcqRel, Ordering::Acquire)
+            .is_err()
+        {
+            // The caller ran part 1 itself (and may have returned: the job is gone).
+            continue;
+        }
+        // SAFETY: the caller wrote `job` before bumping `posted` (Acquire above) and, since we
+        // claimed part 1, keeps the closure alive until we store `done`.
         let job = unsafe { (*sh.job.get()).expect("posted without a job") };
         // SAFETY: see above.
         let f = unsafe { &*job };
@@ -187,6 +261,120 @@ impl Drop for Pool {
             w.thread().unpark();
             let _ = w.join();
         }
+    }
+}
+
+/// What the split did: for benchmarks and tests.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct SplitStats {
+    /// Runs of ops large enough to split over the two threads.
+    pub runs: u64,
+    /// Of those, handed to the worker but finished by the caller, the worker being late.
+    pub stolen: u64,
+    /// Of those, run solo (both parts here) because that measured faster.
+    pub solo: u64,
+}
+
+/// Parallel runs per measured window (about 0.1 s of batch-8 training).
+const WINDOW: u32 = 8192;
+/// A longer pause between two runs is not counted.
+const GAP: Duration = Duration::from_millis(1);
+/// Windows spent on the chosen mode before measuring both again: from `EXPLOIT_MIN`, doubled
+/// each time a probe confirms the choice, up to `EXPLOIT_MAX`.
+const EXPLOIT_MIN: u32 = 4;
+const EXPLOIT_MAX: u32 = 64;
+
+/// The measured choice between handing part 1 to the worker and running both parts here.
+///
+/// On a quiet machine the hand-off wins (two cores). On a busy one the worker may be descheduled
+/// after it claimed part 1, and the caller then waits a whole time slice; meanwhile a spinning
+/// worker takes CPU the caller would have had. Stealing (above) covers a worker that is merely
+/// late; this covers the rest: every so often one window of parallel runs is timed handing
+/// off and one running solo (the worker parks), and the faster mode runs for the next windows.
+/// Either mode computes the same two parts, so the choice never changes a result. The time
+/// counted is a window's wall time from its first call to its last, everything between the ops
+/// included (a spinning worker slows the caller there too), less any gap over `GAP` between
+/// two calls (the caller doing something else), so pauses do not bias it.
+struct Adapt {
+    solo: bool,
+    runs: u32,
+    /// Counted time of the window so far, and when its last call ended.
+    spent: Duration,
+    last_end: Option<Instant>,
+    phase: Phase,
+    exploit: u32,
+    /// The previous probe's choice.
+    last: bool,
+    total: u64,
+    solo_runs: u64,
+}
+
+#[derive(Clone, Copy)]
+enum Phase {
+    /// Timing the hand-off.
+    ProbeHandOff,
+    /// Timing solo runs, after the hand-off took this long.
+    ProbeSolo(Duration),
+    /// Running the choice for this many more windows.
+    Exploit(u32),
+}
+
+impl Adapt {
+    fn new() -> Self {
+        Adapt {
+            solo: false,
+            runs: 0,
+            spent: Duration::ZERO,
+            last_end: None,
+            phase: Phase::ProbeHandOff,
+            exploit: EXPLOIT_MIN,
+            last: false,
+            total: 0,
+            solo_runs: 0,
+        }
+    }
+
+    fn record(&mut self, start: Instant, end: Instant) {
+        self.runs += 1;
+        self.total += 1;
+        self.solo_runs += self.solo as u64;
+        let from = match self.last_end {
+            Some(prev) if start.duration_since(prev) <= GAP => prev,
+            _ => start,
+        };
+        self.spent += end.duration_since(from);
+        self.last_end = Some(end);
+        if self.runs < WINDOW {
+            return;
+        }
+        let spent = std::mem::take(&mut self.spent);
+        self.runs = 0;
+        self.phase = match self.phase {
+            Phase::ProbeHandOff => {
+                self.solo = true;
+                Phase::ProbeSolo(spent)
+            }
+            Phase::ProbeSolo(hand_off) => {
+                // Hysteresis: a change of mode needs a clear margin (10%), so noise neither takes
+                // a quiet machine's second core away nor hands work to a worker that a busy
+                // machine keeps descheduling.
+                let ratio = spent.as_secs_f64() / hand_off.as_secs_f64().max(1e-12);
+                let solo = if self.last { ratio < 1.1 } else { ratio < 0.9 };
+                self.exploit = if solo == self.last {
+                    (self.exploit * 2).min(EXPLOIT_MAX)
+                } else {
+                    EXPLOIT_MIN
+                };
+                self.solo = solo;
+                self.last = solo;
+                Phase::Exploit(self.exploit)
+            }
+            Phase::Exploit(0) => {
+                self.solo = false;
+                Phase::ProbeHandOff
+            }
+            Phase::Exploit(n) => Phase::Exploit(n - 1),
+        };
     }
 }
 
@@ -233,6 +421,60 @@ mod tests {
             assert_eq!(hits[0].load(Ordering::Relaxed), 1000);
             assert_eq!(hits[1].load(Ordering::Relaxed), 1000);
         }
+    }
+
+    #[test]
+    fn a_late_worker_has_its_part_taken_back() {
+        let mut pool = Pool::new(2);
+        let hits = [AtomicUsize::new(0), AtomicUsize::new(0)];
+        for _ in 0..20 {
+            // The worker parks between calls; waking it takes far longer than part 0 here, so
+            // the caller runs part 1 itself instead of waiting.
+            std::thread::sleep(std::time::Duration::from_millis(20));
+            pool.run2(&|part| {
+                hits[part].fetch_add(1, Ordering::Relaxed);
+            });
+        }
+        assert_eq!(hits[0].load(Ordering::Relaxed), 20);
+        assert_eq!(
+            hits[1].load(Ordering::Relaxed),
+            20,
+            "part 1 ran exactly once per call"
+        );
+        assert!(pool.stats().stolen > 0, "{:?}", pool.stats());
+    }
+
+    /// Feeds `windows` windows whose runs take `hand_off` or `solo` each, by mode.
+    fn drive(a: &mut Adapt, windows: u32, hand_off: Duration, solo: Duration) -> u64 {
+        let mut t = Instant::now();
+        let before = a.solo_runs;
+        for _ in 0..windows * WINDOW {
+            let dt = if a.solo { solo } else { hand_off };
+            a.record(t, t + dt);
+            t += dt;
+        }
+        a.solo_runs - before
+    }
+
+    #[test]
+    fn the_split_runs_solo_only_where_that_measures_faster() {
+        let us = Duration::from_micros;
+        // Quiet: handing off is faster; solo runs only in its probe windows.
+        let mut a = Adapt::new();
+        let solo = drive(&mut a, 200, us(10), us(18));
+        assert!(solo <= 8 * WINDOW as u64, "{solo} solo runs");
+        // Busy: solo is faster; it stays solo but for the hand-off probes.
+        let mut a = Adapt::new();
+        let solo = drive(&mut a, 200, us(30), us(18));
+        assert!(solo >= 190 * WINDOW as u64, "{solo} solo runs");
+        // The machine quiets down: back to handing off at the next probe (at most the longest
+        // stay, 64 windows, away).
+        let solo = drive(&mut a, 200, us(10), us(18));
+        assert!(solo <= 70 * WINDOW as u64, "{solo} solo runs");
+        // Noise within the margin does not switch a quiet machine to solo.
+        let mut a = Adapt::new();
+        let solo = drive(&mut a, 200, us(10), us(10));
+        assert!(solo <= 8 * WINDOW as u64, "{solo} solo runs");
     }
 
     #[test]
