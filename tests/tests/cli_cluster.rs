@@ -407,3 +407,44 @@ fn a_ray_sweep_with_a_killed_worker_matches_the_local_sweep_bit_for_bit() {
     assert!(stderr(&o).contains("4 already in"), "{}", stderr(&o));
     drop(head);
 }
+
+/// A job runs on the GPU backend as well (lavapipe here; what a Ray task with `--backend gpu`
+/// runs). Under CI=true the adapter must exist.
+#[test]
+fn a_job_runs_on_the_gpu_backend() {
+    let d = scratch("sweep-gpu");
+    let g = grid(&d, 30);
+    let out = d.join("out");
+    let o = Command::new(visor_bin())
+        .args([
+            "sweep",
+            s(&g),
+            "--out",
+            s(&out),
+            "--index",
+            "1",
+            "--backend",
+            "gpu",
+        ])
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .unwrap();
+    if !o.status.success() {
+        assert!(
+            std::env::var("CI").map_or(true, |v| v != "true"),
+            "CI=true but the GPU job failed: {}",
+            stderr(&o)
+        );
+        eprintln!("skipping: no GPU adapter ({})", stderr(&o));
+        return;
+    }
+    assert!(stderr(&o).contains("backend: wgpu"), "{}", stderr(&o));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("jobs/job1.json")).unwrap())
+            .unwrap();
+    assert_eq!(r["job"]["train"]["seed"], 1);
+    assert_eq!(r["cells"].as_array().unwrap().len(), 2);
+    let pol =
+        visor_core::algo::load_policy(&out.join("policies/point0_seed1.safetensors")).unwrap();
+    assert_eq!(pol.step, 30);
+}
