@@ -362,8 +362,13 @@ pub struct FkArgs {
 
 #[derive(Args, Debug)]
 pub struct ServeArgs {
+    /// Port (0: any free one; the address is printed).
     #[arg(long, default_value_t = 8080)]
     pub port: u16,
+    /// Address to listen on: loopback by default; another address makes the demo reachable
+    /// from other machines.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub host: String,
     /// Directory to serve (the built demo).
     #[arg(long, default_value = "web")]
     pub dir: PathBuf,
