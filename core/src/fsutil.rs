@@ -32,12 +32,39 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
         if let Ok(d) = std::fs::File::open(dir) {
             let _ = d.sync_all();
         }
+        remove_orphans(dir, &name.to_string_lossy());
         Ok(())
     })();
     result.map_err(|e: std::io::Error| {
         let _ = std::fs::remove_file(&tmp);
         Error::io(path, e)
     })
+}
+
+/// Removes the temporary files of earlier writers of the same file that were killed mid-write
+/// (`kill -9` leaves `.NAME.tmpPID` behind). Only where the writer's process is gone, which
+/// only Linux tells cheaply (`/proc`); elsewhere they stay.
+fn remove_orphans(dir: &Path, name: &str) {
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let prefix = format!(".{name}.tmp");
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let file = e.file_name();
+        let Some(pid) = file
+            .to_str()
+            .and_then(|f| f.strip_prefix(&prefix))
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
 }
 
 /// Reads a settings file as TOML (`.toml`) or JSON (anything else) into `T`; errors name the

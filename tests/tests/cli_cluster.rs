@@ -448,3 +448,50 @@ fn a_job_runs_on_the_gpu_backend() {
         visor_core::algo::load_policy(&out.join("policies/point0_seed1.safetensors")).unwrap();
     assert_eq!(pol.step, 30);
 }
+
+/// A local sweep killed with SIGKILL once some jobs are done, started again: it keeps the
+/// finished jobs, runs the rest, and ends with the uninterrupted sweep's files.
+#[test]
+fn a_killed_local_sweep_resumes_without_losing_or_redoing_jobs() {
+    let d = scratch("sweep-kill");
+    // One training at a time: the first point's two seeds (stacked) finish well before the
+    // second point's (2,500 steps against 20,000), so the kill lands between them.
+    let g = tiny_grid(&d, 2500, "\"train.steps\" = [2500, 20000]");
+    let whole = d.join("whole");
+    visor_ok(&["sweep", s(&g), "--out", s(&whole), "--jobs", "1"]);
+    let out = d.join("out");
+    let mut child = Command::new(visor_bin())
+        .args(["sweep", s(&g), "--out", s(&out), "--jobs", "1"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !out.join("jobs/job1.json").exists() && t0.elapsed() < Duration::from_secs(120) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.kill().unwrap();
+    let st = child.wait().unwrap();
+    assert!(!st.success(), "killed before the end");
+    assert!(!out.join("sweep.md").exists());
+    let kept = std::fs::metadata(out.join("jobs/job1.json"))
+        .unwrap()
+        .modified()
+        .unwrap();
+    let o = visor_ok(&["sweep", s(&g), "--out", s(&out)]);
+    let err = stderr(&o);
+    assert!(
+        err.contains("2 of 4 jobs were already") || err.contains("3 of 4 jobs were already"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::metadata(out.join("jobs/job1.json"))
+            .unwrap()
+            .modified()
+            .unwrap(),
+        kept,
+        "a finished job is not run again"
+    );
+    assert_eq!(policies(&whole), policies(&out));
+    assert_eq!(tables(&whole), tables(&out));
+}

@@ -371,3 +371,116 @@ fn bench_contend_runs_beside_its_own_busy_processes() {
         }
     }
 }
+
+/// The `step` a checkpoint's header records; panics (failing the test) on a torn or foreign file.
+fn checkpoint_step(path: &Path) -> u64 {
+    let b = std::fs::read(path).unwrap();
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    let h: serde_json::Value = serde_json::from_slice(&b[8..8 + n]).expect("a whole header");
+    let meta = &h["__metadata__"];
+    assert_eq!(meta["kind"], "checkpoint", "{meta}");
+    let tensors_end = h
+        .as_object()
+        .unwrap()
+        .values()
+        .filter_map(|t| t["data_offsets"][1].as_u64())
+        .max()
+        .unwrap() as usize;
+    assert_eq!(
+        b.len(),
+        8 + n + tensors_end,
+        "the whole data section is there"
+    );
+    meta["step"].as_str().unwrap().parse().unwrap()
+}
+
+/// `visor train --checkpoint-every N` killed with SIGKILL at several moments (some of them while
+/// a checkpoint is being written: one is written every few milliseconds here), resumed each
+/// time: the final weights equal an uninterrupted run's, bit for bit; the checkpoint on disk is
+/// always a whole one, never older than the last one seen; killed writers leave no temporary
+/// files behind once the next write succeeds.
+#[test]
+fn training_killed_at_random_moments_resumes_to_the_same_bits() {
+    let d = scratch("kill9");
+    let ds = dataset(&d);
+    let args = |out: &Path| {
+        vec![
+            "train".to_string(),
+            "--dataset".into(),
+            ds.clone(),
+            "--steps".into(),
+            "1500".into(),
+            "--seed".into(),
+            "3".into(),
+            "--checkpoint-every".into(),
+            "25".into(),
+            "--log-every".into(),
+            "25".into(),
+            "--out".into(),
+            out.to_str().unwrap().into(),
+        ]
+    };
+    let full = d.join("full.safetensors");
+    let o = visor(&args(&full).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    let part = d.join("part.safetensors");
+    let ck = d.join("part.ckpt.safetensors");
+    let mut last = 0;
+    let mut progressed = 0;
+    let mut mid_write = 0;
+    // Fixed "random" moments (ms after start), short and long, so the run is reproducible.
+    for delay in [180, 35, 260, 90, 410, 15, 150, 330, 70, 220] {
+        let mut a = args(&part);
+        if ck.exists() {
+            a.extend(["--resume".into(), ck.to_str().unwrap().into()]);
+        }
+        let mut child = std::process::Command::new(visor_tests::visor_bin())
+            .args(&a)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(delay));
+        let _ = child.kill(); // SIGKILL
+        let st = child.wait().unwrap();
+        if st.success() {
+            break; // it finished before the kill
+        }
+        let torn_tmp = std::fs::read_dir(&d).unwrap().flatten().any(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with(".part.ckpt.safetensors.tmp")
+        });
+        mid_write += torn_tmp as usize;
+        if ck.exists() {
+            let step = checkpoint_step(&ck);
+            assert!(step >= last, "checkpoint went back from {last} to {step}");
+            progressed += (step > last) as usize;
+            last = step;
+        }
+    }
+    assert!(
+        progressed >= 3,
+        "the kills should land mid-run: reached step {last}"
+    );
+    eprintln!("kill -9: checkpoint reached step {last}; {mid_write} kills landed mid-write");
+    // The last run, to completion.
+    let mut a = args(&part);
+    if ck.exists() {
+        a.extend(["--resume".into(), ck.to_str().unwrap().into()]);
+    }
+    let o = visor(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let a = visor_core::algo::load_policy(&full).unwrap();
+    let b = visor_core::algo::load_policy(&part).unwrap();
+    assert_eq!(a.step, 1500);
+    assert_eq!(a, b, "killed and resumed equals uninterrupted, bit for bit");
+    let leftovers: Vec<_> = std::fs::read_dir(&d)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|f| f.contains(".tmp"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
