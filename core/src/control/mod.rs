@@ -1,12 +1,15 @@
 //! Controllers: what turns the state `[f, f*, q]` into a joint increment `Δq`.
 //!
-//! Every controller's output passes through the environment's action bound and joint limits
-//! (`ServoEnv::step`), so none gets an advantage from larger moves.
+//! Every controller's output passes through the action bound and joint limits ([`StepLimits`],
+//! in the evaluation runner, and again in `ServoEnv::step`), so none gets an advantage from
+//! larger moves; [`Bounded`] gives a user's own loop the same guarantee.
 
+mod bounded;
 mod ibvs;
 mod mfac;
 mod policy;
 
+pub use bounded::{Bounded, StepLimits};
 pub use ibvs::{Ibvs, IbvsConfig};
 pub use mfac::{Mfac, MfacConfig};
 pub use policy::{GuardConfig, PolicyController};

@@ -7,7 +7,7 @@ use super::experiments::{Episode, Experiment, episodes};
 use super::metrics::{RunMetrics, run_metrics};
 use super::stats::{Estimate, estimate};
 use crate::camera::Features;
-use crate::control::Controller;
+use crate::control::{Controller, StepLimits};
 use crate::env::{EnvConfig, ServoEnv};
 use crate::error::Result;
 use crate::rig::Rig;
@@ -40,6 +40,7 @@ pub fn run_episode(
     ctrl.reset();
     let n = rig.arm.n();
     let mut dq = vec![0.0; n];
+    let limits = StepLimits::new(env_cfg.action_bound, rig.arm.controlled_limits());
     let mut tr = Trace {
         label: ep.label.clone(),
         ..Default::default()
@@ -49,6 +50,7 @@ pub fn run_episode(
         env.set_target(*target);
         let s = env.state();
         ctrl.act(&s, &mut dq);
+        limits.apply(env.q(), &mut dq);
         let step = env.step(&dq)?;
         let p = rig.arm.tool_point(env.q());
         tr.features.push(rig.camera.project(&p).features);
