@@ -42,3 +42,7 @@ cargo fmt --all -- --check
 bash web/build.sh
 cargo test --workspace --no-fail-fast
 node --test web/tests/
+# Every reader of outside input, fuzzed briefly from its seed corpus (libFuzzer, nightly):
+# about 20 s a target, two at a time. Longer runs: bash fuzz/run.sh 600.
+rustup toolchain list | grep -q nightly || rustup toolchain install nightly --profile minimal
+FUZZ_SEED=1 bash fuzz/run.sh 20

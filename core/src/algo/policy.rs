@@ -109,7 +109,13 @@ impl Policy {
         self.input_into(state, x);
         forward_in_place(&self.layers, x, y, true);
         for (o, v) in out.iter_mut().zip(x.iter()) {
-            *o = (*v * self.action_bound) as f64;
+            // Weights near f32's limits or a vanishing obs_std (a file can hold either) overflow
+            // to Inf and then NaN; such an action is no move, never NaN (found by fuzzing).
+            *o = if v.is_finite() {
+                (*v * self.action_bound) as f64
+            } else {
+                0.0
+            };
         }
     }
 
