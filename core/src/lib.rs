@@ -13,6 +13,7 @@ pub mod error;
 pub mod eval;
 pub mod fsutil;
 pub mod geometry;
+pub mod http;
 pub mod kinematics;
 pub mod nn;
 pub mod rig;
