@@ -14,7 +14,11 @@ targets=("$@")
 if [ ${#targets[@]} -eq 0 ]; then
   mapfile -t targets < <(cargo +nightly fuzz list)
 fi
-cargo +nightly fuzz build "${targets[@]}" >/dev/null 2>&1 || cargo +nightly fuzz build
+if [ $# -eq 0 ]; then
+  cargo +nightly fuzz build
+else
+  for t in "${targets[@]}"; do cargo +nightly fuzz build "$t"; done
+fi
 work=$(mktemp -d /tmp/visor-fuzz-work.XXXXXX)
 trap 'rm -rf "$work"' EXIT
 run_one() {
