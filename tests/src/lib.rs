@@ -66,6 +66,22 @@ hidden = [32, 32]
     g
 }
 
+/// Pids of the processes whose command line (NULs as spaces) satisfies `pred` (Linux `/proc`).
+pub fn processes(pred: impl Fn(&str) -> bool) -> Vec<i32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").expect("/proc").flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        if let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline"))
+            && pred(&String::from_utf8_lossy(&cmd).replace('\0', " "))
+        {
+            out.push(pid);
+        }
+    }
+    out
+}
+
 /// stdout as a string.
 pub fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use visor_tests::{scratch, stderr, stdout, tiny_grid, visor_bin, visor_err, visor_ok};
+use visor_tests::{processes, scratch, stderr, stdout, tiny_grid, visor_bin, visor_err, visor_ok};
 
 /// 2 points × 2 seeds; `steps` training steps each.
 fn grid(d: &Path, steps: u64) -> PathBuf {
@@ -293,22 +293,6 @@ fn parent_of(pid: i32) -> Option<i32> {
         .nth(1)?
         .parse()
         .ok()
-}
-
-/// Pids of the processes whose command line (NULs as spaces) satisfies `pred`.
-fn processes(pred: impl Fn(&str) -> bool) -> Vec<i32> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        if let Ok(cmd) = std::fs::read(format!("/proc/{pid}/cmdline"))
-            && pred(&String::from_utf8_lossy(&cmd).replace('\0', " "))
-        {
-            out.push(pid);
-        }
-    }
-    out
 }
 
 fn free_port() -> u16 {

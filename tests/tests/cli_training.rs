@@ -360,16 +360,9 @@ fn bench_contend_runs_beside_its_own_busy_processes() {
     assert!(split["solo"].as_u64().unwrap() <= runs);
     assert!(stderr(&o).contains("1 busy processes"), "{}", stderr(&o));
     // The busy children were killed and reaped before visor exited.
-    let me = visor_tests::visor_bin();
-    for e in std::fs::read_dir("/proc").unwrap().flatten() {
-        if let Ok(cmd) = std::fs::read(e.path().join("cmdline")) {
-            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-            assert!(
-                !(cmd.starts_with(&*me.to_string_lossy()) && cmd.contains("bench spin")),
-                "left behind: {cmd}"
-            );
-        }
-    }
+    let me = visor_tests::visor_bin().to_string_lossy().into_owned();
+    let left = visor_tests::processes(|cmd| cmd.starts_with(&me) && cmd.contains("bench spin"));
+    assert!(left.is_empty(), "left behind: {left:?}");
 }
 
 /// The `step` a checkpoint's header records; panics (failing the test) on a torn or foreign file.

@@ -165,13 +165,10 @@ pub fn run(a: ServeArgs) -> anyhow::Result<()> {
             );
             continue;
         }
-        let (root, busy) = (root.clone(), busy.clone());
-        let spawned = std::thread::Builder::new().spawn({
-            let busy = busy.clone();
-            move || {
-                respond(stream, &root);
-                busy.fetch_sub(1, Ordering::AcqRel);
-            }
+        let (root, done) = (root.clone(), busy.clone());
+        let spawned = std::thread::Builder::new().spawn(move || {
+            respond(stream, &root);
+            done.fetch_sub(1, Ordering::AcqRel);
         });
         if spawned.is_err() {
             busy.fetch_sub(1, Ordering::AcqRel);

@@ -202,12 +202,7 @@ impl SweepFile {
         if self.seeds == 0 {
             return Err(Error::bad_file(path, "`seeds` must be at least 1"));
         }
-        if self.experiments.is_empty() {
-            return Err(Error::bad_file(path, "`experiments` is empty"));
-        }
-        for e in &self.experiments {
-            Experiment::parse(e).map_err(|err| Error::bad_file(path, err.to_string()))?;
-        }
+        check_experiments(&self.experiments, path)?;
         let mut base_ds = to_json(&DatasetSpec::default(), path)?;
         overlay(&mut base_ds, &self.dataset, "dataset.", path)?;
         let mut base_tr = to_json(&TrainConfig::preset(self.algo), path)?;
@@ -288,6 +283,17 @@ impl SweepFile {
             points,
         })
     }
+}
+
+/// The experiment names of a grid or job file: at least one, each one `visor eval` knows.
+pub(crate) fn check_experiments(names: &[String], path: &Path) -> Result<()> {
+    if names.is_empty() {
+        return Err(Error::bad_file(path, "`experiments` is empty"));
+    }
+    for e in names {
+        Experiment::parse(e).map_err(|err| Error::bad_file(path, err.to_string()))?;
+    }
+    Ok(())
 }
 
 fn to_json<T: Serialize>(v: &T, path: &Path) -> Result<Value> {

@@ -19,7 +19,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::jobs::{Progress, TrainJob, parallel_map, train_all, train_stack};
-use super::sweep::{DatasetSpec, PointResult, SweepPlan, SweepReport};
+use super::sweep::{DatasetSpec, PointResult, SweepPlan, SweepReport, check_experiments};
 use crate::algo::{Policy, TrainConfig, load_policy};
 use crate::control::{Ibvs, IbvsConfig, PolicyController};
 use crate::dataset::{self, Dataset};
@@ -99,12 +99,7 @@ impl SweepJob {
             .env
             .validate()
             .map_err(|e| Error::bad_file(path, e.to_string()))?;
-        if job.experiments.is_empty() {
-            return Err(Error::bad_file(path, "`experiments` is empty"));
-        }
-        for e in &job.experiments {
-            Experiment::parse(e).map_err(|err| Error::bad_file(path, err.to_string()))?;
-        }
+        check_experiments(&job.experiments, path)?;
         Rig::from_spec(job.rig.clone()).map_err(|e| Error::bad_file(path, e.to_string()))?;
         Ok(job)
     }
@@ -305,7 +300,6 @@ pub fn run_sweep(
         .flat_map(|(run, pols)| run.iter().copied().zip(pols))
         .collect();
     progress.stage("evaluating", todo.len() as u64);
-    let n_todo = todo.len();
     let fresh = parallel_map(todo, threads, |(job, pol)| {
         let t = std::time::Instant::now();
         let r = JobResult {
@@ -317,7 +311,6 @@ pub fn run_sweep(
         progress.advance(1);
         Ok(r)
     })?;
-    debug_assert_eq!(fresh.len(), n_todo);
     for r in fresh {
         let i = r.job.index;
         results[i] = Some(r);
