@@ -297,13 +297,16 @@ pub enum FormatArg {
 }
 
 #[derive(Args, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct DatasetArgs {
-    /// Arm preset (puma560, wpr1) or a rig file (.json/.toml).
+    #[command(subcommand)]
+    pub command: Option<DatasetCommand>,
+    /// Arm preset (puma560, wpr1), a rig file (.json/.toml) or a .urdf.
     #[arg(long, default_value = "puma560")]
     pub arm: String,
-    /// Output file.
+    /// Output file (required).
     #[arg(long)]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
     /// Episodes to collect.
     #[arg(long)]
     pub episodes: Option<usize>,
@@ -335,9 +338,65 @@ pub struct DatasetArgs {
 }
 
 #[derive(Subcommand, Debug)]
+pub enum DatasetCommand {
+    /// Turn episodes recorded on a robot (rows of `episode, t, q1..qn, u, v, depth`, CSV or
+    /// .npz) into a dataset, recombined as simulated ones are.
+    Import(ImportArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ImportArgs {
+    /// The recording: a .csv (header optional; u, v, depth empty or `nan` where the feature was
+    /// lost) or an .npz holding a 2-D float array `rows` with the same columns.
+    pub file: PathBuf,
+    /// The rig the data were recorded on: preset, rig file or .urdf (q are its controlled
+    /// joints, in rad, or m for prismatic joints).
+    #[arg(long, visible_alias = "arm")]
+    pub rig: String,
+    /// Output dataset file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// An episode that lost the feature: `discard` it whole (as collection does) or `split` it
+    /// into its visible runs.
+    #[arg(long, value_enum, default_value = "discard")]
+    pub feature_loss: FeatureLossArg,
+    /// Reorganisation recipe, as for `visor dataset`.
+    #[arg(long, value_enum, default_value = "exact")]
+    pub recombine: RecombineArg,
+    /// Largest target offset K of the recombination.
+    #[arg(long)]
+    pub offsets: Option<usize>,
+    /// Exact recombination window J (recorded steps; with --recombine exact).
+    #[arg(long)]
+    pub exact_window: Option<usize>,
+    /// Per-joint action bound (rad): recorded steps beyond it cut the episode.
+    #[arg(long)]
+    pub action_bound: Option<f64>,
+    /// File format.
+    #[arg(long, value_enum, default_value = "visor")]
+    pub format: FormatArg,
+    /// Print the summary and the import report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum FeatureLossArg {
+    Discard,
+    Split,
+}
+
+#[derive(Subcommand, Debug)]
 pub enum InspectCommand {
     /// Forward kinematics and projection at a joint vector.
     Fk(FkArgs),
+    /// The resolved rig as JSON: a preset, a rig file or a URDF with the camera and workspace
+    /// it gets (save it and edit it to place your own camera).
+    Rig {
+        /// Arm preset, rig file or .urdf.
+        #[arg(long, default_value = "puma560")]
+        arm: String,
+    },
     /// Summary of a dataset file (.visor or .npz).
     Dataset {
         file: PathBuf,
@@ -349,10 +408,10 @@ pub enum InspectCommand {
 
 #[derive(Args, Debug)]
 pub struct FkArgs {
-    /// Arm preset or rig file.
+    /// Arm preset, rig file or .urdf.
     #[arg(long, default_value = "puma560")]
     pub arm: String,
-    /// Controlled joints (rad), comma-separated.
+    /// Controlled joints (rad), comma-separated (default: the home pose).
     #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub q: Vec<f64>,
     /// Accepted for symmetry with other commands; the output is always JSON.

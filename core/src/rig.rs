@@ -1,7 +1,8 @@
 //! A rig: one arm, one fixed camera, and the workspace frame its experiments are drawn in.
 //!
-//! A rig is what `--arm NAME|FILE` names on the command line: a preset (`puma560`, `wpr1`) or a
-//! JSON/TOML file holding a [`RigSpec`], so users can bring their own arm and camera.
+//! A rig is what `--arm NAME|FILE` names on the command line: a preset (`puma560`, `wpr1`), a
+//! JSON/TOML file holding a [`RigSpec`] (whose arm may be a URDF: see [`UrdfRigFile`]), or a
+//! `.urdf` file, so users can bring their own arm and camera.
 
 use std::path::Path;
 
@@ -77,8 +78,25 @@ impl RigSpec {
         }
     }
 
-    /// Reads a rig from a `.json` or `.toml` file.
+    /// Reads a rig from a `.json` or `.toml` file, or an arm from a `.urdf` file (camera and
+    /// workspace then placed by [`auto_view`]).
     pub fn from_file(path: &Path) -> Result<Self> {
+        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+        #[cfg(feature = "urdf")]
+        {
+            if ext.eq_ignore_ascii_case("urdf") {
+                let src = crate::kinematics::urdf::UrdfArmSource::file(
+                    path.file_name().map_or(path, Path::new),
+                );
+                let arm = src.resolve(path.parent().unwrap_or(Path::new(".")))?;
+                return auto_view(arm).map_err(|e| Error::bad_file(path, e.to_string()));
+            }
+            if names_urdf(path)? {
+                let file: UrdfRigFile = crate::fsutil::read_settings(path, "rig")?;
+                return file.resolve(path.parent().unwrap_or(Path::new(".")));
+            }
+        }
+        let _ = ext;
         crate::fsutil::read_settings(path, "rig")
     }
 
@@ -95,11 +113,120 @@ impl RigSpec {
             kind: "arm",
             name: name_or_path.into(),
             known: format!(
-                "{}; or a path to a rig .json/.toml file",
+                "{}; or a path to a rig .json/.toml file or a .urdf",
                 PRESETS.join(", ")
             ),
         })
     }
+}
+
+/// A rig file whose arm is a URDF (`[arm] urdf = "robot.urdf"`, with the chain's links, tool
+/// point, controlled joints and home pose); camera and workspace may be left to [`auto_view`].
+#[cfg(feature = "urdf")]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UrdfRigFile {
+    pub arm: crate::kinematics::urdf::UrdfArmSource,
+    #[serde(default)]
+    pub camera: Option<CameraSpec>,
+    #[serde(default)]
+    pub workspace: Option<Workspace>,
+}
+
+#[cfg(feature = "urdf")]
+impl UrdfRigFile {
+    /// Reads the URDF (relative to `dir`) and fills what the file leaves out.
+    pub fn resolve(&self, dir: &Path) -> Result<RigSpec> {
+        let arm = self.arm.resolve(dir)?;
+        match (&self.camera, &self.workspace) {
+            (Some(c), Some(w)) => Ok(RigSpec {
+                arm,
+                camera: c.clone(),
+                workspace: w.clone(),
+            }),
+            (c, w) => {
+                let auto = auto_view(arm)?;
+                Ok(RigSpec {
+                    camera: c.clone().unwrap_or(auto.camera),
+                    workspace: w.clone().unwrap_or(auto.workspace),
+                    arm: auto.arm,
+                })
+            }
+        }
+    }
+}
+
+/// Whether a rig file's `arm` names a URDF (`arm.urdf`), read without parsing the rest, so
+/// that the full parse reports its errors against the right layout.
+#[cfg(feature = "urdf")]
+fn names_urdf(path: &Path) -> Result<bool> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(false); // the full read reports it
+    };
+    let is_toml = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("toml"));
+    let arm_has_urdf = if is_toml {
+        toml::from_str::<toml::Table>(&text).ok().and_then(|t| {
+            t.get("arm")
+                .and_then(|a| a.as_table())
+                .map(|a| a.contains_key("urdf"))
+        })
+    } else {
+        serde_json::from_str::<serde_json::Value>(&text)
+            .ok()
+            .and_then(|v| v.get("arm").map(|a| a.get("urdf").is_some()))
+    };
+    Ok(arm_has_urdf.unwrap_or(false))
+}
+
+/// A camera and workspace for an arm that comes without them (`--arm robot.urdf`): the workspace
+/// is centred on the tool point at home and scaled to 0.3 × the arm's reach (the presets use
+/// 0.3 and 0.32), and a 640 × 480 depth camera (fx = fy = 525 px, a RealSense/Kinect-like
+/// intrinsics) looks at it from about 1.3 reaches away, beyond the tool and above it, up = +z.
+pub fn auto_view(arm: ArmSpec) -> Result<RigSpec> {
+    let built = Arm::from_spec(arm.clone())?;
+    let home = built.home_controlled();
+    let p0 = built.tool_point(&home);
+    let base = built.chain.base;
+    let b = Vector3::new(base[(0, 3)], base[(1, 3)], base[(2, 3)]);
+    let reach: f64 = arm
+        .joints
+        .iter()
+        .map(|j| Vector3::new(j.origin[0][3], j.origin[1][3], j.origin[2][3]).norm())
+        .chain(arm.links.iter().map(|l| l.a.hypot(l.d)))
+        .sum::<f64>()
+        + Vector3::from(arm.tool).norm();
+    let reach = reach.max(0.1);
+    let mut out = Vector3::new(p0.x - b.x, p0.y - b.y, 0.0);
+    if out.norm() < 1e-3 * reach {
+        out = Vector3::x();
+    }
+    let eye = p0 + out.normalize() * (1.2 * reach) + Vector3::new(0.0, 0.0, 0.4 * reach);
+    Ok(RigSpec {
+        arm,
+        camera: CameraSpec {
+            intrinsics: crate::camera::Intrinsics {
+                fx: 525.0,
+                fy: 525.0,
+                cx: 319.5,
+                cy: 239.5,
+                width: 640,
+                height: 480,
+            },
+            pose: crate::geometry::Pose::LookAt {
+                eye: eye.into(),
+                target: p0.into(),
+                up: [0.0, 0.0, 1.0],
+            },
+            depth_range_mm: [100.0, 10_000.0],
+            noise: Default::default(),
+        },
+        workspace: Workspace {
+            centre: p0.into(),
+            scale: 0.3 * reach,
+        },
+    })
 }
 
 impl Rig {

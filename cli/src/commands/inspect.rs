@@ -10,6 +10,11 @@ use crate::args::{FkArgs, InspectCommand};
 pub fn run(c: InspectCommand) -> anyhow::Result<()> {
     match c {
         InspectCommand::Fk(a) => fk(a),
+        InspectCommand::Rig { arm } => {
+            let rig = Rig::resolve(&arm)?;
+            println!("{}", serde_json::to_string_pretty(&rig.spec())?);
+            Ok(())
+        }
         InspectCommand::Dataset { file, json } => {
             let ds = dataset::load(&file)?;
             let s = ds.summary();
@@ -41,8 +46,11 @@ struct FkOut {
     visibility: Visibility,
 }
 
-fn fk(a: FkArgs) -> anyhow::Result<()> {
+fn fk(mut a: FkArgs) -> anyhow::Result<()> {
     let rig = Rig::resolve(&a.arm)?;
+    if a.q.is_empty() {
+        a.q = rig.arm.home_controlled();
+    }
     rig.arm
         .check(&a.q)
         .map_err(|e| anyhow::anyhow!("--q: {e}"))?;

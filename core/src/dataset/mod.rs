@@ -2,6 +2,7 @@
 
 mod collect;
 mod format;
+mod import;
 mod npz;
 mod recombine;
 
@@ -14,7 +15,8 @@ pub use format::{
     FieldInfo, MAGIC, VERSION, expected_fields, from_bytes, load as load_visor, save as save_visor,
     to_bytes,
 };
-pub use npz::{load_npz, save_npz, to_npz_bytes};
+pub use import::{FeatureLoss, ImportReport, import};
+pub use npz::{load_npz, load_npz_table, save_npz, to_npz_bytes};
 pub use recombine::{RecombineConfig, Transitions, recombine};
 
 use crate::env::EnvConfig;
@@ -39,6 +41,9 @@ pub struct DatasetMeta {
     pub raw_steps: usize,
     /// Steps recorded in discarded episodes before they lost the feature.
     pub discarded_steps: usize,
+    /// Set when the episodes were recorded elsewhere and imported (`visor dataset import`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub import: Option<ImportReport>,
 }
 
 /// A dataset in memory.
@@ -78,6 +83,7 @@ pub fn build(
         episodes_discarded: col.discarded,
         raw_steps: col.episodes.iter().map(|e| e.q.len()).sum(),
         discarded_steps: col.discarded_steps,
+        import: None,
     };
     Ok(Dataset {
         meta,

@@ -175,6 +175,22 @@ impl Npy {
         Ok(())
     }
 
+    /// As f64 (recorded joint angles keep their precision), from float64 or float32.
+    fn to_f64(&self) -> std::result::Result<Vec<f64>, String> {
+        match self.dtype.as_str() {
+            "<f8" => {
+                self.check_len(8)?;
+                Ok(self
+                    .data
+                    .chunks_exact(8)
+                    .map(|c| f64::from_le_bytes(c.try_into().expect("8")))
+                    .collect())
+            }
+            "<f4" => Ok(self.to_f32()?.into_iter().map(f64::from).collect()),
+            d => Err(format!("dtype {d} where float32 or float64 was expected")),
+        }
+    }
+
     /// As f32, converting from f64 where a Python user saved doubles.
     fn to_f32(&self) -> std::result::Result<Vec<f32>, String> {
         match self.dtype.as_str() {
@@ -249,4 +265,29 @@ pub fn load_npz(path: &Path) -> Result<Dataset> {
     let ds = Dataset { meta, transitions };
     ds.validate().map_err(|e| bad(e.to_string()))?;
     Ok(ds)
+}
+
+/// The 2-D float array `name` of an `.npz` archive, row-major, with its column count: how
+/// recorded robot data arrive from Python (`np.savez(path, rows=table)`).
+pub fn load_npz_table(path: &Path, name: &str) -> Result<(Vec<f64>, usize)> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bad = |r: String| Error::bad_file(path, r);
+    let mut zip = zip::ZipArchive::new(Cursor::new(bytes))
+        .map_err(|e| bad(format!("not a readable .npz archive: {e}")))?;
+    let mut entry = zip
+        .by_name(&format!("{name}.npy"))
+        .map_err(|_| bad(format!("archive has no `{name}` array")))?;
+    let mut buf = Vec::new();
+    entry
+        .read_to_end(&mut buf)
+        .map_err(|e| bad(format!("`{name}`: {e}")))?;
+    let npy = parse_npy(&buf).map_err(|e| bad(format!("`{name}`: {e}")))?;
+    let [_, cols] = npy.shape[..] else {
+        return Err(bad(format!(
+            "`{name}` must be 2-D (rows x columns), its shape is {:?}",
+            npy.shape
+        )));
+    };
+    let data = npy.to_f64().map_err(|e| bad(format!("`{name}`: {e}")))?;
+    Ok((data, cols))
 }

@@ -1,4 +1,4 @@
-//! An arm: a DH chain plus joint limits, the controlled subset of joints and a home pose.
+//! An arm: a DH or URDF chain plus joint limits, the controlled subset of joints and a home pose.
 //!
 //! Everything the controllers and the dataset see is in *controlled* joint coordinates
 //! (`q_c`, length `n`); the remaining joints are held at the home pose, as the paper holds the
@@ -7,7 +7,8 @@
 use nalgebra::{DMatrix, DVector, Matrix4, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::dh::{Chain, DhLink};
+use super::chain::{Chain, Joint, Motion, UrdfJoint};
+use super::dh::DhLink;
 use crate::error::{Error, Result};
 use crate::geometry::Pose;
 
@@ -24,15 +25,50 @@ pub struct DhRow {
     pub max_deg: f64,
 }
 
+/// How a URDF joint moves, as written in a resolved arm spec.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JointKind {
+    Revolute,
+    Prismatic,
+}
+
+/// One movable joint of a URDF chain, resolved from the URDF (see `kinematics::urdf`): the
+/// parent-from-joint transform with every fixed joint before it folded in, the axis, the limits.
+///
+/// An arm spec built from a URDF holds these rows, not the URDF's path, so datasets, checkpoints
+/// and policies stay self-contained: the robot they were made for is in the file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointRow {
+    /// The URDF joint's name.
+    pub name: String,
+    pub kind: JointKind,
+    /// Row-major homogeneous parent-from-joint transform (metres).
+    pub origin: [[f64; 4]; 4],
+    /// Joint axis in the joint frame (normalised on load).
+    pub axis: [f64; 3],
+    /// Lower and upper limit: radians (revolute) or metres (prismatic), as in URDF.
+    pub lower: f64,
+    pub upper: f64,
+}
+
 /// A serialisable arm description: what a user writes to bring their own arm.
+///
+/// The chain is either `links` (standard DH rows) or `joints` (URDF joints, written by
+/// `kinematics::urdf`), never both.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ArmSpec {
     pub name: String,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub links: Vec<DhRow>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub joints: Vec<JointRow>,
     /// Indices (0-based) of the joints the controller moves; the others stay at `home_deg`.
     pub controlled: Vec<usize>,
-    /// Full joint vector (degrees) of the home pose; fixed joints are held here.
+    /// Full joint vector of the home pose; fixed joints are held here. Degrees for revolute
+    /// joints, millimetres for prismatic ones.
     pub home_deg: Vec<f64>,
     /// Tool point in the flange frame (metres).
     #[serde(default)]
@@ -59,7 +95,18 @@ impl Arm {
     /// Validates a spec: non-empty chain, ordered limits, home within limits, distinct controlled
     /// indices in range.
     pub fn from_spec(spec: ArmSpec) -> Result<Self> {
-        let n = spec.links.len();
+        if !spec.links.is_empty() && !spec.joints.is_empty() {
+            return Err(Error::config(
+                "arm",
+                "give either `links` (DH) or `joints` (URDF), not both",
+            ));
+        }
+        let (joints, limits) = if spec.joints.is_empty() {
+            dh_joints(&spec.links)?
+        } else {
+            urdf_joints(&spec.joints)?
+        };
+        let n = joints.len();
         if n == 0 {
             return Err(Error::config("links", "an arm needs at least one link"));
         }
@@ -91,36 +138,20 @@ impl Arm {
                 ));
             }
         }
-        let mut limits = Vec::with_capacity(n);
-        for (i, row) in spec.links.iter().enumerate() {
-            let vals = [
-                row.d,
-                row.a,
-                row.alpha_deg,
-                row.offset_deg,
-                row.min_deg,
-                row.max_deg,
-            ];
-            if vals.iter().any(|v| !v.is_finite()) {
-                return Err(Error::config(
-                    format!("links[{i}]"),
-                    "values must be finite",
-                ));
-            }
-            if row.min_deg >= row.max_deg {
-                return Err(Error::config(
-                    format!("links[{i}]"),
-                    format!(
-                        "min_deg {} must be below max_deg {}",
-                        row.min_deg, row.max_deg
-                    ),
-                ));
-            }
-            limits.push((row.min_deg.to_radians(), row.max_deg.to_radians()));
-        }
-        let home: Vec<f64> = spec.home_deg.iter().map(|d| d.to_radians()).collect();
+        let home: Vec<f64> = spec
+            .home_deg
+            .iter()
+            .zip(&joints)
+            .map(|(&h, j)| match j {
+                Joint::Urdf(UrdfJoint {
+                    motion: Motion::Prismatic,
+                    ..
+                }) => h / 1000.0,
+                _ => h.to_radians(),
+            })
+            .collect();
         for (j, (&h, &(lo, hi))) in home.iter().zip(&limits).enumerate() {
-            if h < lo || h > hi {
+            if !(h >= lo && h <= hi) {
                 return Err(Error::OutOfLimit {
                     joint: j,
                     value: h,
@@ -129,18 +160,11 @@ impl Arm {
                 });
             }
         }
-        let links = spec
-            .links
-            .iter()
-            .map(|r| DhLink {
-                d: r.d,
-                a: r.a,
-                alpha: r.alpha_deg.to_radians(),
-                theta_offset: r.offset_deg.to_radians(),
-            })
-            .collect();
+        if spec.tool.iter().any(|v| !v.is_finite()) {
+            return Err(Error::config("tool", "values must be finite"));
+        }
         let chain = Chain {
-            links,
+            joints,
             base: spec.base.matrix()?,
             tool: Vector3::from(spec.tool),
         };
@@ -258,4 +282,80 @@ impl Arm {
         let err_final = (target - self.tool_point(&q)).norm();
         (q, err_final.min(err))
     }
+}
+
+type Joints = (Vec<Joint<f64>>, Vec<(f64, f64)>);
+
+/// DH rows to joints and limits (radians).
+fn dh_joints(rows: &[DhRow]) -> Result<Joints> {
+    let mut joints = Vec::with_capacity(rows.len());
+    let mut limits = Vec::with_capacity(rows.len());
+    for (i, row) in rows.iter().enumerate() {
+        let vals = [
+            row.d,
+            row.a,
+            row.alpha_deg,
+            row.offset_deg,
+            row.min_deg,
+            row.max_deg,
+        ];
+        if vals.iter().any(|v| !v.is_finite()) {
+            return Err(Error::config(
+                format!("links[{i}]"),
+                "values must be finite",
+            ));
+        }
+        if row.min_deg >= row.max_deg {
+            return Err(Error::config(
+                format!("links[{i}]"),
+                format!(
+                    "min_deg {} must be below max_deg {}",
+                    row.min_deg, row.max_deg
+                ),
+            ));
+        }
+        limits.push((row.min_deg.to_radians(), row.max_deg.to_radians()));
+        joints.push(Joint::Dh(DhLink {
+            d: row.d,
+            a: row.a,
+            alpha: row.alpha_deg.to_radians(),
+            theta_offset: row.offset_deg.to_radians(),
+        }));
+    }
+    Ok((joints, limits))
+}
+
+/// URDF joint rows to joints and limits, checking that every transform is rigid.
+fn urdf_joints(rows: &[JointRow]) -> Result<Joints> {
+    let mut joints = Vec::with_capacity(rows.len());
+    let mut limits = Vec::with_capacity(rows.len());
+    for (i, row) in rows.iter().enumerate() {
+        let at = || format!("joints[{i}] (`{}`)", row.name);
+        let origin = crate::geometry::Pose::Matrix(row.origin)
+            .matrix()
+            .map_err(|e| Error::config(at(), format!("origin: {e}")))?;
+        let axis = Vector3::from(row.axis);
+        if !axis.iter().all(|v| v.is_finite()) || axis.norm() < 1e-9 {
+            return Err(Error::config(at(), "axis must be finite and non-zero"));
+        }
+        if !(row.lower.is_finite() && row.upper.is_finite() && row.lower < row.upper) {
+            return Err(Error::config(
+                at(),
+                format!(
+                    "limits must be finite with lower < upper, got {} .. {}",
+                    row.lower, row.upper
+                ),
+            ));
+        }
+        limits.push((row.lower, row.upper));
+        joints.push(Joint::Urdf(UrdfJoint {
+            origin,
+            axis: axis.normalize(),
+            motion: match row.kind {
+                JointKind::Revolute => Motion::Revolute,
+                JointKind::Prismatic => Motion::Prismatic,
+            },
+        }));
+    }
+    Ok((joints, limits))
 }

@@ -1,6 +1,6 @@
-//! Standard Denavit–Hartenberg links and serial chains (paper eq. 1–3).
+//! Standard Denavit–Hartenberg links (paper eq. 1).
 
-use nalgebra::{Matrix4, RealField, Vector3};
+use nalgebra::{Matrix4, RealField};
 
 /// One revolute link in standard DH convention.
 ///
@@ -49,55 +49,4 @@ impl<T: RealField + Copy> DhLink<T> {
             o,
         )
     }
-}
-
-/// A serial chain of revolute DH links with a base transform and a tool point offset.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Chain<T: RealField> {
-    pub links: Vec<DhLink<T>>,
-    /// World-from-base transform (identity for the PUMA560, the mount on the body for the WPR1).
-    pub base: Matrix4<T>,
-    /// Tracked tool point in the flange (last link) frame.
-    pub tool: Vector3<T>,
-}
-
-impl<T: RealField + Copy> Chain<T> {
-    /// Number of joints.
-    pub fn dof(&self) -> usize {
-        self.links.len()
-    }
-
-    /// World-from-frame transforms of every frame `0..=n` (frame 0 is the base), eq. (2).
-    pub fn frames(&self, q: &[T]) -> Vec<Matrix4<T>> {
-        debug_assert_eq!(q.len(), self.links.len());
-        let mut out = Vec::with_capacity(self.links.len() + 1);
-        let mut t = self.base;
-        out.push(t);
-        for (link, &qi) in self.links.iter().zip(q) {
-            t *= link.transform(qi);
-            out.push(t);
-        }
-        out
-    }
-
-    /// World-from-flange pose `T_n^0` (eq. 3).
-    pub fn flange(&self, q: &[T]) -> Matrix4<T> {
-        let mut t = self.base;
-        for (link, &qi) in self.links.iter().zip(q) {
-            t *= link.transform(qi);
-        }
-        t
-    }
-
-    /// World position of the tool point.
-    pub fn tool_point(&self, q: &[T]) -> Vector3<T> {
-        transform_point(&self.flange(q), &self.tool)
-    }
-}
-
-/// Applies a homogeneous transform to a point.
-pub fn transform_point<T: RealField + Copy>(t: &Matrix4<T>, p: &Vector3<T>) -> Vector3<T> {
-    let r = t.fixed_view::<3, 3>(0, 0);
-    let tr = t.fixed_view::<3, 1>(0, 3);
-    r * p + tr
 }

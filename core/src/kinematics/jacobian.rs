@@ -1,11 +1,12 @@
 //! Position Jacobian of the tool point, geometric form.
 
-use nalgebra::{DMatrix, RealField, Vector3};
+use nalgebra::{DMatrix, RealField};
 
-use super::dh::{Chain, transform_point};
+use super::chain::{Chain, Motion, transform_point};
 
 impl<T: RealField + Copy> Chain<T> {
-    /// `∂p/∂q` (3 × n) of the tool point for revolute joints: column i is `z_{i-1} × (p − o_{i-1})`.
+    /// `∂p/∂q` (3 × n) of the tool point: column i is `a_i × (p − o_i)` for a revolute joint with
+    /// world axis `a_i` through `o_i`, and `a_i` for a prismatic one.
     ///
     /// The geometric form is exact (not a finite difference), which is what the calibrated IBVS
     /// baseline needs and what the tests compare finite differences against.
@@ -13,11 +14,12 @@ impl<T: RealField + Copy> Chain<T> {
         let frames = self.frames(q);
         let p = transform_point(&frames[self.dof()], &self.tool);
         let mut j = DMatrix::zeros(3, self.dof());
-        for i in 0..self.dof() {
-            let f = &frames[i];
-            let z = Vector3::new(f[(0, 2)], f[(1, 2)], f[(2, 2)]);
-            let o = Vector3::new(f[(0, 3)], f[(1, 3)], f[(2, 3)]);
-            let col = z.cross(&(p - o));
+        for (i, joint) in self.joints.iter().enumerate() {
+            let (axis, o, motion) = joint.world_axis(&frames[i]);
+            let col = match motion {
+                Motion::Revolute => axis.cross(&(p - o)),
+                Motion::Prismatic => axis,
+            };
             j.fixed_view_mut::<3, 1>(0, i).copy_from(&col);
         }
         j
