@@ -26,6 +26,10 @@ pub enum Command {
     Train(TrainArgs),
     /// Run a policy on one state and print the action as JSON.
     Act(ActArgs),
+    /// Export a policy for other runtimes: ONNX (normalisation, MLP and action bound in one graph).
+    Export(ExportArgs),
+    /// Serve a policy to a control loop: state -> action over TCP, line-delimited JSON.
+    ServePolicy(ServePolicyArgs),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -335,6 +339,31 @@ pub struct DatasetArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// The policy file (.safetensors from `visor train`) to export as ONNX.
+    #[arg(long)]
+    pub onnx: PathBuf,
+    /// Output .onnx file.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Args, Debug)]
+pub struct ServePolicyArgs {
+    /// The policy file (.safetensors from `visor train`).
+    pub policy: PathBuf,
+    /// TCP port (0: any free one; the address is printed on the first line).
+    #[arg(long, default_value_t = 7878)]
+    pub port: u16,
+    /// Address to bind; anything but loopback exposes the policy to the network.
+    #[arg(long, default_value = "127.0.0.1")]
+    pub host: String,
+    /// Most clients served at once; further ones get an error line and are closed.
+    #[arg(long, default_value_t = 64)]
+    pub max_clients: usize,
 }
 
 #[derive(Subcommand, Debug)]

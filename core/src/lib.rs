@@ -16,6 +16,9 @@ pub mod geometry;
 pub mod http;
 pub mod kinematics;
 pub mod nn;
+#[cfg(feature = "onnx")]
+pub mod onnx;
+pub mod policy_server;
 pub mod rig;
 pub mod study;
 pub mod tensor;

@@ -5,9 +5,11 @@ mod bench;
 mod bias;
 mod dataset;
 mod eval;
+mod export;
 mod inspect;
 mod reproduce;
 mod serve;
+mod serve_policy;
 mod sweep;
 mod train;
 
@@ -19,6 +21,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Inspect(c) => inspect::run(c),
         Command::Train(a) => train::run(a),
         Command::Act(a) => act::run(a),
+        Command::Export(a) => export::run(a),
+        Command::ServePolicy(a) => serve_policy::run(a),
         Command::Bench(c) => bench::run(c),
         Command::Eval(a) => eval::run(a),
         Command::Reproduce(a) => reproduce::run(a),
