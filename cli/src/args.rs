@@ -426,6 +426,19 @@ pub enum InspectCommand {
         #[arg(long, default_value = "puma560")]
         arm: String,
     },
+    /// An experiment's episodes as JSON (start joints, per-step target features and points, the
+    /// convergence threshold): to run the same targets on a real robot or another simulator.
+    Episodes {
+        /// Arm preset, rig file or .urdf.
+        #[arg(long, default_value = "puma560")]
+        arm: String,
+        /// Experiment (as for `visor eval`).
+        #[arg(long)]
+        experiment: String,
+        /// Seed of the random targets.
+        #[arg(long, default_value_t = 0)]
+        targets_seed: u64,
+    },
     /// Summary of a dataset file (.visor or .npz).
     Dataset {
         file: PathBuf,

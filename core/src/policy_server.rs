@@ -223,7 +223,10 @@ pub fn serve(
             let _ = writeln!(
                 s,
                 "{}",
-                error_reply(None, format!("server busy: {max_clients} clients connected"))
+                error_reply(
+                    None,
+                    format!("server busy: {max_clients} clients connected")
+                )
             );
             continue;
         }

@@ -1,15 +1,49 @@
 //! `visor inspect`.
 
+use anyhow::Context;
 use serde::Serialize;
 use visor_core::Rig;
 use visor_core::camera::Visibility;
 use visor_core::dataset;
+use visor_core::eval::Experiment;
+use visor_core::eval::experiments::episodes;
 
 use crate::args::{FkArgs, InspectCommand};
 
 pub fn run(c: InspectCommand) -> anyhow::Result<()> {
     match c {
         InspectCommand::Fk(a) => fk(a),
+        InspectCommand::Episodes {
+            arm,
+            experiment,
+            targets_seed,
+        } => {
+            let rig = Rig::resolve(&arm).context("--arm")?;
+            let exp = Experiment::parse(&experiment).context("--experiment")?;
+            let eps = episodes(&rig, &exp, targets_seed)?;
+            let out: Vec<_> = eps
+                .iter()
+                .map(|e| {
+                    serde_json::json!({
+                        "label": e.label,
+                        "start_q": e.start_q,
+                        "start_q_full": rig.arm.full_q(&e.start_q),
+                        "targets": e.targets,
+                        "target_points": e.target_points.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>(),
+                    })
+                })
+                .collect();
+            let doc = serde_json::json!({
+                "experiment": exp.name(),
+                "arm": rig.arm.name,
+                "controlled": rig.arm.controlled,
+                "convergence_threshold": exp.threshold(),
+                "noise": exp.noisy(),
+                "episodes": out,
+            });
+            println!("{}", serde_json::to_string(&doc)?);
+            Ok(())
+        }
         InspectCommand::Rig { arm } => {
             let rig = Rig::resolve(&arm)?;
             println!("{}", serde_json::to_string_pretty(&rig.spec())?);

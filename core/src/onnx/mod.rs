@@ -107,7 +107,6 @@ fn value_info(name: &str, elem: i32, width: usize, doc: &str) -> ValueInfoProto 
     }
 }
 
-
 /// The policy as an ONNX `ModelProto`.
 pub fn model(policy: &Policy) -> Result<ModelProto> {
     policy.validate()?;
@@ -189,7 +188,8 @@ pub fn model(policy: &Policy) -> Result<ModelProto> {
         ("training_steps", policy.step.to_string()),
         (
             "rig",
-            serde_json::to_string(rig).map_err(|e| crate::error::Error::config("rig", e.to_string()))?,
+            serde_json::to_string(rig)
+                .map_err(|e| crate::error::Error::config("rig", e.to_string()))?,
         ),
     ];
     Ok(ModelProto {
@@ -216,7 +216,10 @@ pub fn model(policy: &Policy) -> Result<ModelProto> {
                 "state",
                 data_type::DOUBLE,
                 s,
-                &format!("[{}]: features (px, px, mm), target features, controlled joints", state_layout(n)),
+                &format!(
+                    "[{}]: features (px, px, mm), target features, controlled joints",
+                    state_layout(n)
+                ),
             )],
             output: vec![value_info(
                 "action",
