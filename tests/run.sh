@@ -13,6 +13,11 @@ command -v cargo >/dev/null || { echo "cargo not found: install Rust with rustup
 if ! python3 -c "import numpy, safetensors" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check numpy safetensors
 fi
+# Your own robot (tests/tests/own_robot.rs): the ONNX export is checked with onnx and onnxruntime,
+# and the closed loop runs a KUKA iiwa in PyBullet (its wheel ships pybullet_data/kuka_iiwa).
+if ! python3 -c "import onnx, onnxruntime, pybullet" 2>/dev/null; then
+  python3 -m pip install --quiet --disable-pip-version-check onnx "onnxruntime==1.32.0" "pybullet==3.2.7"
+fi
 # The cluster test starts a real Ray head on 127.0.0.1 (cluster/ray_sweep.py is the driver).
 if ! python3 -c "import ray" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check "ray==2.61.0"

@@ -48,6 +48,19 @@ fn inputs_the_fuzzers_found_stay_fixed() {
             if let Err(e) = visor_core::dataset::load(&path) {
                 names_file(&e, &path);
             }
+        } else if name.starts_with("import_") {
+            let rig = visor_core::Rig::preset("puma560").unwrap();
+            let r = visor_core::dataset::import(
+                &path,
+                &rig,
+                &visor_core::env::EnvConfig::default(),
+                &visor_core::dataset::RecombineConfig::exact(),
+                visor_core::dataset::FeatureLoss::Split,
+            );
+            match r {
+                Ok((ds, _)) => ds.validate().unwrap(),
+                Err(e) => names_file(&e, &path),
+            }
         } else {
             panic!("{name}: no reader for this prefix");
         }

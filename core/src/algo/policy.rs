@@ -149,10 +149,7 @@ fn forward_in_place(layers: &[DenseLayer], x: &mut Vec<f32>, y: &mut Vec<f32>, t
     for (li, l) in layers.iter().enumerate() {
         for o in 0..l.out {
             let w = &l.weight[o * l.inp..(o + 1) * l.inp];
-            let mut acc = l.bias[o];
-            for i in 0..l.inp {
-                acc += w[i] * x[i];
-            }
+            let acc = l.bias[o] + dot(w, &x[..l.inp]);
             y[o] = if li < last {
                 acc.max(0.0)
             } else if tanh_out {
@@ -163,6 +160,27 @@ fn forward_in_place(layers: &[DenseLayer], x: &mut Vec<f32>, y: &mut Vec<f32>, t
         }
         std::mem::swap(x, y);
     }
+}
+
+/// `Σ w_i x_i` in eight interleaved partial sums, combined pairwise: a fixed order (the same bits
+/// natively and in wasm) that the compiler turns into SIMD lanes. A single running sum is a
+/// dependency chain that cannot vectorise: for the default 256-wide layers it made one action
+/// cost about 75 µs, most of `visor serve-policy`'s round trip.
+fn dot(w: &[f32], x: &[f32]) -> f32 {
+    const L: usize = 8;
+    let mut lanes = [0f32; L];
+    let (wc, wt) = w.split_at(w.len() / L * L);
+    let (xc, xt) = x.split_at(wc.len());
+    for (a, b) in wc.chunks_exact(L).zip(xc.chunks_exact(L)) {
+        for j in 0..L {
+            lanes[j] += a[j] * b[j];
+        }
+    }
+    for (j, (a, b)) in wt.iter().zip(xt).enumerate() {
+        lanes[j] += a * b;
+    }
+    ((lanes[0] + lanes[4]) + (lanes[2] + lanes[6]))
+        + ((lanes[1] + lanes[5]) + (lanes[3] + lanes[7]))
 }
 
 /// A host forward pass of `x` through dense layers, allocating: for studies that evaluate an

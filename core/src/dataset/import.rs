@@ -126,6 +126,7 @@ fn parse_csv(text: &str, n: usize, path: &Path) -> Result<Vec<Row>> {
             } else {
                 f[c] = num(2 + n + c, name)?;
                 lost |= !f[c].is_finite();
+                check_feature(f[c], name, at, path)?;
             }
         }
         rows.push(Row {
@@ -137,6 +138,22 @@ fn parse_csv(text: &str, n: usize, path: &Path) -> Result<Vec<Row>> {
         });
     }
     Ok(rows)
+}
+
+/// Pixels and millimetres far beyond any camera are a logging fault, not a feature (and would
+/// overflow the dataset's f32 rewards).
+const MAX_FEATURE: f64 = 1e9;
+
+fn check_feature(v: f64, name: &str, at: usize, path: &Path) -> Result<()> {
+    if v.is_finite() && v.abs() > MAX_FEATURE {
+        return Err(Error::bad_file(
+            path,
+            format!(
+                "line {at}: {name} = {v} is not a plausible feature (|{name}| > {MAX_FEATURE:e})"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn episode_id(v: f64, at: usize, path: &Path) -> Result<i64> {
@@ -167,6 +184,9 @@ fn parse_npz(path: &Path, n: usize) -> Result<Vec<Row>> {
     for (i, r) in data.chunks_exact(width).enumerate() {
         let at = i + 1;
         let f = [r[2 + n], r[3 + n], r[4 + n]];
+        for (v, name) in f.iter().zip(["u", "v", "depth"]) {
+            check_feature(*v, name, at, path)?;
+        }
         rows.push(Row {
             line: at,
             episode: episode_id(r[0], at, path)?,
@@ -363,7 +383,8 @@ pub fn import(
             ..transitions
         },
     };
-    ds.validate()?;
+    ds.validate()
+        .map_err(|e| Error::bad_file(path, format!("the imported dataset is invalid: {e}")))?;
     Ok((ds, report))
 }
 
