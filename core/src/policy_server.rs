@@ -23,7 +23,7 @@ use std::time::Duration;
 use serde::Deserialize;
 use serde_json::{Value, json};
 
-use crate::algo::Policy;
+use crate::algo::{FastActor, Policy};
 
 /// Longest request line accepted (bytes, newline excluded): a batch of about 400 states.
 pub const MAX_LINE: usize = 64 * 1024;
@@ -41,16 +41,17 @@ struct Request {
     states: Option<Vec<Vec<f64>>>,
 }
 
-/// What one connection needs besides the policy: the forward pass's buffers.
+/// What one connection needs besides the policy: the vectorising forward pass (the same bits as
+/// `visor act` and the controllers) and its buffers.
 pub struct Session {
-    scratch: [Vec<f32>; 2],
+    actor: FastActor,
     action: Vec<f64>,
 }
 
 impl Session {
     pub fn new(policy: &Policy) -> Self {
         Session {
-            scratch: [Vec::new(), Vec::new()],
+            actor: FastActor::new(policy),
             action: vec![0.0; policy.action_dim()],
         }
     }
@@ -105,7 +106,7 @@ pub fn handle_line(policy: &Policy, line: &[u8], session: &mut Session) -> Strin
             if let Err(e) = check_state(policy, &state) {
                 return error_reply(id, e);
             }
-            policy.act_into(&state, &mut session.action, &mut session.scratch);
+            session.actor.act(policy, &state, &mut session.action, 1.0);
             json!({ "action": session.action })
         }
         (_, None, Some(states)) => {
@@ -114,7 +115,7 @@ pub fn handle_line(policy: &Policy, line: &[u8], session: &mut Session) -> Strin
                 if let Err(e) = check_state(policy, s) {
                     return error_reply(id, format!("states[{k}]: {e}"));
                 }
-                policy.act_into(s, &mut session.action, &mut session.scratch);
+                session.actor.act(policy, s, &mut session.action, 1.0);
                 out.push(session.action.clone());
             }
             json!({ "actions": out })

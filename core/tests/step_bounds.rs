@@ -157,3 +157,23 @@ fn a_policy_file_with_nan_or_inf_weights_is_refused() {
     }
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// The vectorising forward pass (controllers, `visor serve-policy`) gives `Policy::act_into`'s
+/// bits (`visor act`, the ONNX test's reference), on the bundled policies and random states.
+#[test]
+fn the_fast_actor_gives_act_intos_bits() {
+    for arm in ["puma560", "wpr1"] {
+        let rig = Rig::preset(arm).unwrap();
+        let p = load_policy(&bundled(arm)).unwrap();
+        let mut fast = visor_core::algo::FastActor::new(&p);
+        let key = rng::pcg(31 + arm.len() as u32);
+        let mut i = 0;
+        for k in 0..200 {
+            let s = state(&rig, key, &mut i, k % 2);
+            let (mut a, mut b) = (vec![0.0; p.action_dim()], vec![0.0; p.action_dim()]);
+            p.act_into(&s, &mut a, &mut [Vec::new(), Vec::new()]);
+            fast.act(&p, &s, &mut b, 1.0);
+            assert_eq!(a, b, "{arm}, state {s:?}");
+        }
+    }
+}

@@ -10,5 +10,5 @@ mod trainer;
 pub use checkpoint::{load_policy, policy_from_bytes, policy_to_bytes, save_policy};
 pub use config::{ActorQ, Algo, BcWeight, TargetReduce, TrainConfig};
 pub use encoding::{InputMap, StateEncoding};
-pub use policy::{DenseLayer, Policy, mlp_forward};
+pub use policy::{DenseLayer, FastActor, Policy, mlp_forward};
 pub use trainer::{Normalizer, StepStats, Trainer};

@@ -149,7 +149,10 @@ fn forward_in_place(layers: &[DenseLayer], x: &mut Vec<f32>, y: &mut Vec<f32>, t
     for (li, l) in layers.iter().enumerate() {
         for o in 0..l.out {
             let w = &l.weight[o * l.inp..(o + 1) * l.inp];
-            let acc = l.bias[o] + dot(w, &x[..l.inp]);
+            let mut acc = l.bias[o];
+            for i in 0..l.inp {
+                acc += w[i] * x[i];
+            }
             y[o] = if li < last {
                 acc.max(0.0)
             } else if tanh_out {
@@ -162,25 +165,74 @@ fn forward_in_place(layers: &[DenseLayer], x: &mut Vec<f32>, y: &mut Vec<f32>, t
     }
 }
 
-/// `Σ w_i x_i` in eight interleaved partial sums, combined pairwise: a fixed order (the same bits
-/// natively and in wasm) that the compiler turns into SIMD lanes. A single running sum is a
-/// dependency chain that cannot vectorise: for the default 256-wide layers it made one action
-/// cost about 75 µs, most of `visor serve-policy`'s round trip.
-fn dot(w: &[f32], x: &[f32]) -> f32 {
-    const L: usize = 8;
-    let mut lanes = [0f32; L];
-    let (wc, wt) = w.split_at(w.len() / L * L);
-    let (xc, xt) = x.split_at(wc.len());
-    for (a, b) in wc.chunks_exact(L).zip(xc.chunks_exact(L)) {
-        for j in 0..L {
-            lanes[j] += a[j] * b[j];
+/// The actor with its weights transposed to `[in, out]`, for a policy that runs every control
+/// step: the inner loop is an axpy over outputs, which vectorises, while each output still sums
+/// `bias + w_0 x_0 + w_1 x_1 + ...` in order, so the actions are bit for bit those of
+/// [`Policy::act_into`]. (A dot product per output is a float reduction the compiler may not
+/// reorder; for the default 256-wide layers it cost about 75 µs an action against about 30.)
+#[derive(Clone, Debug)]
+pub struct FastActor {
+    wt: Vec<Vec<f32>>,
+    x: Vec<f32>,
+    y: Vec<f32>,
+}
+
+impl FastActor {
+    pub fn new(policy: &Policy) -> Self {
+        let wt = policy
+            .layers
+            .iter()
+            .map(|l| {
+                let mut t = vec![0f32; l.inp * l.out];
+                for o in 0..l.out {
+                    for i in 0..l.inp {
+                        t[i * l.out + o] = l.weight[o * l.inp + i];
+                    }
+                }
+                t
+            })
+            .collect();
+        let width = policy
+            .layers
+            .iter()
+            .map(|l| l.inp.max(l.out))
+            .max()
+            .unwrap_or(0);
+        FastActor {
+            wt,
+            x: vec![0.0; width],
+            y: vec![0.0; width],
         }
     }
-    for (j, (a, b)) in wt.iter().zip(xt).enumerate() {
-        lanes[j] += a * b;
+
+    /// `scale · bound · π(normalise(s))` into `out` (non-finite actions as 0, as
+    /// [`Policy::act_into`]); `policy` must be the one this was built from.
+    pub fn act(&mut self, policy: &Policy, state: &[f64], out: &mut [f64], scale: f64) {
+        policy.input_into(state, &mut self.x);
+        let last = policy.layers.len() - 1;
+        for (li, (l, wt)) in policy.layers.iter().zip(&self.wt).enumerate() {
+            let y = &mut self.y[..l.out];
+            y.copy_from_slice(&l.bias);
+            for (i, &xi) in self.x[..l.inp].iter().enumerate() {
+                for (yo, &w) in y.iter_mut().zip(&wt[i * l.out..(i + 1) * l.out]) {
+                    *yo += w * xi;
+                }
+            }
+            if li == last {
+                y.iter_mut().for_each(|v| *v = v.tanh());
+            } else {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            std::mem::swap(&mut self.x, &mut self.y);
+        }
+        for (o, v) in out.iter_mut().zip(&self.x) {
+            *o = if v.is_finite() {
+                (*v * policy.action_bound) as f64 * scale
+            } else {
+                0.0
+            };
+        }
     }
-    ((lanes[0] + lanes[4]) + (lanes[2] + lanes[6]))
-        + ((lanes[1] + lanes[5]) + (lanes[3] + lanes[7]))
 }
 
 /// A host forward pass of `x` through dense layers, allocating: for studies that evaluate an

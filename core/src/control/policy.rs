@@ -15,7 +15,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::Controller;
-use crate::algo::{Algo, Policy};
+use crate::algo::{Algo, FastActor, Policy};
 use crate::camera::feature_distance;
 
 /// The static-target step guard (see the module docs).
@@ -58,12 +58,9 @@ pub struct PolicyController {
     just_undone: bool,
     /// The guard's current scale of the policy's actions, in (0, 1].
     scale: f64,
-    /// Weights transposed to `[in, out]`, so the inner loop is an axpy over outputs, which
-    /// vectorises (a dot product is a float reduction the compiler may not reorder). This is
-    /// what keeps one control step in the browser well under 50 µs.
-    wt: Vec<Vec<f32>>,
-    x: Vec<f32>,
-    y: Vec<f32>,
+    /// The vectorising forward pass: what keeps one control step in the browser well under
+    /// 50 µs.
+    actor: FastActor,
 }
 
 impl PolicyController {
@@ -72,25 +69,7 @@ impl PolicyController {
             Algo::Mnmd3bc => "MN-MD3+BC",
             Algo::Td3bc => "TD3+BC",
         };
-        let wt = policy
-            .layers
-            .iter()
-            .map(|l| {
-                let mut t = vec![0f32; l.inp * l.out];
-                for o in 0..l.out {
-                    for i in 0..l.inp {
-                        t[i * l.out + o] = l.weight[o * l.inp + i];
-                    }
-                }
-                t
-            })
-            .collect();
-        let width = policy
-            .layers
-            .iter()
-            .map(|l| l.inp.max(l.out))
-            .max()
-            .unwrap_or(0);
+        let actor = FastActor::new(&policy);
         PolicyController {
             label: label.into(),
             policy,
@@ -98,9 +77,7 @@ impl PolicyController {
             best: None,
             just_undone: false,
             scale: 1.0,
-            wt,
-            x: vec![0.0; width],
-            y: vec![0.0; width],
+            actor,
         }
     }
 }
@@ -169,26 +146,6 @@ impl Controller for PolicyController {
         if self.guard.enabled && self.guard_step(s, dq) {
             return;
         }
-        let p = &self.policy;
-        p.input_into(s, &mut self.x);
-        let last = p.layers.len() - 1;
-        for (li, (l, wt)) in p.layers.iter().zip(&self.wt).enumerate() {
-            let y = &mut self.y[..l.out];
-            y.copy_from_slice(&l.bias);
-            for (i, &xi) in self.x[..l.inp].iter().enumerate() {
-                for (yo, &w) in y.iter_mut().zip(&wt[i * l.out..(i + 1) * l.out]) {
-                    *yo += w * xi;
-                }
-            }
-            if li == last {
-                y.iter_mut().for_each(|v| *v = v.tanh());
-            } else {
-                y.iter_mut().for_each(|v| *v = v.max(0.0));
-            }
-            std::mem::swap(&mut self.x, &mut self.y);
-        }
-        for (o, v) in dq.iter_mut().zip(&self.x) {
-            *o = (*v * p.action_bound) as f64 * self.scale;
-        }
+        self.actor.act(&self.policy, s, dq, self.scale);
     }
 }
