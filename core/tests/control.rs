@@ -344,3 +344,55 @@ fn the_step_guard_keeps_a_bad_policy_from_walking_off_a_static_target() {
     );
     assert!(end <= d(&start) + g.abs + g.rel * d(&start));
 }
+
+/// The static-target aids (extrapolation of clipped steps, integral action near the target) on
+/// the bundled wpr1 policy and Table 5's targets: the final error shrinks, the run's mean error
+/// does not grow, and with the aids off the controller is the bare policy plus the guard.
+#[test]
+fn static_aids_remove_the_last_pixels_on_table5() {
+    use visor_core::algo::load_policy;
+    use visor_core::control::{GuardConfig, PolicyController};
+    use visor_core::eval::Experiment;
+    use visor_core::eval::experiments::episodes;
+    let p = load_policy(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../web/policies/wpr1_mnmd3bc.safetensors"),
+    )
+    .unwrap();
+    let rig = Rig::from_spec(p.rig.clone()).unwrap();
+    let eps = episodes(&rig, &Experiment::Static, 0).unwrap();
+    let score = |c: &mut PolicyController| {
+        let (mut mae, mut mean) = (0.0, 0.0);
+        for ep in &eps {
+            let tr = run_episode(&rig, &EnvConfig::default(), c, ep, 0).unwrap();
+            let (f, t) = (tr.features.last().unwrap(), tr.targets.last().unwrap());
+            mae += (0..3).map(|k| (f[k] - t[k]).abs()).sum::<f64>() / 3.0;
+            mean += tr
+                .features
+                .iter()
+                .zip(&tr.targets)
+                .map(|(f, t)| visor_core::camera::feature_distance(f, t))
+                .sum::<f64>()
+                / tr.features.len() as f64;
+        }
+        (mae / eps.len() as f64, mean / eps.len() as f64)
+    };
+    let (mae_off, mean_off) = score(&mut PolicyController::new(p.clone()).with_guard(
+        GuardConfig {
+            extrapolate: false,
+            integral_gain: 0.0,
+            ..GuardConfig::default()
+        },
+    ));
+    let (mae_on, mean_on) = score(&mut PolicyController::new(p));
+    // (One of the ten targets stalls about 20 px short for this policy either way; the others
+    // end within a pixel only with the aids.)
+    assert!(
+        mae_on < 0.7 * mae_off,
+        "MAE at the end: {mae_on} with the aids, {mae_off} without"
+    );
+    assert!(
+        mean_on <= mean_off,
+        "mean error: {mean_on} with the aids, {mean_off} without"
+    );
+}

@@ -12,6 +12,9 @@
    steps of 1/240 s) the loop reads the joint angles from PyBullet, computes the tool point's
    (u, v, depth) with the rig's camera model (below, the same as visor's), asks
    `visor serve-policy` for Δq over TCP, and sends q + Δq to PyBullet's position controllers.
+   With `--data pybullet` the training data are not visor's at all: random motion is recorded
+   in PyBullet (measured joints and features, a CSV as a robot logger writes it) and turned into
+   a dataset by `visor dataset import`; the default trains one policy on each and reports both.
 4. The targets are visor's own experiments (`visor inspect episodes`), and `visor eval` runs the
    same policy on them in visor's simulator, so the two columns of the report compare like with
    like: the same start joints, the same per-step targets, the same metrics.
@@ -49,7 +52,10 @@ TOOL_LINK = 6  # lbr_iiwa_link_7 is the child of joint index 6
 
 
 def run(cmd, **kw):
-    return subprocess.run(cmd, check=True, capture_output=True, text=True, **kw).stdout
+    r = subprocess.run(cmd, capture_output=True, text=True, **kw)
+    if r.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed ({r.returncode}):\n{r.stderr}")
+    return r.stdout
 
 
 def rig_file(out, urdf, controlled=True, tool=TOOL):
@@ -180,47 +186,67 @@ def servo(robot, cam, client, ep, controlled, bound, limits_c):
     return reached
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--visor", default=os.path.join(ROOT, "target", "release", "visor"))
-    ap.add_argument("--steps", type=int, default=100000, help="training steps")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--experiments", default="spiral,circle,static-random")
-    ap.add_argument("--fk-poses", type=int, default=50)
-    ap.add_argument("--position-gain", type=float, default=0.3,
-                    help="PyBullet position-control gain (its default 0.1 reaches 71%% of a step in one "
-                         "0.05 s period, 0.3 about 98%%, closer to a stiff industrial joint controller)")
-    ap.add_argument("--policy", help="use this trained policy instead of collecting and training")
-    a = ap.parse_args()
-    os.makedirs(a.out, exist_ok=True)
-    urdf = os.path.join(pybullet_data.getDataPath(), "kuka_iiwa", "model.urdf")
-    rig = rig_file(a.out, urdf)
-    spec = json.loads(run([a.visor, "inspect", "rig", "--arm", rig]))
-    cam = Camera(spec["camera"])
-    joints = spec["arm"]["joints"]
-    controlled = spec["arm"]["controlled"]
-    limits = [(j["lower"], j["upper"]) for j in joints]
-    t0 = time.time()
-    if a.policy:
-        policy = a.policy
-    else:
-        data = os.path.join(a.out, "iiwa.visor")
-        run([a.visor, "dataset", "--arm", rig, "--out", data, "--seed", str(a.seed)])
-        policy = os.path.join(a.out, "iiwa.safetensors")
-        run([a.visor, "train", "--dataset", data, "--out", policy, "--steps", str(a.steps), "--seed", str(a.seed)])
-    train_s = time.time() - t0
+def record(robot, cam, spec, controlled, limits, episodes, steps, seed, path):
+    """Random joint motion recorded in PyBullet, as a robot logger would: the same motion law as
+    `visor dataset` (an Ornstein-Uhlenbeck joint velocity, |step| < 0.05 rad, a weak spring to
+    the start pose, bouncing off the limits), commanded through position control; the log holds
+    the *measured* joints and features, with empty features where the tool leaves the view.
+    Returns (rows, rows that lost the feature)."""
+    rng = random.Random(seed)
+    home = [math.radians(h) for h in spec["arm"]["home_deg"]]
+    lim_c = [limits[j] for j in controlled]
+    w, h = spec["camera"]["intrinsics"]["width"], spec["camera"]["intrinsics"]["height"]
+    d_lo, d_hi = spec["camera"]["depth_range_mm"]
+    vmax, sigma, persistence, spring, margin = 0.05 * (1 - 1e-6), 0.006, 0.9, 0.02, 0.15
 
-    robot = Iiwa(urdf, a.position_gain)
-    fk_err = fk_check(a.visor, a.out, urdf, robot, limits, a.fk_poses)
+    def visible(f, m=0.0):
+        return m * w <= f[0] < (1 - m) * w and m * h <= f[1] < (1 - m) * h and d_lo <= f[2] <= d_hi
 
-    server = subprocess.Popen([a.visor, "serve-policy", policy, "--port", "0"], stdout=subprocess.PIPE, text=True)
+    rows = lost = 0
+    with open(path, "w") as out:
+        out.write("episode,t," + ",".join(f"q{k + 1}" for k in range(len(controlled))) + ",u,v,depth\n")
+        for e in range(episodes):
+            while True:  # a random start with the tool well inside the image
+                q0 = [rng.uniform(lo, hi) for lo, hi in lim_c]
+                full = list(home)
+                for k, j in enumerate(controlled):
+                    full[j] = q0[k]
+                robot.reset(full)
+                if visible(cam.features(robot.tool_point()), margin):
+                    break
+            robot.step(0.5)
+            cmd, v = list(q0), [0.0] * len(q0)
+            for t in range(steps + 1):
+                q = robot.q()
+                f = [float(x) for x in cam.features(robot.tool_point())]
+                qs = ",".join(repr(float(q[j])) for j in controlled)
+                if visible(f):
+                    out.write(f"{e},{t * DT:.3f},{qs},{f[0]!r},{f[1]!r},{f[2]!r}\n")
+                else:
+                    out.write(f"{e},{t * DT:.3f},{qs},,,\n")
+                    lost += 1
+                rows += 1
+                for k in range(len(cmd)):
+                    v[k] = max(-vmax, min(vmax, persistence * v[k] - spring * (cmd[k] - q0[k]) + sigma * rng.gauss(0, 1)))
+                    lo, hi = lim_c[k]
+                    if not lo <= cmd[k] + v[k] <= hi:
+                        v[k] = -v[k]
+                    cmd[k] = max(lo, min(hi, cmd[k] + v[k]))
+                for k, j in enumerate(controlled):
+                    full[j] = cmd[k]
+                robot.command(full)
+                robot.step(DT)
+    return rows, lost
+
+
+def evaluate(a, rig, policy, robot, cam, controlled, limits, label):
+    """The policy in PyBullet and in visor's simulator on visor's experiments: one row each."""
     rows = []
+    server = subprocess.Popen([a.visor, "serve-policy", policy, "--port", "0"], stdout=subprocess.PIPE, text=True)
     try:
         port = int(server.stdout.readline().rsplit(":", 1)[1])
         with PolicyClient("127.0.0.1", port) as client:
-            info = client.info()
-            bound = info["action_bound"]
+            bound = client.info()["action_bound"]
             limits_c = [limits[j] for j in controlled]
             for exp in a.experiments.split(","):
                 eps = json.loads(run([a.visor, "inspect", "episodes", "--arm", rig, "--experiment", exp]))
@@ -234,41 +260,104 @@ def main():
                     m["start_error"] = start_err
                     m["end_error"] = math.dist(f[-1], ep["targets"][-1])
                     runs.append(m)
-                ev_dir = os.path.join(a.out, "visor_eval_" + exp)
+                ev_dir = os.path.join(a.out, f"visor_eval_{label}_{exp}")
                 run([a.visor, "eval", "--policy", policy, "--arm", rig, "--experiment", exp,
                      "--controllers", "mnmd3bc,ibvs", "--out", ev_dir])
                 res = json.load(open(os.path.join(ev_dir, "results.json")))[0]
                 own = {c["controller"]: c for c in res["controllers"]}
-                mean = lambda k: sum(r[k] for r in runs) / len(runs)  # noqa: E731
+                keys = ("mean_error", "convergence_steps", "final_mae")
                 rows.append({
+                    "data": label,
                     "experiment": exp,
                     "episodes": len(runs),
-                    "pybullet": {k: mean(k) for k in ("mean_error", "convergence_steps", "final_mae")},
+                    "pybullet": {k: sum(r[k] for r in runs) / len(runs) for k in keys},
                     "pybullet_diverged": sum(r["end_error"] > r["start_error"] for r in runs),
-                    "visor": {k: own["MN-MD3+BC"][k]["mean"] for k in ("mean_error", "convergence_steps", "final_mae")},
-                    "visor_ibvs": {k: own["IBVS (calibrated)"][k]["mean"] for k in ("mean_error", "convergence_steps", "final_mae")},
+                    "visor": {k: own["MN-MD3+BC"][k]["mean"] for k in keys},
+                    "visor_ibvs": {k: own["IBVS (calibrated)"][k]["mean"] for k in keys},
                 })
     finally:
         server.kill()
         server.wait()
+    return rows
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--visor", default=os.path.join(ROOT, "target", "release", "visor"))
+    ap.add_argument("--steps", type=int, default=100000, help="training steps")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--experiments", default="spiral,circle,static-random")
+    ap.add_argument("--fk-poses", type=int, default=50)
+    ap.add_argument("--position-gain", type=float, default=0.3,
+                    help="PyBullet position-control gain (its default 0.1 reaches 70%% of a step in one "
+                         "0.05 s period, 0.3 about 98%%, closer to a stiff industrial joint controller)")
+    ap.add_argument("--data", default="visor,pybullet",
+                    help="where the training data come from: `visor` (visor's simulator, `visor dataset`), "
+                         "`pybullet` (recorded in PyBullet, then `visor dataset import`), or both")
+    ap.add_argument("--record-episodes", type=int, default=16)
+    ap.add_argument("--record-steps", type=int, default=2000)
+    ap.add_argument("--policy", help="evaluate this trained policy instead of collecting and training")
+    a = ap.parse_args()
+    os.makedirs(a.out, exist_ok=True)
+    urdf = os.path.join(pybullet_data.getDataPath(), "kuka_iiwa", "model.urdf")
+    rig = rig_file(a.out, urdf)
+    spec = json.loads(run([a.visor, "inspect", "rig", "--arm", rig]))
+    cam = Camera(spec["camera"])
+    joints = spec["arm"]["joints"]
+    controlled = spec["arm"]["controlled"]
+    limits = [(j["lower"], j["upper"]) for j in joints]
+    robot = Iiwa(urdf, a.position_gain)
+    fk_err = fk_check(a.visor, a.out, urdf, robot, limits, a.fk_poses)
+
+    rows, imports, timing = [], {}, {}
+    sources = ["given"] if a.policy else a.data.split(",")
+    for src in sources:
+        t0 = time.time()
+        if src == "given":
+            policy = a.policy
+        else:
+            data = os.path.join(a.out, f"iiwa_{src}.visor")
+            if src == "visor":
+                run([a.visor, "dataset", "--arm", rig, "--out", data, "--seed", str(a.seed)])
+            elif src == "pybullet":
+                csv = os.path.join(a.out, "recorded_in_pybullet.csv")
+                n_rows, n_lost = record(robot, cam, spec, controlled, limits, a.record_episodes,
+                                        a.record_steps, a.seed, csv)
+                imp = json.loads(run([a.visor, "dataset", "import", csv, "--rig", rig, "--out", data,
+                                      "--feature-loss", "split", "--json"]))
+                imports[src] = imp["import"]
+            else:
+                raise SystemExit(f"--data: unknown source `{src}` (visor, pybullet)")
+            policy = os.path.join(a.out, f"iiwa_{src}.safetensors")
+            run([a.visor, "train", "--dataset", data, "--out", policy, "--steps", str(a.steps),
+                 "--seed", str(a.seed)])
+        timing[src] = time.time() - t0
+        rows += evaluate(a, rig, policy, robot, cam, controlled, limits, src)
 
     lines = [
-        f"PyBullet {pb.__version__ if hasattr(pb, '__version__') else '3.2.7'}, KUKA LBR iiwa from pybullet_data, "
-        f"MN-MD3+BC trained {a.steps} steps (seed {a.seed}), served by `visor serve-policy`; "
-        f"position-control gain {a.position_gain}.",
+        f"PyBullet 3.2.7, KUKA LBR iiwa from pybullet_data; MN-MD3+BC trained {a.steps} steps (seed {a.seed}), "
+        f"served by `visor serve-policy`; position-control gain {a.position_gain}.",
         f"visor URDF FK vs PyBullet getLinkState, {a.fk_poses} random poses: max error {fk_err:.2e} m.",
+    ]
+    for src, imp in imports.items():
+        lines.append(f"Recorded in PyBullet: {imp['rows']} rows in {imp['episodes_in_file']} episodes, "
+                     f"{imp['feature_lost_rows']} lost the feature, {imp['steps_over_bound']} steps over the bound; "
+                     f"kept {imp['rows_kept']} rows in {imp['episodes_kept']} runs.")
+    lines += [
         "",
-        "| experiment | episodes | PyBullet: mean error / conv. steps / final MAE | visor's simulator: same | "
-        "visor, calibrated IBVS | PyBullet runs ending further than they started |",
-        "|---|---|---|---|---|---|",
+        "| training data | experiment | episodes | PyBullet: mean error / conv. steps / final MAE | "
+        "visor's simulator: same | visor, calibrated IBVS | PyBullet runs ending further than they started |",
+        "|---|---|---|---|---|---|---|",
     ]
     fmt = lambda m: f"{m['mean_error']:.2f} / {m['convergence_steps']:.1f} / {m['final_mae']:.2f}"  # noqa: E731
     for r in rows:
-        lines.append(f"| {r['experiment']} | {r['episodes']} | {fmt(r['pybullet'])} | {fmt(r['visor'])} | "
-                     f"{fmt(r['visor_ibvs'])} | {r['pybullet_diverged']} |")
+        lines.append(f"| {r['data']} | {r['experiment']} | {r['episodes']} | {fmt(r['pybullet'])} | "
+                     f"{fmt(r['visor'])} | {fmt(r['visor_ibvs'])} | {r['pybullet_diverged']} |")
     report = "\n".join(lines) + "\n"
     open(os.path.join(a.out, "report.md"), "w").write(report)
-    json.dump({"fk_max_error_m": fk_err, "position_gain": a.position_gain, "training_seconds": train_s, "steps": a.steps, "rows": rows},
+    json.dump({"fk_max_error_m": fk_err, "position_gain": a.position_gain, "seconds": timing,
+               "steps": a.steps, "imports": imports, "rows": rows},
               open(os.path.join(a.out, "report.json"), "w"), indent=2)
     print(report)
 

@@ -11,6 +11,20 @@
 //! up, and a policy that keeps stepping the wrong way is stopped by steps that shrink
 //! geometrically. This uses only what an uncalibrated controller measures. Moving targets are
 //! left alone: there the error moves with the target.
+//!
+//! Two more aids for static targets, both from measured features only:
+//! - **Extrapolation.** A target beyond the data's one-step reach reaches the network clipped to
+//!   that reach (the error clip), so the policy takes the step it would take toward the nearer,
+//!   intermediate target. On a static target the whole step is scaled by `‖f* − f‖ / clip`, as
+//!   far as the action bound allows, keeping its direction: the way IBVS saturates a
+//!   proportional law. Measured on wpr1 static-random targets of seed 7 (3 policies), mean error
+//!   12.96 → 11.77.
+//! - **Integral action.** A learned inverse model is biased near the target, so the arm stalls a
+//!   pixel or two short (MAE at step 50 of 0.9 px). Within `integral_radius` of the target the
+//!   controller adds `integral_gain · Σ (f* − f)` to the target it hands the policy, the integral
+//!   term of a PI loop (clamped to the error clip against wind-up). With both, same targets:
+//!   mean error 10.53, MAE at step 50 0.09; κ ∈ {0.2, 0.3, 0.5} and radius 5 or 10 px gave
+//!   10.53–10.63.
 
 use serde::{Deserialize, Serialize};
 
@@ -29,6 +43,12 @@ pub struct GuardConfig {
     pub rel: f64,
     /// The action scale never shrinks below this.
     pub min_scale: f64,
+    /// Scale a clipped step up to the whole static error (see the module docs).
+    pub extrapolate: bool,
+    /// Integral action on static targets: gain on `Σ (f* − f)` and the error radius (feature
+    /// units) within which it accumulates; 0 turns it off.
+    pub integral_gain: f64,
+    pub integral_radius: f64,
 }
 
 impl Default for GuardConfig {
@@ -38,6 +58,9 @@ impl Default for GuardConfig {
             abs: 0.5,
             rel: 0.02,
             min_scale: 1.0 / 64.0,
+            extrapolate: true,
+            integral_gain: 0.3,
+            integral_radius: 5.0,
         }
     }
 }
@@ -61,6 +84,11 @@ pub struct PolicyController {
     /// The vectorising forward pass: what keeps one control step in the browser well under
     /// 50 µs.
     actor: FastActor,
+    /// Steps spent on the current target (0 on a new one: a moving target is always at 0).
+    static_steps: usize,
+    integral: [f64; 3],
+    /// The state with the integral-shifted target (reused, so a step allocates nothing).
+    shifted: Vec<f64>,
 }
 
 impl PolicyController {
@@ -78,6 +106,9 @@ impl PolicyController {
             just_undone: false,
             scale: 1.0,
             actor,
+            static_steps: 0,
+            integral: [0.0; 3],
+            shifted: Vec::new(),
         }
     }
 }
@@ -106,6 +137,7 @@ impl PolicyController {
                     self.just_undone = true;
                     return true;
                 }
+                self.static_steps += 1;
                 if e < b.error {
                     b.error = e;
                     b.q.copy_from_slice(q);
@@ -115,12 +147,14 @@ impl PolicyController {
             // A new target (every step, when it moves): start over, reusing the pose buffer so
             // that tracking allocates nothing per step.
             Some(b) => {
+                self.static_steps = 0;
                 self.scale = 1.0;
                 b.target = t;
                 b.error = e;
                 b.q.copy_from_slice(q);
             }
             None => {
+                self.static_steps = 0;
                 self.scale = 1.0;
                 self.best = Some(Best {
                     target: t,
@@ -138,6 +172,8 @@ impl Controller for PolicyController {
         self.label.clone()
     }
     fn reset(&mut self) {
+        self.static_steps = 0;
+        self.integral = [0.0; 3];
         self.best = None;
         self.just_undone = false;
         self.scale = 1.0;
@@ -146,6 +182,42 @@ impl Controller for PolicyController {
         if self.guard.enabled && self.guard_step(s, dq) {
             return;
         }
-        self.actor.act(&self.policy, s, dq, self.scale);
+        if !self.guard.enabled {
+            self.actor.act(&self.policy, s, dq, self.scale);
+            return;
+        }
+        let e = [s[3] - s[0], s[4] - s[1], s[5] - s[2]];
+        let norm = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
+        let clip = self.policy.input.error_clip as f64;
+        let g = &self.guard;
+        if self.static_steps == 0 {
+            self.integral = [0.0; 3];
+        } else if g.integral_gain > 0.0 && norm < g.integral_radius && norm.is_finite() {
+            for (i, v) in self.integral.iter_mut().zip(e) {
+                *i += v;
+            }
+            let shift = g.integral_gain * self.integral.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if clip.is_finite() && shift > clip {
+                self.integral.iter_mut().for_each(|v| *v *= clip / shift);
+            }
+        }
+        if self.integral == [0.0; 3] {
+            self.actor.act(&self.policy, s, dq, self.scale);
+        } else {
+            self.shifted.clear();
+            self.shifted.extend_from_slice(s);
+            for c in 0..3 {
+                self.shifted[3 + c] += g.integral_gain * self.integral[c];
+            }
+            self.actor.act(&self.policy, &self.shifted, dq, self.scale);
+        }
+        if g.extrapolate && self.static_steps > 0 && clip.is_finite() && norm > clip {
+            let amax = dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let room = self.policy.action_bound as f64 * self.scale;
+            if amax > 0.0 {
+                let k = (norm / clip).min(room / amax).max(1.0);
+                dq.iter_mut().for_each(|v| *v *= k);
+            }
+        }
     }
 }
