@@ -455,8 +455,9 @@ print("ok")
 }
 
 /// The whole path on someone else's arm and simulator: visor builds the iiwa from PyBullet's
-/// URDF, trains, and drives PyBullet's iiwa through `visor serve-policy`; PyBullet's forward
-/// kinematics agrees with visor's, and the closed loop tracks in PyBullet as in visor.
+/// URDF, trains on data from its own simulator and on data recorded in PyBullet (through
+/// `visor dataset import`), and drives PyBullet's iiwa through `visor serve-policy`; PyBullet's
+/// forward kinematics agrees with visor's, and the closed loop tracks in PyBullet as in visor.
 #[test]
 fn mn_md3_bc_drives_a_kuka_iiwa_in_pybullet() {
     if !python_with("pybullet, numpy") {
@@ -481,13 +482,17 @@ fn mn_md3_bc_drives_a_kuka_iiwa_in_pybullet() {
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
     let r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
+    let imp = &r["imports"]["pybullet"];
+    assert_eq!(imp["rows"], 16 * 2001);
+    assert!(imp["rows_kept"].as_u64().unwrap() > 30_000, "{imp}");
+    assert_eq!(r["rows"].as_array().unwrap().len(), 4);
     let fk = r["fk_max_error_m"].as_f64().unwrap();
     assert!(
         fk <= 1e-6,
         "visor's URDF FK differs from PyBullet's by {fk} m"
     );
     for row in r["rows"].as_array().unwrap() {
-        let exp = row["experiment"].as_str().unwrap();
+        let exp = format!("{} data, {}", row["data"], row["experiment"]);
         let pyb = row["pybullet"]["mean_error"].as_f64().unwrap();
         let own = row["visor"]["mean_error"].as_f64().unwrap();
         let ibvs = row["visor_ibvs"]["mean_error"].as_f64().unwrap();

@@ -14,7 +14,7 @@ const here = path.dirname(fileURLToPath(import.meta.url));
 const repo = path.resolve(here, '..', '..');
 const visorBin = process.env.VISOR_BIN || path.join(repo, 'target', 'debug', 'visor');
 // Documented threshold: MN-MD3+BC's mean error over the last 50 of 400 circle steps on the
-// puma560, with the bundled policy (2.75 ± 0.43 over the full circle in `visor reproduce`).
+// puma560, with the bundled policy (2.69 ± 0.77 over the full circle in `visor reproduce`).
 const CIRCLE_THRESHOLD = 8;
 
 let server, browser, page, port;
