@@ -114,3 +114,32 @@ pub fn visor_err(args: &[&str], needles: &[&str]) -> String {
     assert!(!err.contains("panicked"), "{err}");
     err
 }
+
+/// A long-running `visor` (a server) killed when dropped, with the first line it printed (where
+/// servers print their address).
+pub struct Running {
+    pub child: std::process::Child,
+    pub first_line: String,
+}
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Starts `visor ARGS` and waits for its first line of output.
+pub fn spawn_visor(args: &[&std::ffi::OsStr]) -> Running {
+    use std::io::BufRead;
+    let mut child = Command::new(visor_bin())
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("start visor");
+    let mut first_line = String::new();
+    std::io::BufReader::new(child.stdout.take().expect("stdout"))
+        .read_line(&mut first_line)
+        .expect("first line");
+    Running { child, first_line }
+}

@@ -1,37 +1,27 @@
 //! `visor serve` under hostile input, from this (second) process: paths that climb out of the
 //! root, oversized and malformed requests, idle connections and a burst, and it keeps serving.
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{Read, Write};
 use std::net::{TcpStream, UdpSocket};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use visor_tests::{scratch, visor_bin};
+use visor_tests::{Running, scratch, spawn_visor};
 
 struct Server {
-    child: Child,
+    run: Running,
     port: u16,
 }
 
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 fn start(root: &Path) -> Server {
-    let mut child = Command::new(visor_bin())
-        .args(["serve", "--port", "0", "--dir"])
-        .arg(root)
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+    let run = spawn_visor(&[
+        "serve".as_ref(),
+        "--port".as_ref(),
+        "0".as_ref(),
+        "--dir".as_ref(),
+        root.as_os_str(),
+    ]);
+    let line = run.first_line.clone();
     // "serving ROOT on http://127.0.0.1:PORT/ (Ctrl-C to stop)"
     let addr = line
         .split("http://")
@@ -40,7 +30,7 @@ fn start(root: &Path) -> Server {
         .unwrap_or_else(|| panic!("no address in {line:?}"));
     assert!(addr.starts_with("127.0.0.1:"), "bound to loopback: {line}");
     let port = addr.rsplit(':').next().unwrap().parse().unwrap();
-    Server { child, port }
+    Server { run, port }
 }
 
 /// Sends `req` raw and returns (status code, headers, body).
@@ -186,7 +176,7 @@ fn serve_keeps_to_its_root_and_survives_hostile_requests() {
 }
 
 fn srv_alive(s: &Server) -> bool {
-    Path::new(&format!("/proc/{}", s.child.id())).exists()
+    Path::new(&format!("/proc/{}", s.run.child.id())).exists()
 }
 
 /// This machine's address on its default route, if it has one besides loopback (a UDP

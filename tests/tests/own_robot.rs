@@ -2,13 +2,14 @@
 //! ONNX export checked by onnx/onnxruntime, `visor serve-policy` under good and bad clients, the
 //! Python client, and closed-loop control of a KUKA iiwa in PyBullet.
 
+use std::ffi::OsStr;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
-use visor_tests::{scratch, stderr, stdout, visor_bin, visor_err, visor_ok};
+use visor_tests::{Running, scratch, spawn_visor, stderr, stdout, visor_bin, visor_err, visor_ok};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -256,34 +257,25 @@ fn onnx_export_runs_in_onnxruntime_like_visor_act() {
     assert!(!d.join("x.onnx").exists());
 }
 
-struct Server(Child, u16);
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+/// `visor serve-policy` on a free port (killed when dropped) and that port.
+struct Server(#[allow(dead_code)] Running, u16);
 
 fn serve_policy(policy: &Path, extra: &[&str]) -> Server {
-    let mut child = Command::new(visor_bin())
-        .arg("serve-policy")
-        .arg(policy)
-        .args(["--port", "0"])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
+    let mut args: Vec<&OsStr> = vec![
+        "serve-policy".as_ref(),
+        policy.as_os_str(),
+        "--port".as_ref(),
+        "0".as_ref(),
+    ];
+    args.extend(extra.iter().map(|a| OsStr::new(a)));
+    let run = spawn_visor(&args);
+    let line = run.first_line.clone();
     let port = line.trim().rsplit(':').next().unwrap().parse().unwrap();
     assert!(
         line.contains("127.0.0.1:"),
         "binds loopback by default: {line}"
     );
-    Server(child, port)
+    Server(run, port)
 }
 
 struct Conn {

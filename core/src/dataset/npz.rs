@@ -186,32 +186,22 @@ impl Npy {
                     .map(|c| f64::from_le_bytes(c.try_into().expect("8")))
                     .collect())
             }
-            "<f4" => Ok(self.to_f32()?.into_iter().map(f64::from).collect()),
-            d => Err(format!("dtype {d} where float32 or float64 was expected")),
-        }
-    }
-
-    /// As f32, converting from f64 where a Python user saved doubles.
-    fn to_f32(&self) -> std::result::Result<Vec<f32>, String> {
-        match self.dtype.as_str() {
             "<f4" => {
                 self.check_len(4)?;
                 Ok(self
                     .data
                     .chunks_exact(4)
-                    .map(|c| f32::from_le_bytes(c.try_into().expect("4")))
-                    .collect())
-            }
-            "<f8" => {
-                self.check_len(8)?;
-                Ok(self
-                    .data
-                    .chunks_exact(8)
-                    .map(|c| f64::from_le_bytes(c.try_into().expect("8")) as f32)
+                    .map(|c| f64::from(f32::from_le_bytes(c.try_into().expect("4"))))
                     .collect())
             }
             d => Err(format!("dtype {d} where float32 or float64 was expected")),
         }
+    }
+
+    /// As f32, converting from f64 where a Python user saved doubles (a float32 array passes
+    /// through f64 unchanged).
+    fn to_f32(&self) -> std::result::Result<Vec<f32>, String> {
+        Ok(self.to_f64()?.into_iter().map(|v| v as f32).collect())
     }
 }
 
