@@ -364,6 +364,11 @@ pub struct ServePolicyArgs {
     /// Most clients served at once; further ones get an error line and are closed.
     #[arg(long, default_value_t = 64)]
     pub max_clients: usize,
+    /// Serve visor's learned controller, one per connection (the step guard and static-target
+    /// aids, which remember the episode, and the step limits), as `visor eval` runs it; without
+    /// it, the bare stateless policy, as `visor act`.
+    #[arg(long)]
+    pub controller: bool,
 }
 
 #[derive(Subcommand, Debug)]

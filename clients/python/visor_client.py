@@ -56,6 +56,10 @@ class PolicyClient:
         """Actions for several states in one round trip."""
         return self.request({"states": [[float(x) for x in s] for s in states]})["actions"]
 
+    def reset(self):
+        """Starts a new episode (servers run with --controller remember the current one)."""
+        return self.request({"op": "reset"})
+
     def info(self):
         """The policy's arm, state layout, dimensions, action bound and training steps."""
         return self.request({"op": "info"})

@@ -5,7 +5,14 @@
 //! - `{"state": [u, v, depth, u*, v*, depth*, q1, .., qn]}` → `{"action": [..]}`
 //! - `{"states": [[..], [..]]}` → `{"actions": [[..], [..]]}` (a batch, one line)
 //! - `{"op": "info"}` → arm, state layout, dimensions, action bound, training steps
+//! - `{"op": "reset"}` → `{"reset": true}`: a new episode (controller mode only)
 //! - an optional `"id"` (any JSON value) is echoed in the reply, for pipelined clients.
+//!
+//! By default the server is the bare policy, stateless, as `visor act`. With [`Mode::Controller`]
+//! each connection is one control loop running visor's whole learned controller, as `visor eval`
+//! runs it: the static-target step guard and aids (`control::policy`), which remember the episode,
+//! and the step limits (action bound and the rig's joint limits), so the reply is the step to
+//! command. A connection's memory lasts until it sends `reset` or closes.
 //!
 //! Every request gets exactly one reply line, in order. A bad one (not JSON, wrong length, a
 //! non-finite number, a line over [`MAX_LINE`] bytes) gets `{"error": "..."}` and the
@@ -24,6 +31,7 @@ use serde::Deserialize;
 use serde_json::{Value, json};
 
 use crate::algo::{FastActor, Policy};
+use crate::control::{Bounded, Controller, PolicyController, StepLimits};
 
 /// Longest request line accepted (bytes, newline excluded): a batch of about 400 states.
 pub const MAX_LINE: usize = 64 * 1024;
@@ -41,18 +49,49 @@ struct Request {
     states: Option<Vec<Vec<f64>>>,
 }
 
+/// What the server answers with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// The bare policy, stateless: `visor act`'s action.
+    Policy,
+    /// visor's learned controller per connection: guard, static-target aids, step limits.
+    Controller,
+}
+
 /// What one connection needs besides the policy: the vectorising forward pass (the same bits as
-/// `visor act` and the controllers) and its buffers.
+/// `visor act` and the controllers) and its buffers, or the connection's controller.
 pub struct Session {
     actor: FastActor,
+    controller: Option<Bounded<PolicyController>>,
     action: Vec<f64>,
 }
 
 impl Session {
     pub fn new(policy: &Policy) -> Self {
+        Self::with_mode(policy, Mode::Policy)
+    }
+
+    pub fn with_mode(policy: &Policy, mode: Mode) -> Self {
+        let controller = (mode == Mode::Controller).then(|| {
+            let limits = crate::Rig::from_spec(policy.rig.clone())
+                .map(|r| r.arm.controlled_limits())
+                .unwrap_or_default();
+            Bounded::new(
+                PolicyController::new(policy.clone()),
+                StepLimits::new(policy.action_bound as f64, limits),
+            )
+        });
         Session {
             actor: FastActor::new(policy),
+            controller,
             action: vec![0.0; policy.action_dim()],
+        }
+    }
+
+    fn act(&mut self, policy: &Policy, state: &[f64]) {
+        match &mut self.controller {
+            Some(c) => c.act(state, &mut self.action),
+            None => self.actor.act(policy, state, &mut self.action, 1.0),
         }
     }
 }
@@ -98,15 +137,28 @@ pub fn handle_line(policy: &Policy, line: &[u8], session: &mut Session) -> Strin
             "training_steps": policy.step,
             "algo": format!("{:?}", policy.config.algo).to_lowercase(),
             "max_line": MAX_LINE,
+            "mode": if session.controller.is_some() { "controller" } else { "policy" },
         }),
+        (Some("reset"), None, None) => match &mut session.controller {
+            Some(c) => {
+                c.reset();
+                json!({ "reset": true })
+            }
+            None => {
+                return error_reply(
+                    id,
+                    "`reset` needs a controller server (visor serve-policy --controller); the bare policy keeps no state",
+                );
+            }
+        },
         (Some(op), _, _) if op != "act" => {
-            return error_reply(id, format!("unknown op `{op}` (ops: act, info)"));
+            return error_reply(id, format!("unknown op `{op}` (ops: act, info, reset)"));
         }
         (_, Some(state), None) => {
             if let Err(e) = check_state(policy, &state) {
                 return error_reply(id, e);
             }
-            session.actor.act(policy, &state, &mut session.action, 1.0);
+            session.act(policy, &state);
             json!({ "action": session.action })
         }
         (_, None, Some(states)) => {
@@ -115,7 +167,7 @@ pub fn handle_line(policy: &Policy, line: &[u8], session: &mut Session) -> Strin
                 if let Err(e) = check_state(policy, s) {
                     return error_reply(id, format!("states[{k}]: {e}"));
                 }
-                session.actor.act(policy, s, &mut session.action, 1.0);
+                session.act(policy, s);
                 out.push(session.action.clone());
             }
             json!({ "actions": out })
@@ -172,11 +224,11 @@ fn read_line(r: &mut impl BufRead, buf: &mut Vec<u8>, max: usize) -> std::io::Re
 }
 
 /// Serves one connection until the client closes it.
-fn serve_client(policy: &Policy, stream: TcpStream) -> std::io::Result<()> {
+fn serve_client(policy: &Policy, mode: Mode, stream: TcpStream) -> std::io::Result<()> {
     stream.set_nodelay(true)?;
     let mut writer = stream.try_clone()?;
     let mut reader = BufReader::with_capacity(16 * 1024, stream);
-    let mut session = Session::new(policy);
+    let mut session = Session::with_mode(policy, mode);
     let mut line = Vec::new();
     while let Some(ok) = read_line(&mut reader, &mut line, MAX_LINE)? {
         let mut reply = if ok {
@@ -199,6 +251,7 @@ fn serve_client(policy: &Policy, stream: TcpStream) -> std::io::Result<()> {
 pub fn serve(
     listener: TcpListener,
     policy: Arc<Policy>,
+    mode: Mode,
     max_clients: usize,
     stop: Arc<AtomicBool>,
 ) -> std::io::Result<()> {
@@ -234,7 +287,7 @@ pub fn serve(
         active.fetch_add(1, Ordering::AcqRel);
         let (policy, active) = (Arc::clone(&policy), Arc::clone(&active));
         std::thread::spawn(move || {
-            let _ = serve_client(&policy, stream);
+            let _ = serve_client(&policy, mode, stream);
             active.fetch_sub(1, Ordering::AcqRel);
         });
     }

@@ -164,10 +164,12 @@ def metrics(f, t, threshold):
 
 
 def servo(robot, cam, client, ep, controlled, bound, limits_c):
-    """One episode in PyBullet under the served policy; returns reached features per step."""
+    """One episode in PyBullet under the served policy; returns the features when control starts
+    (after the arm settled) and those reached per step."""
     q_full = list(ep["start_q_full"])
     robot.reset(q_full)
     robot.step(0.5)  # settle under gravity at the start pose, as the robot would
+    start = cam.features(robot.tool_point())
     reached = []
     for target in ep["targets"]:
         q = robot.q()
@@ -183,7 +185,7 @@ def servo(robot, cam, client, ep, controlled, bound, limits_c):
         robot.command(cmd)
         robot.step(DT)
         reached.append(cam.features(robot.tool_point()))
-    return reached
+    return start, reached
 
 
 def record(robot, cam, spec, controlled, limits, episodes, steps, seed, path):
@@ -242,7 +244,8 @@ def record(robot, cam, spec, controlled, limits, episodes, steps, seed, path):
 def evaluate(a, rig, policy, robot, cam, controlled, limits, label):
     """The policy in PyBullet and in visor's simulator on visor's experiments: one row each."""
     rows = []
-    server = subprocess.Popen([a.visor, "serve-policy", policy, "--port", "0"], stdout=subprocess.PIPE, text=True)
+    cmd = [a.visor, "serve-policy", policy, "--port", "0"] + (["--controller"] if a.controller else [])
+    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     try:
         port = int(server.stdout.readline().rsplit(":", 1)[1])
         with PolicyClient("127.0.0.1", port) as client:
@@ -253,9 +256,10 @@ def evaluate(a, rig, policy, robot, cam, controlled, limits, label):
                 thr = eps["convergence_threshold"]
                 runs = []
                 for ep in eps["episodes"]:
-                    robot.reset(ep["start_q_full"])
-                    start_err = math.dist(cam.features(robot.tool_point()), ep["targets"][-1])
-                    f = servo(robot, cam, client, ep, controlled, bound, limits_c)
+                    if a.controller:
+                        client.reset()
+                    start, f = servo(robot, cam, client, ep, controlled, bound, limits_c)
+                    start_err = math.dist(start, ep["targets"][-1])
                     m = metrics(f, ep["targets"], thr)
                     m["start_error"] = start_err
                     m["end_error"] = math.dist(f[-1], ep["targets"][-1])
@@ -272,6 +276,8 @@ def evaluate(a, rig, policy, robot, cam, controlled, limits, label):
                     "episodes": len(runs),
                     "pybullet": {k: sum(r[k] for r in runs) / len(runs) for k in keys},
                     "pybullet_diverged": sum(r["end_error"] > r["start_error"] for r in runs),
+                    "pybullet_diverged_runs": [(i, r["start_error"], r["end_error"]) for i, r in enumerate(runs)
+                                               if r["end_error"] > r["start_error"]],
                     "visor": {k: own["MN-MD3+BC"][k]["mean"] for k in keys},
                     "visor_ibvs": {k: own["IBVS (calibrated)"][k]["mean"] for k in keys},
                 })
@@ -295,6 +301,9 @@ def main():
     ap.add_argument("--data", default="visor,pybullet",
                     help="where the training data come from: `visor` (visor's simulator, `visor dataset`), "
                          "`pybullet` (recorded in PyBullet, then `visor dataset import`), or both")
+    ap.add_argument("--controller", action="store_true",
+                    help="serve visor's whole learned controller (step guard, static-target aids, step "
+                         "limits; `serve-policy --controller`) instead of the bare policy")
     ap.add_argument("--record-episodes", type=int, default=16)
     ap.add_argument("--record-steps", type=int, default=2000)
     ap.add_argument("--policy", help="evaluate this trained policy instead of collecting and training")
@@ -337,7 +346,8 @@ def main():
 
     lines = [
         f"PyBullet 3.2.7, KUKA LBR iiwa from pybullet_data; MN-MD3+BC trained {a.steps} steps (seed {a.seed}), "
-        f"served by `visor serve-policy`; position-control gain {a.position_gain}.",
+        f"served by `visor serve-policy{' --controller' if a.controller else ''}`; "
+        f"position-control gain {a.position_gain}.",
         f"visor URDF FK vs PyBullet getLinkState, {a.fk_poses} random poses: max error {fk_err:.2e} m.",
     ]
     for src, imp in imports.items():

@@ -5,7 +5,7 @@ use std::sync::OnceLock;
 
 use libfuzzer_sys::fuzz_target;
 use visor_core::algo::{Policy, policy_from_bytes};
-use visor_core::policy_server::{Session, handle_line};
+use visor_core::policy_server::{Mode, Session, handle_line};
 
 static POLICY: OnceLock<Policy> = OnceLock::new();
 
@@ -17,7 +17,13 @@ fuzz_target!(|data: &[u8]| {
         )
         .unwrap()
     });
-    let mut session = Session::new(p);
+    // Both modes: the bare policy, and the per-connection controller (`--controller`).
+    let mode = if data.len() % 2 == 0 {
+        Mode::Policy
+    } else {
+        Mode::Controller
+    };
+    let mut session = Session::with_mode(p, mode);
     let reply = handle_line(p, data, &mut session);
     assert!(!reply.contains('\n'));
     let v: serde_json::Value = serde_json::from_str(&reply).unwrap();
@@ -26,6 +32,11 @@ fuzz_target!(|data: &[u8]| {
             assert!(x.as_f64().unwrap().abs() <= p.action_bound as f64 * 1.0001);
         }
     } else {
-        assert!(v.get("error").is_some() || v.get("actions").is_some() || v.get("arm").is_some());
+        assert!(
+            v.get("error").is_some()
+                || v.get("actions").is_some()
+                || v.get("arm").is_some()
+                || v.get("reset").is_some()
+        );
     }
 });

@@ -398,6 +398,21 @@ fn serve_policy_answers_control_loops_and_survives_bad_requests() {
     second.read_to_string(&mut buf).unwrap();
     assert!(buf.contains("server busy"), "{buf}");
 
+    // The bare policy keeps no state: `reset` is refused. A controller server answers it, and its
+    // steps are within the action bound.
+    let r = Conn::new(port).send(br#"{"op": "reset"}"#);
+    assert!(r["error"].as_str().unwrap().contains("--controller"), "{r}");
+    let ctl = serve_policy(&p, &["--controller"]);
+    let mut c = Conn::new(ctl.1);
+    assert_eq!(c.send(br#"{"op": "info"}"#)["mode"], "controller");
+    assert_eq!(c.send(br#"{"op": "reset"}"#)["reset"], true);
+    for _ in 0..5 {
+        let r = c.send(format!(r#"{{"state": [{state}]}}"#).as_bytes());
+        for a in r["action"].as_array().unwrap() {
+            assert!(a.as_f64().unwrap().abs() <= 0.05 + 1e-12, "{r}");
+        }
+    }
+
     // Bad flags and files: clear errors.
     visor_err(
         &[

@@ -19,14 +19,20 @@ pub fn run(a: ServePolicyArgs) -> anyhow::Result<()> {
         .with_context(|| format!("--host {} --port {}: cannot listen", a.host, a.port))?;
     let addr = listener.local_addr()?;
     println!(
-        "serving {} (arm {}, state [{}]) on {addr}",
+        "serving {} {}(arm {}, state [{}]) on {addr}",
         a.policy.display(),
+        if a.controller { "as a controller " } else { "" },
         policy.rig.arm.name,
         visor_core::env::state_layout(policy.action_dim())
     );
     policy_server::serve(
         listener,
         Arc::new(policy),
+        if a.controller {
+            policy_server::Mode::Controller
+        } else {
+            policy_server::Mode::Policy
+        },
         a.max_clients,
         Arc::new(AtomicBool::new(false)),
     )?;
