@@ -12,13 +12,15 @@
 //! geometrically. This uses only what an uncalibrated controller measures. Moving targets are
 //! left alone: there the error moves with the target.
 //!
-//! Two more aids for static targets, both from measured features only:
+//! Two more aids, from measured features only:
 //! - **Extrapolation.** A target beyond the data's one-step reach reaches the network clipped to
 //!   that reach (the error clip), so the policy takes the step it would take toward the nearer,
-//!   intermediate target. On a static target the whole step is scaled by `‖f* − f‖ / clip`, as
-//!   far as the action bound allows, keeping its direction: the way IBVS saturates a
-//!   proportional law. Measured on wpr1 static-random targets of seed 7 (3 policies), mean error
-//!   12.96 → 11.77.
+//!   intermediate target. The whole step is scaled by `‖f* − f‖ / clip`, as far as the action
+//!   bound allows, keeping its direction: the way IBVS saturates a proportional law. Measured on
+//!   wpr1 static-random targets of seed 7 (3 policies), mean error 12.96 → 11.77. It applies to
+//!   moving targets too (an arm that far behind its target should catch up at full speed): on the
+//!   tuning paths lissajous, `bench/study/wpr1_zigzag.csv` and `wpr1_loop.csv` it changed the
+//!   mean error by −0.01, −0.01 and −0.13.
 //! - **Integral action.** A learned inverse model is biased near the target, so the arm stalls a
 //!   pixel or two short (MAE at step 50 of 0.9 px). Within `integral_radius` of the target the
 //!   controller adds `integral_gain · Σ (f* − f)` to the target it hands the policy, the integral
@@ -211,7 +213,8 @@ impl Controller for PolicyController {
             }
             self.actor.act(&self.policy, &self.shifted, dq, self.scale);
         }
-        if g.extrapolate && self.static_steps > 0 && clip.is_finite() && norm > clip {
+        // Moving targets too: a target further than the clip means the arm is far behind it.
+        if g.extrapolate && clip.is_finite() && norm > clip {
             let amax = dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let room = self.policy.action_bound as f64 * self.scale;
             if amax > 0.0 {
