@@ -24,7 +24,7 @@
 use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpListener, TcpStream};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use serde::Deserialize;
@@ -246,24 +246,18 @@ fn serve_client(policy: &Policy, mode: Mode, stream: TcpStream) -> std::io::Resu
     Ok(())
 }
 
-/// Accepts clients until `stop` is set, one thread each, at most `max_clients` at once (a client
-/// beyond that gets one error line and is closed).
+/// Accepts clients for as long as the process runs, one thread each, at most `max_clients` at
+/// once (a client beyond that gets one error line and is closed).
 pub fn serve(
     listener: TcpListener,
     policy: Arc<Policy>,
     mode: Mode,
     max_clients: usize,
-    stop: Arc<AtomicBool>,
 ) -> std::io::Result<()> {
     let active = Arc::new(AtomicUsize::new(0));
-    listener.set_nonblocking(true)?;
-    while !stop.load(Ordering::Relaxed) {
+    loop {
         let stream = match listener.accept() {
             Ok((s, _)) => s,
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                std::thread::sleep(Duration::from_millis(5));
-                continue;
-            }
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
             // A client that reset before we accepted it, or a descriptor shortage: keep serving.
             Err(_) => {
@@ -271,7 +265,6 @@ pub fn serve(
                 continue;
             }
         };
-        let _ = stream.set_nonblocking(false);
         if active.load(Ordering::Acquire) >= max_clients {
             let mut s = stream;
             let _ = writeln!(
@@ -291,7 +284,6 @@ pub fn serve(
             active.fetch_sub(1, Ordering::AcqRel);
         });
     }
-    Ok(())
 }
 
 #[cfg(test)]

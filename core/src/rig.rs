@@ -81,22 +81,24 @@ impl RigSpec {
     /// Reads a rig from a `.json` or `.toml` file, or an arm from a `.urdf` file (camera and
     /// workspace then placed by [`auto_view`]).
     pub fn from_file(path: &Path) -> Result<Self> {
-        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
         #[cfg(feature = "urdf")]
         {
-            if ext.eq_ignore_ascii_case("urdf") {
+            let dir = path.parent().unwrap_or(Path::new("."));
+            if path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("urdf"))
+            {
                 let src = crate::kinematics::urdf::UrdfArmSource::file(
                     path.file_name().map_or(path, Path::new),
                 );
-                let arm = src.resolve(path.parent().unwrap_or(Path::new(".")))?;
-                return auto_view(arm).map_err(|e| Error::bad_file(path, e.to_string()));
+                return auto_view(src.resolve(dir)?)
+                    .map_err(|e| Error::bad_file(path, e.to_string()));
             }
-            if names_urdf(path)? {
+            if names_urdf(path) {
                 let file: UrdfRigFile = crate::fsutil::read_settings(path, "rig")?;
-                return file.resolve(path.parent().unwrap_or(Path::new(".")));
+                return file.resolve(dir);
             }
         }
-        let _ = ext;
         crate::fsutil::read_settings(path, "rig")
     }
 
@@ -159,9 +161,9 @@ impl UrdfRigFile {
 /// Whether a rig file's `arm` names a URDF (`arm.urdf`), read without parsing the rest, so
 /// that the full parse reports its errors against the right layout.
 #[cfg(feature = "urdf")]
-fn names_urdf(path: &Path) -> Result<bool> {
+fn names_urdf(path: &Path) -> bool {
     let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(false); // the full read reports it
+        return false; // the full read reports it
     };
     let is_toml = path
         .extension()
@@ -177,7 +179,7 @@ fn names_urdf(path: &Path) -> Result<bool> {
             .ok()
             .and_then(|v| v.get("arm").map(|a| a.get("urdf").is_some()))
     };
-    Ok(arm_has_urdf.unwrap_or(false))
+    arm_has_urdf.unwrap_or(false)
 }
 
 /// A camera and workspace for an arm that comes without them (`--arm robot.urdf`): the workspace

@@ -160,7 +160,7 @@ def metrics(f, t, threshold):
             break
         conv = k
     mae = sum(abs(a - b) for a, b in zip(f[-1], t[-1])) / 3.0
-    return {"mean_error": sum(e) / len(e), "convergence_steps": conv, "final_mae": mae, "start_error": None}
+    return {"mean_error": sum(e) / len(e), "convergence_steps": conv, "final_mae": mae}
 
 
 def servo(robot, cam, client, ep, controlled, bound, limits_c):

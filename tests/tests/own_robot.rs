@@ -150,33 +150,33 @@ fn dataset_import_on_the_command_line() {
     }
     std::fs::write(&csv, &text).unwrap();
     let out = d.join("rec.visor");
-    let o = visor_ok(&[
-        "dataset",
-        "import",
-        csv.to_str().unwrap(),
-        "--rig",
-        "puma560",
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-    ]);
+    let import_args = |out: &Path, extra: &[&'static str]| -> Vec<String> {
+        let mut v: Vec<String> = [
+            "dataset",
+            "import",
+            csv.to_str().unwrap(),
+            "--rig",
+            "puma560",
+            "--out",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        v.push(out.display().to_string());
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let run = |out: &Path, extra: &[&'static str]| {
+        let a = import_args(out, extra);
+        visor_ok(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let o = run(&out, &["--json"]);
     let r: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
     assert_eq!(r["import"]["rows"], 40);
     assert_eq!(r["import"]["episodes_discarded"], 1);
     assert_eq!(r["import"]["feature_lost_rows"], 1);
     assert_eq!(r["summary"]["episodes_kept"], 1);
-    let o = visor_ok(&[
-        "dataset",
-        "import",
-        csv.to_str().unwrap(),
-        "--rig",
-        "puma560",
-        "--feature-loss",
-        "split",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    let s = stdout(&o);
+    let s = stdout(&run(&out, &["--feature-loss", "split"]));
     assert!(
         s.contains("kept               39 rows in 3 episodes"),
         "{s}"
@@ -194,16 +194,9 @@ fn dataset_import_on_the_command_line() {
     // A row out of order: non-zero exit, file and line named, nothing written.
     std::fs::write(&csv, text.replace("\n0,5,", "\n0,3,")).unwrap();
     let fresh = d.join("never.visor");
+    let a = import_args(&fresh, &[]);
     visor_err(
-        &[
-            "dataset",
-            "import",
-            csv.to_str().unwrap(),
-            "--rig",
-            "puma560",
-            "--out",
-            fresh.to_str().unwrap(),
-        ],
+        &a.iter().map(String::as_str).collect::<Vec<_>>(),
         &["rec.csv", "line 7", "does not increase"],
     );
     assert!(!fresh.exists());

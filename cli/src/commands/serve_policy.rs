@@ -2,7 +2,6 @@
 
 use std::net::TcpListener;
 use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 use anyhow::Context;
 use visor_core::algo::load_policy;
@@ -34,7 +33,6 @@ pub fn run(a: ServePolicyArgs) -> anyhow::Result<()> {
             policy_server::Mode::Policy
         },
         a.max_clients,
-        Arc::new(AtomicBool::new(false)),
     )?;
     Ok(())
 }

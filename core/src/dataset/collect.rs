@@ -80,7 +80,7 @@ impl CollectConfig {
 }
 
 /// One recorded episode: `q[t]` and `f[t]` for `t = 0..=T`.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct Episode {
     pub q: Vec<Vec<f64>>,
     pub f: Vec<Features>,

@@ -11,9 +11,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::Dataset;
 use super::collect::{CollectConfig, Episode};
-use super::recombine::{RecombineConfig, recombine};
-use super::{Dataset, DatasetMeta};
+use super::recombine::RecombineConfig;
 use crate::camera::Features;
 use crate::env::EnvConfig;
 use crate::error::{Error, Result};
@@ -224,6 +224,8 @@ pub fn import(
     }
     let lims = rig.arm.controlled_limits();
     let what = if is_npz { "row" } else { "line" };
+    // Episodes already ended: one that starts again is split across the file.
+    let mut finished = std::collections::HashSet::new();
     for (k, r) in rows.iter().enumerate() {
         if !r.t.is_finite() {
             return Err(Error::bad_file(
@@ -243,17 +245,17 @@ pub fn import(
                 ),
             ));
         }
-        if k > 0
-            && rows[k - 1].episode != r.episode
-            && rows[..k].iter().any(|p| p.episode == r.episode)
-        {
-            return Err(Error::bad_file(
-                path,
-                format!(
-                    "{what} {}: episode {} starts again after other episodes (rows of one episode must be together)",
-                    r.line, r.episode
-                ),
-            ));
+        if k > 0 && rows[k - 1].episode != r.episode {
+            finished.insert(rows[k - 1].episode);
+            if finished.contains(&r.episode) {
+                return Err(Error::bad_file(
+                    path,
+                    format!(
+                        "{what} {}: episode {} starts again after other episodes (rows of one episode must be together)",
+                        r.line, r.episode
+                    ),
+                ));
+            }
         }
         for (j, (&v, &(lo, hi))) in r.q.iter().zip(&lims).enumerate() {
             if !(v >= lo && v <= hi) {
@@ -291,28 +293,18 @@ pub fn import(
             report.rows_discarded += ep.len();
         } else {
             // Runs of visible rows, cut where a step exceeds the action bound.
-            let mut run = Episode {
-                q: Vec::new(),
-                f: Vec::new(),
-            };
+            let mut run = Episode::default();
             let mut close = |run: &mut Episode, report: &mut ImportReport| {
+                let run = std::mem::take(run);
                 match run.q.len() {
                     0 => {}
                     1 => report.single_rows += 1,
                     len => {
                         report.episodes_kept += 1;
                         report.rows_kept += len;
-                        episodes.push(std::mem::replace(
-                            run,
-                            Episode {
-                                q: Vec::new(),
-                                f: Vec::new(),
-                            },
-                        ));
+                        episodes.push(run);
                     }
                 }
-                run.q.clear();
-                run.f.clear();
             };
             for r in ep {
                 let Some(f) = r.f else {
@@ -348,41 +340,22 @@ pub fn import(
             ),
         ));
     }
-    let transitions = recombine(
-        &episodes,
+    // Not collected: the episode count and the longest episode, the rest at defaults.
+    let collect = CollectConfig {
+        episodes: report.episodes_in_file,
+        steps: episodes.iter().map(|e| e.q.len() - 1).max().unwrap_or(0),
+        ..CollectConfig::default()
+    };
+    let discarded = (report.episodes_discarded, report.rows_discarded);
+    let ds = super::from_episodes(
+        rig,
+        env,
+        collect,
         recombine_cfg,
-        env.alpha,
-        env.beta,
-        env.action_bound,
+        &episodes,
+        discarded,
+        Some(report.clone()),
     )?;
-    let meta = DatasetMeta {
-        producer: format!("visor {}", env!("CARGO_PKG_VERSION")),
-        rig: rig.spec(),
-        env: env.clone(),
-        // Not collected: the episode count and the longest episode, the rest at defaults.
-        collect: CollectConfig {
-            episodes: report.episodes_in_file,
-            steps: episodes.iter().map(|e| e.q.len() - 1).max().unwrap_or(0),
-            ..CollectConfig::default()
-        },
-        recombine: recombine_cfg.clone(),
-        state_dim: rig.state_dim(),
-        action_dim: n,
-        count: transitions.len(),
-        episodes_kept: report.episodes_kept,
-        episodes_discarded: report.episodes_discarded,
-        raw_steps: report.rows_kept,
-        discarded_steps: report.rows_discarded,
-        import: Some(report.clone()),
-    };
-    let ds = Dataset {
-        meta,
-        transitions: super::recombine::Transitions {
-            state_dim: rig.state_dim(),
-            action_dim: n,
-            ..transitions
-        },
-    };
     ds.validate()
         .map_err(|e| Error::bad_file(path, format!("the imported dataset is invalid: {e}")))?;
     Ok((ds, report))

@@ -63,8 +63,31 @@ pub fn build(
 ) -> Result<Dataset> {
     env.validate()?;
     let col = collect(rig, collect_cfg, progress)?;
-    let transitions = recombine(
+    from_episodes(
+        rig,
+        env,
+        collect_cfg.clone(),
+        recombine_cfg,
         &col.episodes,
+        (col.discarded, col.discarded_steps),
+        None,
+    )
+}
+
+/// Recombines kept episodes into a dataset with its metadata: what collection and an import
+/// share. `discarded` is (episodes, their steps) dropped before; `import` says where recorded
+/// episodes came from.
+pub(crate) fn from_episodes(
+    rig: &Rig,
+    env: &EnvConfig,
+    collect: CollectConfig,
+    recombine_cfg: &RecombineConfig,
+    episodes: &[Episode],
+    discarded: (usize, usize),
+    import: Option<ImportReport>,
+) -> Result<Dataset> {
+    let transitions = recombine(
+        episodes,
         recombine_cfg,
         env.alpha,
         env.beta,
@@ -74,16 +97,16 @@ pub fn build(
         producer: format!("visor {}", env!("CARGO_PKG_VERSION")),
         rig: rig.spec(),
         env: env.clone(),
-        collect: collect_cfg.clone(),
+        collect,
         recombine: recombine_cfg.clone(),
         state_dim: rig.state_dim(),
         action_dim: rig.arm.n(),
         count: transitions.len(),
-        episodes_kept: col.episodes.len(),
-        episodes_discarded: col.discarded,
-        raw_steps: col.episodes.iter().map(|e| e.q.len()).sum(),
-        discarded_steps: col.discarded_steps,
-        import: None,
+        episodes_kept: episodes.len(),
+        episodes_discarded: discarded.0,
+        raw_steps: episodes.iter().map(|e| e.q.len()).sum(),
+        discarded_steps: discarded.1,
+        import,
     };
     Ok(Dataset {
         meta,

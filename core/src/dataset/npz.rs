@@ -205,22 +205,32 @@ impl Npy {
     }
 }
 
+type Archive = zip::ZipArchive<Cursor<Vec<u8>>>;
+
+fn open_archive(path: &Path) -> Result<Archive> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    zip::ZipArchive::new(Cursor::new(bytes))
+        .map_err(|e| Error::bad_file(path, format!("not a readable .npz archive: {e}")))
+}
+
+/// The array `name` of an archive; errors name the file and the array.
+fn read_array(zip: &mut Archive, name: &str, path: &Path) -> Result<Npy> {
+    let bad = |r: String| Error::bad_file(path, r);
+    let mut entry = zip
+        .by_name(&format!("{name}.npy"))
+        .map_err(|_| bad(format!("archive has no `{name}` array")))?;
+    let mut buf = Vec::new();
+    entry
+        .read_to_end(&mut buf)
+        .map_err(|e| bad(format!("`{name}`: {e}")))?;
+    parse_npy(&buf).map_err(|e| bad(format!("`{name}`: {e}")))
+}
+
 /// Reads a visor `.npz` (one written by [`save_npz`], or built in Python with the same arrays).
 pub fn load_npz(path: &Path) -> Result<Dataset> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let bad = |r: String| Error::bad_file(path, r);
-    let mut zip = zip::ZipArchive::new(Cursor::new(bytes))
-        .map_err(|e| bad(format!("not a readable .npz archive: {e}")))?;
-    let mut array = |name: &str| -> Result<Npy> {
-        let mut entry = zip
-            .by_name(&format!("{name}.npy"))
-            .map_err(|_| bad(format!("archive has no `{name}` array")))?;
-        let mut buf = Vec::new();
-        entry
-            .read_to_end(&mut buf)
-            .map_err(|e| bad(format!("`{name}`: {e}")))?;
-        parse_npy(&buf).map_err(|e| bad(format!("`{name}`: {e}")))
-    };
+    let mut zip = open_archive(path)?;
+    let mut array = |name: &str| read_array(&mut zip, name, path);
     let meta_arr = array("visor_meta")?;
     let meta: DatasetMeta =
         serde_json::from_slice(&meta_arr.data).map_err(|e| bad(format!("`visor_meta`: {e}")))?;
@@ -260,18 +270,8 @@ pub fn load_npz(path: &Path) -> Result<Dataset> {
 /// The 2-D float array `name` of an `.npz` archive, row-major, with its column count: how
 /// recorded robot data arrive from Python (`np.savez(path, rows=table)`).
 pub fn load_npz_table(path: &Path, name: &str) -> Result<(Vec<f64>, usize)> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let bad = |r: String| Error::bad_file(path, r);
-    let mut zip = zip::ZipArchive::new(Cursor::new(bytes))
-        .map_err(|e| bad(format!("not a readable .npz archive: {e}")))?;
-    let mut entry = zip
-        .by_name(&format!("{name}.npy"))
-        .map_err(|_| bad(format!("archive has no `{name}` array")))?;
-    let mut buf = Vec::new();
-    entry
-        .read_to_end(&mut buf)
-        .map_err(|e| bad(format!("`{name}`: {e}")))?;
-    let npy = parse_npy(&buf).map_err(|e| bad(format!("`{name}`: {e}")))?;
+    let npy = read_array(&mut open_archive(path)?, name, path)?;
     let [_, cols] = npy.shape[..] else {
         return Err(bad(format!(
             "`{name}` must be 2-D (rows x columns), its shape is {:?}",

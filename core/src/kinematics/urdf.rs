@@ -8,7 +8,7 @@
 //! `urdf-rs` reports *what* is wrong (`invalid float literal`) but not *where*; when it refuses a
 //! file, a second look with `roxmltree` finds the element and line, so the error names both.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::Path;
 
 use nalgebra::{Matrix4, Rotation3, Translation3, Vector3};
@@ -102,11 +102,11 @@ pub fn arm_from_urdf(text: &str, src: &UrdfArmSource) -> Result<ArmSpec> {
             None => Error::config("urdf", format!("not a readable URDF: {why}")),
         }
     })?;
-    let links: HashMap<&str, ()> = robot.links.iter().map(|l| (l.name.as_str(), ())).collect();
+    let links: HashSet<&str> = robot.links.iter().map(|l| l.name.as_str()).collect();
     let mut parent_joint: HashMap<&str, &urdf_rs::Joint> = HashMap::new();
     for j in &robot.joints {
         for (role, link) in [("parent", &j.parent.link), ("child", &j.child.link)] {
-            if !links.contains_key(link.as_str()) {
+            if !links.contains(link.as_str()) {
                 return Err(Error::config(
                     format!("joint `{}`", j.name),
                     format!("its {role} link `{link}` is not a <link> of the URDF"),
@@ -145,7 +145,7 @@ pub fn arm_from_urdf(text: &str, src: &UrdfArmSource) -> Result<ArmSpec> {
         .filter(|l| !parent_joint.contains_key(l))
         .collect();
     let base_link = match &src.base_link {
-        Some(b) if !links.contains_key(b.as_str()) => {
+        Some(b) if !links.contains(b.as_str()) => {
             return Err(Error::config(
                 "base_link",
                 format!("`{b}` is not a <link> of the URDF"),
@@ -167,7 +167,7 @@ pub fn arm_from_urdf(text: &str, src: &UrdfArmSource) -> Result<ArmSpec> {
         },
     };
     let tool_link = match &src.tool_link {
-        Some(t) if !links.contains_key(t.as_str()) => {
+        Some(t) if !links.contains(t.as_str()) => {
             return Err(Error::config(
                 "tool_link",
                 format!("`{t}` is not a <link> of the URDF"),
@@ -324,7 +324,7 @@ fn deepest_link(
     let top = best.iter().map(|b| b.0).max().unwrap_or(0);
     // The leaf of the deepest chain: fixed links hanging off the last movable link (a flange, a
     // tool frame) tie with it in movable joints, and the end of that fixed run is the tool link.
-    let has_child: std::collections::HashSet<&str> = robot
+    let has_child: HashSet<&str> = robot
         .joints
         .iter()
         .map(|j| j.parent.link.as_str())
