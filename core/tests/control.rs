@@ -1,7 +1,7 @@
 //! Controllers, metrics and experiments.
 
 use visor_core::Rig;
-use visor_core::control::{Controller, Ibvs, IbvsConfig, Mfac, MfacConfig, Zero};
+use visor_core::control::{Controller, Ibvs, IbvsConfig, Mfac, MfacConfig, MfacLaw, Zero};
 use visor_core::env::EnvConfig;
 use visor_core::eval::{
     ControllerGroup, Episode, Experiment, estimate, evaluate, experiments, run_episode,
@@ -51,6 +51,41 @@ fn mfac_converges_on_a_static_target() {
         assert!(
             start > 20.0 && e < 2.0,
             "{arm}: MFAC from {start:.1} to {e:.2}"
+        );
+    }
+}
+
+/// The exact minimiser of MFAC's criterion corrects every direction of the error at the rate ρ,
+/// so with ρ = 1 it reaches a static target in a few steps after probing, where the compact
+/// form's weak directions (gain ρ σᵢ² / (λ + Σ σ²)) still lag with its best ρ.
+#[test]
+fn mfac_exact_law_converges_in_a_few_steps() {
+    for arm in ["puma560", "wpr1"] {
+        let rig = Rig::preset(arm).unwrap();
+        let n = rig.arm.n();
+        // Probing takes 2n steps; then ten steps of control.
+        let ep = static_episode(&rig, 2 * n + 10);
+        let cfg = |law, rho| MfacConfig {
+            law,
+            rho,
+            lambda: 0.1,
+            mu: 0.01,
+            feature_scale: 100.0,
+            ..MfacConfig::default()
+        };
+        let exact = final_error(&rig, &mut Mfac::new(cfg(MfacLaw::Exact, 1.0), n), &ep);
+        let compact = (1..=6)
+            .map(|r| {
+                final_error(
+                    &rig,
+                    &mut Mfac::new(cfg(MfacLaw::Compact, r as f64), n),
+                    &ep,
+                )
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            exact < 1.0 && exact < 0.5 * compact,
+            "{arm}: exact law {exact:.2}, best compact {compact:.2}"
         );
     }
 }
@@ -394,5 +429,22 @@ fn static_aids_remove_the_last_pixels_on_table5() {
     assert!(
         mean_on <= mean_off,
         "mean error: {mean_on} with the aids, {mean_off} without"
+    );
+}
+
+/// The tuned MFAC (chosen on the lissajous path and targets of its own) is a fair baseline: on
+/// the puma560's spiral, a path it was not tuned on, it reaches the paper's MFAC (10.44 px).
+#[test]
+fn tuned_mfac_reaches_the_papers_mfac_on_the_spiral() {
+    let rig = Rig::preset("puma560").unwrap();
+    let tuning = visor_core::eval::tune_mfac_cached(&rig).unwrap();
+    assert_eq!(tuning.best.law, MfacLaw::Exact, "{:?}", tuning.best);
+    let ctrl = Mfac::labelled(tuning.best.clone(), rig.arm.n(), "MFAC (tuned)");
+    let r =
+        visor_core::eval::evaluate_one(&rig, &Experiment::Spiral, Box::new(ctrl), 1, 0).unwrap();
+    assert!(
+        r.mean_error.mean < 10.44,
+        "tuned MFAC on the spiral: {:.2}",
+        r.mean_error.mean
     );
 }

@@ -27,6 +27,25 @@ pub struct MfacConfig {
     /// and millimetres). With Φ in feature units per radian, ‖Φ‖² ≫ λ on raw features and λ stops
     /// mattering; scaled to units of about 100 px/mm, Φ is of order one and λ damps as intended.
     pub feature_scale: f64,
+    /// Which control law turns Φ and the error into a step (Table 3's is `compact`).
+    pub law: MfacLaw,
+}
+
+/// The control law. Both minimise MFAC's one-step criterion
+/// `‖y* − y(k+1)‖² + λ ‖Δu(k)‖²` with `y(k+1) = y(k) + Φ Δu(k)`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MfacLaw {
+    /// Hou & Jin's compact form: `Δu = ρ Φᵀ e / (λ + ‖Φ‖²)`, the criterion's minimiser with
+    /// `ΦᵀΦ` replaced by the scalar `‖Φ‖²` (exact for one output). With three features the gain
+    /// along each direction is `ρ σᵢ² / (λ + Σ σ²)`, so weakly observed directions (depth) are
+    /// corrected far more slowly than strong ones, whatever ρ.
+    #[default]
+    Compact,
+    /// The criterion's exact minimiser, `Δu = ρ Φᵀ (ΦΦᵀ + λ I)⁻¹ e`: a damped least-squares step
+    /// on the estimated pseudo-Jacobian, which corrects every direction at the same rate. Same
+    /// estimator, same parameters, no model.
+    Exact,
 }
 
 impl Default for MfacConfig {
@@ -38,6 +57,7 @@ impl Default for MfacConfig {
             lambda: 1.56,
             probe: 0.01,
             feature_scale: 1.0,
+            law: MfacLaw::Compact,
         }
     }
 }
@@ -134,10 +154,24 @@ impl Controller for Mfac {
                 self.phi = self.phi0.clone();
             }
         }
-        // u(k) = u(k−1) + ρ Φᵀ (y* − y) / (λ + ‖Φ‖²)
         let e = &y_star - &y;
-        let step =
-            self.phi.transpose() * e * (self.cfg.rho / (self.cfg.lambda + self.phi.norm_squared()));
+        let step = match self.cfg.law {
+            // u(k) = u(k−1) + ρ Φᵀ (y* − y) / (λ + ‖Φ‖²)
+            MfacLaw::Compact => {
+                self.phi.transpose()
+                    * e
+                    * (self.cfg.rho / (self.cfg.lambda + self.phi.norm_squared()))
+            }
+            // u(k) = u(k−1) + ρ Φᵀ (ΦΦᵀ + λ I)⁻¹ (y* − y)
+            MfacLaw::Exact => {
+                let m = &self.phi * self.phi.transpose()
+                    + DMatrix::identity(3, 3) * self.cfg.lambda.max(1e-9);
+                match m.cholesky() {
+                    Some(c) => self.phi.transpose() * c.solve(&e) * self.cfg.rho,
+                    None => DVector::zeros(self.n),
+                }
+            }
+        };
         dq.copy_from_slice(step.as_slice());
         self.prev_y = Some(y);
         self.prev_du = step;

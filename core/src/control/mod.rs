@@ -11,7 +11,7 @@ mod policy;
 
 pub use bounded::{Bounded, StepLimits};
 pub use ibvs::{Ibvs, IbvsConfig};
-pub use mfac::{Mfac, MfacConfig};
+pub use mfac::{Mfac, MfacConfig, MfacLaw};
 pub use policy::{GuardConfig, PolicyController};
 
 /// A feedback controller over the servo state.

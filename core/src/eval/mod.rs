@@ -16,6 +16,6 @@ pub use runner::{
 };
 pub use stats::{Estimate, estimate, t975};
 pub use tune::{
-    LAMBDA_GRID, MU_GRID, MfacTrial, MfacTuning, RHO_GRID, TUNED_FEATURE_SCALE,
+    LAMBDA_GRID, LAW_GRID, MU_GRID, MfacTrial, MfacTuning, RHO_GRID, TUNED_FEATURE_SCALE,
     TUNING_TARGETS_SEED, tune_mfac, tune_mfac_cached,
 };

@@ -1,8 +1,11 @@
 //! "MFAC (tuned)": the fair version of the paper's baseline. Table 3's MFAC works on raw pixels
 //! and millimetres, where its step corrects about ρ / 3 of the error (see `control/mfac.rs`), so
 //! it lags far behind the paper's own MFAC figures. Here the features are scaled to units of
-//! 100 px/mm and (ρ, λ, μ) are chosen by a grid search on tuning runs that no reported table
-//! uses: the Lissajous path and ten static targets from a seed of their own. The search is
+//! 100 px/mm and (law, ρ, λ, μ) are chosen by a grid search on tuning runs that no reported
+//! table uses: the Lissajous path and ten static targets from a seed of their own. The law is
+//! Table 3's compact form or the exact minimiser of the same one-step criterion (see
+//! [`MfacLaw`]); the search has picked the exact one on both rigs, as the compact form's
+//! weakly observed directions lag whatever ρ. The search is
 //! deterministic and takes under a second, so it runs for whatever rig is evaluated.
 
 use serde::Serialize;
@@ -10,7 +13,7 @@ use serde::Serialize;
 use super::experiments::{Experiment, episodes};
 use super::metrics::run_metrics;
 use super::runner::run_episode;
-use crate::control::{Controller, Ibvs, IbvsConfig, Mfac, MfacConfig};
+use crate::control::{Controller, Ibvs, IbvsConfig, Mfac, MfacConfig, MfacLaw};
 use crate::env::EnvConfig;
 use crate::error::Result;
 use crate::rig::Rig;
@@ -20,15 +23,18 @@ pub const TUNING_TARGETS_SEED: u64 = 0x7u64 << 32;
 /// The feature scale of the tuned MFAC (features in units of 100 px and 100 mm).
 pub const TUNED_FEATURE_SCALE: f64 = 100.0;
 /// The grid searched.
-pub const RHO_GRID: [f64; 11] = [0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0];
+pub const RHO_GRID: [f64; 12] = [0.1, 0.2, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0];
 pub const LAMBDA_GRID: [f64; 5] = [0.01, 0.1, 1.0, 10.0, 100.0];
 /// μ damps the pseudo-Jacobian update by `μ + ‖Δu‖²`; with joint moves of a few hundredths of a
 /// radian, Table 3's μ = 0.92 makes Φ adapt slowly, so smaller values are searched too.
 pub const MU_GRID: [f64; 3] = [0.92, 0.01, 0.0001];
+/// Both control laws of the same criterion (see [`MfacLaw`]).
+pub const LAW_GRID: [MfacLaw; 2] = [MfacLaw::Compact, MfacLaw::Exact];
 
 /// One grid point and what it scored.
 #[derive(Clone, Debug, Serialize)]
 pub struct MfacTrial {
+    pub law: MfacLaw,
     pub rho: f64,
     pub lambda: f64,
     pub mu: f64,
@@ -65,7 +71,7 @@ pub fn tune_mfac_cached(rig: &Rig) -> Result<MfacTuning> {
     Ok(t)
 }
 
-/// Grid-searches (ρ, λ, μ) of MFAC with scaled features on `rig`'s tuning runs: the Lissajous
+/// Grid-searches (law, ρ, λ, μ) of MFAC with scaled features on `rig`'s tuning runs: the Lissajous
 /// path with the camera's noise on (the tracking experiments are noisy, and a gain that only
 /// works on clean features is no fair baseline), and ten noise-free static targets.
 pub fn tune_mfac(rig: &Rig) -> Result<MfacTuning> {
@@ -95,38 +101,44 @@ pub fn tune_mfac(rig: &Rig) -> Result<MfacTuning> {
     let ref_path = mean_of(&mut ibvs, &path, 10.0, true)?.0.max(1e-6);
     let ref_static = mean_of(&mut ibvs, statics, 5.0, false)?.0.max(1e-6);
     let mut trials = Vec::new();
-    for &rho in &RHO_GRID {
-        for &lambda in &LAMBDA_GRID {
-            for &mu in &MU_GRID {
-                let cfg = MfacConfig {
-                    rho,
-                    lambda,
-                    mu,
-                    feature_scale: TUNED_FEATURE_SCALE,
-                    ..MfacConfig::default()
-                };
-                let mut ctrl = Mfac::new(cfg, rig.arm.n());
-                let (path_error, lost_a) = mean_of(&mut ctrl, &path, 10.0, true)?;
-                let (static_error, lost_b) = mean_of(&mut ctrl, statics, 5.0, false)?;
-                let score = path_error / ref_path + static_error / ref_static;
-                let score = if lost_a || lost_b || !score.is_finite() {
-                    f64::INFINITY
-                } else {
-                    score
-                };
-                trials.push(MfacTrial {
-                    rho,
-                    lambda,
-                    mu,
-                    path_error,
-                    static_error,
-                    score,
-                });
-            }
-        }
+    let grid = LAW_GRID.iter().flat_map(|&law| {
+        RHO_GRID.iter().flat_map(move |&rho| {
+            LAMBDA_GRID
+                .iter()
+                .flat_map(move |&lambda| MU_GRID.iter().map(move |&mu| (law, rho, lambda, mu)))
+        })
+    });
+    for (law, rho, lambda, mu) in grid {
+        let cfg = MfacConfig {
+            rho,
+            lambda,
+            mu,
+            law,
+            feature_scale: TUNED_FEATURE_SCALE,
+            ..MfacConfig::default()
+        };
+        let mut ctrl = Mfac::new(cfg, rig.arm.n());
+        let (path_error, lost_a) = mean_of(&mut ctrl, &path, 10.0, true)?;
+        let (static_error, lost_b) = mean_of(&mut ctrl, statics, 5.0, false)?;
+        let score = path_error / ref_path + static_error / ref_static;
+        let score = if lost_a || lost_b || !score.is_finite() {
+            f64::INFINITY
+        } else {
+            score
+        };
+        trials.push(MfacTrial {
+            law,
+            rho,
+            lambda,
+            mu,
+            path_error,
+            static_error,
+            score,
+        });
     }
     trials.sort_by(|a, b| a.score.total_cmp(&b.score));
     let best = MfacConfig {
+        law: trials[0].law,
         rho: trials[0].rho,
         lambda: trials[0].lambda,
         mu: trials[0].mu,

@@ -538,23 +538,28 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
     let _ = writeln!(s, "\n## MFAC (tuned): how it was chosen\n");
     let _ = writeln!(
         s,
-        "Table 3's MFAC is kept as it is. \"MFAC (tuned)\" divides the features by {} (units of 100 px and 100 mm) and takes ρ, λ and μ from a grid search ({} × {} × {} points) on runs no table uses: the lissajous tuning path with camera noise, and ten static targets of their own seed. The score is each error relative to calibrated IBVS's on the same runs, summed. Best five per rig (all in `mfac_tuning.json`):\n",
+        "Table 3's MFAC is kept as it is. \"MFAC (tuned)\" divides the features by {} (units of 100 px and 100 mm) and takes the control law, ρ, λ and μ from a grid search ({} × {} × {} × {} points) on runs no table uses: the lissajous tuning path with camera noise, and ten static targets of their own seed. The score is each error relative to calibrated IBVS's on the same runs, summed. The law is Table 3's compact form `ρ Φᵀ e / (λ + ‖Φ‖²)` or the exact minimiser of the same one-step criterion, `ρ Φᵀ (ΦΦᵀ + λI)⁻¹ e` (same estimator and parameters; the compact form's weakly observed directions lag whatever ρ). Best five per rig, and the best compact one (all in `mfac_tuning.json`):\n",
         crate::eval::TUNED_FEATURE_SCALE,
+        crate::eval::LAW_GRID.len(),
         crate::eval::RHO_GRID.len(),
         crate::eval::LAMBDA_GRID.len(),
         crate::eval::MU_GRID.len()
     );
     let _ = writeln!(
         s,
-        "| arm | ρ | λ | μ | lissajous error | static error | score |"
+        "| arm | law | ρ | λ | μ | lissajous error | static error | score |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for t in &r.mfac {
-        for tr in t.trials.iter().take(5) {
+        let compact = t
+            .trials
+            .iter()
+            .find(|tr| tr.law == crate::control::MfacLaw::Compact);
+        for tr in t.trials.iter().take(5).chain(compact) {
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} |",
-                t.arm, tr.rho, tr.lambda, tr.mu, tr.path_error, tr.static_error, tr.score
+                "| {} | {:?} | {} | {} | {} | {:.2} | {:.2} | {:.2} |",
+                t.arm, tr.law, tr.rho, tr.lambda, tr.mu, tr.path_error, tr.static_error, tr.score
             );
         }
     }
@@ -567,7 +572,8 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
          - MFAC runs with Table 3's parameters on features in pixels and millimetres. Its step `ρ Φᵀ e / (λ + ‖Φ‖²)` then corrects only \
            about ρ / rank of the error per step (‖Φ‖² ≫ λ), so on moving targets it lags far more than in the paper, whose feature scaling \
            is not stated. Its initial pseudo-Jacobian comes from one probing move per joint (see README). \"MFAC (tuned)\" is our fair \
-           version (above); it still lags on moving targets, since its one-step law has no feed-forward of the target's motion.\n\
+           version (above): scaled features, and the exact minimiser of MFAC's own criterion where that measures better; it still lags on \
+           moving targets, since its one-step law has no feed-forward of the target's motion.\n\
          - The learned controllers' defaults go beyond the paper's literal recipe (the recipe section above says how, and shows both).\n\
          - The paper's trajectories are drawn in a documented workspace frame (centre and scale) so that they stay reachable and visible.\n\
          - α, β of the reward, λ of eq. (9) and the network sizes are not given in the paper; ours are in the configuration below.\n"
