@@ -448,3 +448,48 @@ fn tuned_mfac_reaches_the_papers_mfac_on_the_spiral() {
         r.mean_error.mean
     );
 }
+
+/// Probing without the return takes n steps, one per joint, and still gives each joint's column
+/// of the feature Jacobian (to first order in the probe); with the return it takes 2n.
+#[test]
+fn mfac_probing_estimates_the_jacobian_either_way() {
+    use visor_core::env::ServoEnv;
+    for arm in ["puma560", "wpr1"] {
+        let rig = Rig::preset(arm).unwrap();
+        let n = rig.arm.n();
+        let ep = static_episode(&rig, 1);
+        let truth = Ibvs::new(rig.clone(), IbvsConfig::default()).feature_jacobian(&ep.start_q);
+        for probe_return in [true, false] {
+            let cfg = MfacConfig {
+                probe_return,
+                probe: 1e-4,
+                // No adaptation: Φ stays what probing measured.
+                eta: 0.0,
+                ..MfacConfig::default()
+            };
+            let mut mfac = Mfac::new(cfg, n);
+            let mut env = ServoEnv::new(rig.clone(), EnvConfig::default(), 0).unwrap();
+            env.reset(&ep.start_q).unwrap();
+            env.set_target(ep.targets[0]);
+            let mut dq = vec![0.0; n];
+            let steps = if probe_return { 2 * n } else { n };
+            for _ in 0..steps {
+                mfac.act(&env.state(), &mut dq);
+                assert_eq!(
+                    dq.iter().filter(|v| **v != 0.0).count(),
+                    1,
+                    "one joint a step"
+                );
+                env.step(&dq).unwrap();
+            }
+            // The next call ends probing and controls.
+            mfac.act(&env.state(), &mut dq);
+            assert!(dq.iter().filter(|v| **v != 0.0).count() > 1);
+            let err = (mfac.phi() - &truth).norm() / truth.norm();
+            assert!(
+                err < 1e-2,
+                "{arm}, return {probe_return}: relative error {err:.2e}"
+            );
+        }
+    }
+}

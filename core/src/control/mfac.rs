@@ -29,6 +29,17 @@ pub struct MfacConfig {
     pub feature_scale: f64,
     /// Which control law turns Φ and the error into a step (Table 3's is `compact`).
     pub law: MfacLaw,
+    /// Update Φ with the joint increment actually made (read from the joints in the state)
+    /// instead of the commanded one. They differ when the action bound or a joint limit clips
+    /// the command, and then Φ learns from a move that never happened. Off in Table 3's MFAC.
+    pub measured_du: bool,
+    /// Largest joint step the controller commands (rad; infinite = none). A longer step is
+    /// scaled down as a whole, keeping its direction, instead of being clipped joint by joint
+    /// by the action bound, which turns it. Off in Table 3's MFAC.
+    pub max_step: f64,
+    /// Return each probed joint before probing the next (Table 3's MFAC); without it probing
+    /// takes n steps instead of 2n, and the arm ends n · probe rad from where it started.
+    pub probe_return: bool,
 }
 
 /// The control law. Both minimise MFAC's one-step criterion
@@ -58,6 +69,9 @@ impl Default for MfacConfig {
             probe: 0.01,
             feature_scale: 1.0,
             law: MfacLaw::Compact,
+            measured_du: false,
+            max_step: f64::INFINITY,
+            probe_return: true,
         }
     }
 }
@@ -72,6 +86,8 @@ pub struct Mfac {
     probing: usize,
     prev_y: Option<DVector<f64>>,
     prev_du: DVector<f64>,
+    /// The joints at the previous step (for `measured_du`).
+    prev_q: Vec<f64>,
 }
 
 impl Mfac {
@@ -90,6 +106,7 @@ impl Mfac {
             probing: 0,
             prev_y: None,
             prev_du: DVector::zeros(n),
+            prev_q: Vec::with_capacity(n),
         }
     }
 
@@ -108,6 +125,7 @@ impl Controller for Mfac {
         self.probing = 0;
         self.prev_y = None;
         self.prev_du.fill(0.0);
+        self.prev_q.clear();
         self.phi.fill(0.0);
         self.phi0.fill(0.0);
     }
@@ -115,28 +133,61 @@ impl Controller for Mfac {
     fn act(&mut self, s: &[f64], dq: &mut [f64]) {
         let y = DVector::from_column_slice(&s[..3]) / self.cfg.feature_scale;
         let y_star = DVector::from_column_slice(&s[3..6]) / self.cfg.feature_scale;
-        // Probing: move joint i by +probe, read the response next step, then move back.
-        if self.probing < 2 * self.n {
+        // The last step's increment as the joints report it (see `measured_du`).
+        let q = &s[6..6 + self.n];
+        if self.cfg.measured_du && self.prev_q.len() == self.n {
+            for (j, d) in self.prev_du.iter_mut().enumerate() {
+                *d = q[j] - self.prev_q[j];
+            }
+        }
+        self.prev_q.clear();
+        self.prev_q.extend_from_slice(q);
+        // Probing: move joint i by +probe, read the response next step, then move back (or,
+        // without `probe_return`, go straight on to the next joint, and to control once the
+        // last response is read).
+        let probe_steps = if self.cfg.probe_return {
+            2 * self.n
+        } else {
+            self.n
+        };
+        if self.probing <= probe_steps {
+            let reads = if self.cfg.probe_return {
+                self.probing % 2 == 1
+            } else {
+                self.probing > 0
+            };
             if let Some(prev) = &self.prev_y
-                && self.probing % 2 == 1
+                && reads
             {
-                let j = self.probing / 2;
+                let j = if self.cfg.probe_return {
+                    self.probing / 2
+                } else {
+                    self.probing - 1
+                };
                 let col = (&y - prev) / self.cfg.probe;
                 self.phi0.set_column(j, &col);
             }
-            dq.fill(0.0);
-            if self.probing % 2 == 0 {
-                dq[self.probing / 2] = self.cfg.probe;
-            } else {
-                dq[self.probing / 2] = -self.cfg.probe;
-            }
-            self.probing += 1;
-            if self.probing == 2 * self.n {
+            if self.probing == probe_steps {
                 self.phi = self.phi0.clone();
+                self.probing += 1;
+                if !self.cfg.probe_return {
+                    // The last probe's response is in Φ already: no update from it.
+                    self.prev_y = None;
+                }
+            } else {
+                dq.fill(0.0);
+                if !self.cfg.probe_return {
+                    dq[self.probing] = self.cfg.probe;
+                } else if self.probing % 2 == 0 {
+                    dq[self.probing / 2] = self.cfg.probe;
+                } else {
+                    dq[self.probing / 2] = -self.cfg.probe;
+                }
+                self.probing += 1;
+                self.prev_y = Some(y);
+                self.prev_du = DVector::from_column_slice(dq);
+                return;
             }
-            self.prev_y = Some(y);
-            self.prev_du = DVector::from_column_slice(dq);
-            return;
         }
         // Φ(k) = Φ(k−1) + η (Δy − Φ Δu) Δuᵀ / (μ + ‖Δu‖²)
         if let Some(prev) = &self.prev_y {
@@ -172,6 +223,11 @@ impl Controller for Mfac {
                 }
             }
         };
+        let mut step = step;
+        let amax = step.amax();
+        if amax > self.cfg.max_step {
+            step *= self.cfg.max_step / amax;
+        }
         dq.copy_from_slice(step.as_slice());
         self.prev_y = Some(y);
         self.prev_du = step;

@@ -1,12 +1,21 @@
 //! "MFAC (tuned)": the fair version of the paper's baseline. Table 3's MFAC works on raw pixels
 //! and millimetres, where its step corrects about ρ / 3 of the error (see `control/mfac.rs`), so
-//! it lags far behind the paper's own MFAC figures. Here the features are scaled to units of
-//! 100 px/mm and (law, ρ, λ, μ) are chosen by a grid search on tuning runs that no reported
-//! table uses: the Lissajous path and ten static targets from a seed of their own. The law is
-//! Table 3's compact form or the exact minimiser of the same one-step criterion (see
-//! [`MfacLaw`]); the search has picked the exact one on both rigs, as the compact form's
-//! weakly observed directions lag whatever ρ. The search is
-//! deterministic and takes under a second, so it runs for whatever rig is evaluated.
+//! it lags far behind the paper's own MFAC figures. The tuned one keeps MFAC's estimator and
+//! criterion and fixes what a practitioner would:
+//! - features in units of 100 px/mm, so that Φ is of order one and λ damps as intended;
+//! - the law: Table 3's compact form or the exact minimiser of the same one-step criterion (see
+//!   [`MfacLaw`]); the search picks the exact one on both rigs, as the compact form's weakly
+//!   observed directions lag whatever ρ;
+//! - Φ learns from the joint increment actually made (the joints are in the state), not the
+//!   command that the action bound clipped;
+//! - a step longer than the action bound is shortened as a whole, keeping its direction;
+//! - probing takes n steps (one per joint, no return), not 2n, so a moving target gets less of
+//!   a head start.
+//!
+//! (law, ρ, λ, μ) are chosen by a grid search on tuning runs that no reported table uses: the
+//! Lissajous path (three camera-noise draws) and ten static targets from a seed of their own.
+//! The search is deterministic and takes about a second, so it runs for whatever rig is
+//! evaluated.
 
 use serde::Serialize;
 
@@ -20,6 +29,9 @@ use crate::rig::Rig;
 
 /// Seed of the tuning targets (the reported `static-random` uses 0).
 pub const TUNING_TARGETS_SEED: u64 = 0x7u64 << 32;
+/// Camera-noise seeds of the tuning path (the evaluation's noisy runs use seeds from 1000): a
+/// gain that one noise draw happens to spare, and the next throws off the path, is no fair pick.
+pub const TUNING_NOISE_SEEDS: u64 = 3;
 /// The feature scale of the tuned MFAC (features in units of 100 px and 100 mm).
 pub const TUNED_FEATURE_SCALE: f64 = 100.0;
 /// The grid searched.
@@ -71,6 +83,21 @@ pub fn tune_mfac_cached(rig: &Rig) -> Result<MfacTuning> {
     Ok(t)
 }
 
+/// The tuned MFAC's settings around one grid point (see the module docs).
+fn tuned_config(law: MfacLaw, rho: f64, lambda: f64, mu: f64) -> MfacConfig {
+    MfacConfig {
+        rho,
+        lambda,
+        mu,
+        law,
+        feature_scale: TUNED_FEATURE_SCALE,
+        measured_du: true,
+        max_step: EnvConfig::default().action_bound,
+        probe_return: false,
+        ..MfacConfig::default()
+    }
+}
+
 /// Grid-searches (law, ρ, λ, μ) of MFAC with scaled features on `rig`'s tuning runs: the Lissajous
 /// path with the camera's noise on (the tracking experiments are noisy, and a gain that only
 /// works on clean features is no fair baseline), and ten noise-free static targets.
@@ -87,15 +114,18 @@ pub fn tune_mfac(rig: &Rig) -> Result<MfacTuning> {
             noise,
             ..EnvConfig::default()
         };
+        let seeds = if noise { TUNING_NOISE_SEEDS } else { 1 };
         let mut sum = 0.0;
         let mut lost = false;
         for ep in eps {
-            let tr = run_episode(rig, &env, ctrl, ep, 0)?;
-            let m = run_metrics(&tr.features, &tr.targets, &tr.lost, thr);
-            lost |= m.feature_losses > 0;
-            sum += m.mean_error;
+            for seed in 0..seeds {
+                let tr = run_episode(rig, &env, ctrl, ep, seed)?;
+                let m = run_metrics(&tr.features, &tr.targets, &tr.lost, thr);
+                lost |= m.feature_losses > 0;
+                sum += m.mean_error;
+            }
         }
-        Ok((sum / eps.len().max(1) as f64, lost))
+        Ok((sum / (eps.len() as u64 * seeds).max(1) as f64, lost))
     };
     let mut ibvs = Ibvs::new(rig.clone(), IbvsConfig::default());
     let ref_path = mean_of(&mut ibvs, &path, 10.0, true)?.0.max(1e-6);
@@ -109,14 +139,7 @@ pub fn tune_mfac(rig: &Rig) -> Result<MfacTuning> {
         })
     });
     for (law, rho, lambda, mu) in grid {
-        let cfg = MfacConfig {
-            rho,
-            lambda,
-            mu,
-            law,
-            feature_scale: TUNED_FEATURE_SCALE,
-            ..MfacConfig::default()
-        };
+        let cfg = tuned_config(law, rho, lambda, mu);
         let mut ctrl = Mfac::new(cfg, rig.arm.n());
         let (path_error, lost_a) = mean_of(&mut ctrl, &path, 10.0, true)?;
         let (static_error, lost_b) = mean_of(&mut ctrl, statics, 5.0, false)?;
@@ -137,14 +160,8 @@ pub fn tune_mfac(rig: &Rig) -> Result<MfacTuning> {
         });
     }
     trials.sort_by(|a, b| a.score.total_cmp(&b.score));
-    let best = MfacConfig {
-        law: trials[0].law,
-        rho: trials[0].rho,
-        lambda: trials[0].lambda,
-        mu: trials[0].mu,
-        feature_scale: TUNED_FEATURE_SCALE,
-        ..MfacConfig::default()
-    };
+    let t = &trials[0];
+    let best = tuned_config(t.law, t.rho, t.lambda, t.mu);
     Ok(MfacTuning {
         arm: rig.arm.name.clone(),
         best,
