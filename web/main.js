@@ -269,8 +269,9 @@ function wire() {
     if (state.trainer) return;
     try {
       state.trainedHere = false;
-      // 16 episodes of 800 steps and 20,000 gradient steps: about 15 s in the page.
-      state.trainer = new BrowserTrainer(state.demo.arm(), 16, 800, 20000, 7);
+      // 100 episodes of 128 steps (many short walks cover more of the joint space than a few
+      // long ones: README's collection study) and 20,000 gradient steps: about 15 s in the page.
+      state.trainer = new BrowserTrainer(state.demo.arm(), 100, 128, 20000, 7);
     } catch (e) { showError(String(e.message || e)); }
   };
   $('policyfile').onchange = async () => {

@@ -304,8 +304,8 @@ def main():
     ap.add_argument("--controller", action="store_true",
                     help="serve visor's whole learned controller (step guard, static-target aids, step "
                          "limits; `serve-policy --controller`) instead of the bare policy")
-    ap.add_argument("--record-episodes", type=int, default=16)
-    ap.add_argument("--record-steps", type=int, default=2000)
+    ap.add_argument("--record-episodes", type=int, default=256)
+    ap.add_argument("--record-steps", type=int, default=125)
     ap.add_argument("--policy", help="evaluate this trained policy instead of collecting and training")
     a = ap.parse_args()
     os.makedirs(a.out, exist_ok=True)

@@ -483,7 +483,7 @@ fn mn_md3_bc_drives_a_kuka_iiwa_in_pybullet() {
     let r: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("report.json")).unwrap()).unwrap();
     let imp = &r["imports"]["pybullet"];
-    assert_eq!(imp["rows"], 16 * 2001);
+    assert_eq!(imp["rows"], 256 * 126);
     assert!(imp["rows_kept"].as_u64().unwrap() > 30_000, "{imp}");
     assert_eq!(r["rows"].as_array().unwrap().len(), 4);
     let fk = r["fk_max_error_m"].as_f64().unwrap();

@@ -14,8 +14,9 @@ const here = path.dirname(fileURLToPath(import.meta.url));
 const repo = path.resolve(here, '..', '..');
 const visorBin = process.env.VISOR_BIN || path.join(repo, 'target', 'debug', 'visor');
 // Documented threshold: MN-MD3+BC's mean error over the last 50 of 400 circle steps on the
-// puma560, with the bundled policy (2.69 ± 0.77 over the full circle in `visor reproduce`).
-const CIRCLE_THRESHOLD = 8;
+// puma560, with the bundled policy (2.07 ± 0.17 over the full circle in `visor reproduce`, 2.08
+// over those 50 steps in the page).
+const CIRCLE_THRESHOLD = 4;
 
 let server, browser, page, port;
 const consoleErrors = [];
@@ -77,6 +78,7 @@ test('MN-MD3+BC tracks the circle below the documented threshold', async () => {
   await page.evaluate(() => { window.visor.state.demo.reset(); window.visor.stepN(400); });
   const mn = await row('mnmd3bc');
   const mfac = await row('mfac');
+  console.log(`bundled policy: circle error (last 50 steps) ${mn.recent}, MFAC ${mfac.recent}`);
   assert.ok(mn.recent < CIRCLE_THRESHOLD, `MN-MD3+BC recent error ${mn.recent}`);
   assert.ok(mn.recent < mfac.recent, `MN-MD3+BC ${mn.recent} should beat MFAC ${mfac.recent}`);
   const us = await page.evaluate(() => window.visor.state.stepMicros);
@@ -137,5 +139,8 @@ test('a policy trained in the page replaces MN-MD3+BC and runs', async () => {
   const mn = await row('mnmd3bc');
   assert.ok(Number.isFinite(mn.recent), `error ${mn.recent}`);
   console.log(`policy trained in the page: circle error (last 50 steps) ${mn.recent}`);
+  // A fifth of the full training (20,000 steps, 12,800 recorded): it tracks, if not as well as
+  // the bundled policy (3.9 px here, against 157 with the earlier 16 walks of 800 steps).
+  assert.ok(mn.recent < 15, `policy trained in the page: circle error ${mn.recent}`);
   assert.deepEqual(consoleErrors, []);
 });

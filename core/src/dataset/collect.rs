@@ -9,7 +9,14 @@ use crate::camera::{Features, normal};
 use crate::error::{Error, Result};
 use crate::rig::Rig;
 
-/// Collection settings; defaults are the paper's (16 episodes of at most 2,000 steps, |Δq| < 0.05).
+/// Collection settings. The defaults keep the paper's budget (about 32,000 recorded steps,
+/// |Δq| < 0.05) but spread it over 256 episodes of at most 125 steps instead of the paper's 16 of
+/// 2,000 ([`CollectConfig::paper`]): every episode starts from a random pose, so more, shorter
+/// walks cover far more of the joint space, and a policy's input includes the joints. Measured by
+/// the collection study (`bench/study/collect_*.toml`, 3 seeds a point, on paths and targets no
+/// reported table uses): 16 × 2,000 scored 2.43 × IBVS on the wpr1 and 1.10 × on the puma560,
+/// 256 × 125 1.12 × and 0.85 ×; one 16-episode dataset of another seed left the wpr1's
+/// Lissajous path at 61 px, where 64 episodes of the same seed gave 2.2.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CollectConfig {
@@ -25,7 +32,7 @@ pub struct CollectConfig {
     pub persistence: f64,
     /// Pull of each joint back toward the episode's start pose (1/step²). The paper does not say
     /// how its random motion stays in the camera's view; a weak spring keeps the walk a bounded
-    /// excursion around a random start, so most episodes survive their 2,000 steps as the
+    /// excursion around a random start, so most episodes survive the paper's 2,000 steps as the
     /// paper's do (about 15 of 16), while 16 random starts spread the data over the workspace.
     pub spring: f64,
     /// Fraction of the image width/height kept clear around the start features, so an episode
@@ -39,8 +46,8 @@ pub struct CollectConfig {
 impl Default for CollectConfig {
     fn default() -> Self {
         CollectConfig {
-            episodes: 16,
-            steps: 2000,
+            episodes: 256,
+            steps: 125,
             max_step: 0.05,
             accel_sigma: 0.006,
             persistence: 0.9,
@@ -53,6 +60,15 @@ impl Default for CollectConfig {
 }
 
 impl CollectConfig {
+    /// The paper's collection: 16 episodes of at most 2,000 steps (§4.1.1).
+    pub fn paper() -> Self {
+        CollectConfig {
+            episodes: 16,
+            steps: 2000,
+            ..Default::default()
+        }
+    }
+
     pub fn validate(&self) -> Result<()> {
         if self.episodes == 0 || self.steps < 2 {
             return Err(Error::config(

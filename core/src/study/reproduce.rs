@@ -29,7 +29,10 @@ pub struct ReproducePlan {
     /// Training seeds of the paper's literal recipe (k = 1 data, raw `[f, f*, q]` input),
     /// reported beside the default recipe.
     pub compare_seeds: usize,
+    /// Collection of the default recipe's datasets.
     pub collect: CollectConfig,
+    /// Collection of the literal recipe's dataset: the paper's 16 episodes of 2,000 steps.
+    pub collect_literal: CollectConfig,
     pub eval_noise_seeds: usize,
 }
 
@@ -46,12 +49,21 @@ impl ReproducePlan {
             compare_seeds: if quick { seeds.min(2) } else { seeds.min(3) },
             collect: if quick {
                 CollectConfig {
-                    episodes: 8,
-                    steps: 1000,
+                    episodes: 64,
+                    steps: 125,
                     ..Default::default()
                 }
             } else {
                 CollectConfig::default()
+            },
+            collect_literal: if quick {
+                CollectConfig {
+                    episodes: 4,
+                    steps: 2000,
+                    ..Default::default()
+                }
+            } else {
+                CollectConfig::paper()
             },
             eval_noise_seeds: if quick { 2 } else { 3 },
         }
@@ -128,7 +140,12 @@ pub fn run_reproduce(
     let mut datasets: Vec<Dataset> = Vec::new();
     for (arm, tag, recipe, _) in &specs {
         let rig = Rig::preset(arm)?;
-        let ds = dataset::build(&rig, &env, &plan.collect, recipe, |_, _| {})?;
+        let collect = if *tag == "literal" {
+            &plan.collect_literal
+        } else {
+            &plan.collect
+        };
+        let ds = dataset::build(&rig, &env, collect, recipe, |_, _| {})?;
         dataset::save(
             &ds,
             &data_dir.join(format!("{arm}_{tag}.visor")),
@@ -401,9 +418,11 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
     }
     let _ = writeln!(
         s,
-        "\n- **Literal** (`visor dataset --recombine literal`, training config `encoding = \"raw\"`): the paper's eq. (16)–(17) \
-           dataset, every target the very next recorded feature, and the network fed `[f, f*, q]` as eq. (12) states it.\n\
-         - **Default**: the same 30,000 recorded steps plus their exact recombinations (any two states of an episode whose joint \
+        "\n- **Literal** (`visor dataset --recombine literal --episodes 16 --steps 2000`, training config `encoding = \"raw\"`): the paper's \
+           collection (16 random walks of 2,000 steps) and eq. (16)–(17) dataset, every target the very next recorded feature, and the \
+           network fed `[f, f*, q]` as eq. (12) states it.\n\
+         - **Default**: the same budget of about 30,000 recorded steps, spread over 256 walks of 125 steps from as many random starts \
+           (more of the joint space: the collection study in `bench/study/`), plus their exact recombinations (any two states of an episode whose joint \
            difference is within the action bound are an exact one-step transition, both ways, since the scene is static; plus \
            hold transitions, a = 0 on the target), and the network fed `[f, f* − f, q]` with `f* − f` shortened to the data's \
            99th-percentile reach. The state the controller receives is still `[f, f*, q]`; the mapping is part of the policy.\n"
