@@ -458,3 +458,24 @@ fn state_encoding_is_stored_with_the_policy_and_old_files_load_raw() {
         .to_string();
     assert!(e.contains("error_clip"), "{e}");
 }
+
+/// The benchmark's traffic model counts each stack's parameters as the README's formula says:
+/// for the puma560 layout at 256-256 with M = 3 and d = 2, 13.3 MB a step per agent, K times
+/// that for K stacked agents.
+#[test]
+fn the_traffic_model_counts_parameters_per_use() {
+    let data = toy(100);
+    let mut be = Cpu::new();
+    let cfg = TrainConfig::preset(Algo::Mnmd3bc);
+    let one = Trainer::new(&mut be, cfg.clone(), 1, &data, 0.05).unwrap();
+    // Critic (12 → 256 → 256 → 1) × 3 and actor (9 → 256 → 256 → 3), weights and biases.
+    let pc = 3.0 * (12.0 * 256.0 + 256.0 + 256.0 * 256.0 + 256.0 + 256.0 + 1.0);
+    let pa = 9.0 * 256.0 + 256.0 + 256.0 * 256.0 + 256.0 + 256.0 * 3.0 + 3.0;
+    assert_eq!(one.critic.param_count() as f64, pc);
+    assert_eq!(one.actor.param_count() as f64, pa);
+    let want = 4.0 * (11.0 * pc + pa + (13.0 * pa + 5.0 * pc) / 2.0);
+    assert_eq!(one.bytes_per_step(), want);
+    assert!((want / 1e6 - 13.3).abs() < 0.05, "{want}");
+    let four = Trainer::new(&mut be, cfg, 4, &data, 0.05).unwrap();
+    assert_eq!(four.bytes_per_step(), 4.0 * want);
+}

@@ -7,7 +7,7 @@ use visor_core::Rig;
 use visor_core::algo::{TrainConfig, Trainer};
 use visor_core::dataset::{self, CollectConfig, RecombineConfig};
 use visor_core::env::EnvConfig;
-use visor_core::tensor::{Backend, Cpu, SplitStats, peak_gflops};
+use visor_core::tensor::{Backend, Cpu, SplitStats, peak_gflops, stream_gbps};
 
 use crate::args::{BenchCommand, BenchTrainArgs};
 use crate::backend::{Chosen, choose};
@@ -27,6 +27,12 @@ struct Row {
     /// The measured FMA peak of the threads this row used (CPU only), and gflops / peak.
     peak_gflops: Option<f64>,
     of_peak: Option<f64>,
+    /// The traffic model of one step (`Trainer::bytes_per_step`) and what it comes to at the
+    /// measured rate, against the measured triad bandwidth of the same threads (CPU only).
+    mb_per_step: f64,
+    model_gbps: f64,
+    stream_gbps: Option<f64>,
+    of_stream: Option<f64>,
     /// CPU, 2 threads: what the split did in the timed steps (runs handed over and taken back
     /// from a late worker, runs done solo because that measured faster).
     split: Option<SplitStats>,
@@ -95,10 +101,13 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
                 let t = crate::backend::cpu_threads(Some(t))?;
                 let mut be = Cpu::with_threads(t);
                 let peak = peak_gflops(be.simd(), t, Duration::from_millis(300));
+                let bw = stream_gbps(t, Duration::from_millis(300));
                 let stats = |b: &Cpu| (b.threads() == 2).then(|| b.split_stats());
                 for mut r in train_on(&mut be, &a, stats)? {
                     r.peak_gflops = Some(peak);
                     r.of_peak = Some(r.gflops / peak);
+                    r.stream_gbps = Some(bw);
+                    r.of_stream = Some(r.model_gbps / bw);
                     rows.push(r);
                 }
             }
@@ -160,6 +169,7 @@ fn train_on<B: Backend>(
                 });
                 let sps = a.steps as f64 / secs;
                 let flops = tr.flops_per_step();
+                let bytes = tr.bytes_per_step();
                 rows.push(Row {
                     backend: be.name(),
                     contend: a.contend,
@@ -172,6 +182,10 @@ fn train_on<B: Backend>(
                     gflops: flops * sps / 1e9,
                     peak_gflops: None,
                     of_peak: None,
+                    mb_per_step: bytes / 1e6,
+                    model_gbps: bytes * sps / 1e9,
+                    stream_gbps: None,
+                    of_stream: None,
                     split,
                 });
             }
@@ -185,7 +199,7 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(rows)?);
     } else {
         println!(
-            "backend              agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s  of measured peak  split: taken back / solo"
+            "backend              agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s  of measured peak  MB/step  GB/s  of measured triad  split: taken back / solo"
         );
         for r in rows {
             let of_peak = match (r.of_peak, r.peak_gflops) {
@@ -200,8 +214,12 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
                 ),
                 _ => "-".into(),
             };
+            let of_stream = match (r.of_stream, r.stream_gbps) {
+                (Some(f), Some(b)) => format!("{:>5.0}% of {b:.1}", 100.0 * f),
+                _ => "-".into(),
+            };
             println!(
-                "{:<19}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}  {of_peak:<16}  {split}",
+                "{:<19}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}  {of_peak:<16}  {:>7.1}  {:>4.1}  {of_stream:<17}  {split}",
                 r.backend,
                 r.agents,
                 r.batch,
@@ -209,7 +227,9 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
                 r.steps_per_s,
                 r.steps_per_s_aggregate,
                 r.mflop_per_step,
-                r.gflops
+                r.gflops,
+                r.mb_per_step,
+                r.model_gbps
             );
         }
     }

@@ -458,6 +458,22 @@ impl<B: Backend> Trainer<B> {
         }
     }
 
+    /// Bytes of parameter-sized traffic in one step if no parameter-sized buffer stayed in cache
+    /// between its uses: the memory-bound model of a stacked step (README, Benchmarks). With P_c
+    /// and P_a the critics' and actor's parameters (whole stacks) and d the policy delay, every
+    /// step reads the target critics, the critics twice (forward, input gradient), writes their
+    /// gradient, runs Adam over them (reads p, g, m, v; writes p, m, v) and reads the target
+    /// actor: `11 P_c + P_a`; every d-th step adds the actor update (actor forward, critics
+    /// forward and input gradient, actor input gradient and weight gradient, Adam) and both soft
+    /// updates (read p and t, write t): `(13 P_a + 5 P_c) / d`. Activations (a few KB at batch
+    /// 8) are left out.
+    pub fn bytes_per_step(&self) -> f64 {
+        let pc = self.critic.param_count() as f64;
+        let pa = self.actor.param_count() as f64;
+        let d = self.cfg.policy_delay as f64;
+        4.0 * (11.0 * pc + pa + (13.0 * pa + 5.0 * pc) / d)
+    }
+
     /// FLOPs of one step (GEMMs only, counted as the code runs them). See README for the formula.
     pub fn flops_per_step(&self) -> f64 {
         let fwd_a = self.actor.forward_flops() as f64;

@@ -141,6 +141,14 @@ impl<B: Backend> StackedMlp<B> {
     }
 
     /// FLOPs of one forward pass.
+    /// Parameters of the whole stack (weights and biases of every member).
+    pub fn param_count(&self) -> usize {
+        self.layers
+            .iter()
+            .map(|l| self.groups * (l.inp * l.out + l.out))
+            .sum()
+    }
+
     pub fn forward_flops(&self) -> u64 {
         self.layers
             .iter()

@@ -9,7 +9,7 @@ mod peak;
 mod pool;
 mod simd;
 
-pub use peak::peak_gflops;
+pub use peak::{peak_gflops, stream_gbps};
 pub use pool::SplitStats;
 pub use simd::Simd;
 #[cfg(target_arch = "x86_64")]

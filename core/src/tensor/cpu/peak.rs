@@ -109,3 +109,42 @@ fma_chains!(
     _mm256_fmadd_ps,
     first256
 );
+
+/// GB/s of a STREAM-style triad (`a = b + s · c`, counted as 12 bytes an element: two reads and
+/// one write) over arrays far larger than any cache, on `threads` threads at once, each for
+/// about `time`. The memory-traffic counterpart of [`peak_gflops`]: stacked agents at batch 8
+/// stream every agent's weights, gradients and moments each step, so their throughput is
+/// bounded by this, not by FLOPs.
+pub fn stream_gbps(threads: usize, time: Duration) -> f64 {
+    /// Elements per array: 3 × 32 MiB a thread, well past the last-level cache.
+    const LEN: usize = 8 << 20;
+    let threads = threads.max(1);
+    std::thread::scope(|s| {
+        let hs: Vec<_> = (0..threads)
+            .map(|_| {
+                s.spawn(move || {
+                    let b = vec![1.0f32; LEN];
+                    let c = vec![2.0f32; LEN];
+                    let mut a = vec![0.0f32; LEN];
+                    // One untimed pass faults the pages in.
+                    triad(&mut a, &b, &c, 0.5);
+                    let t0 = Instant::now();
+                    let mut passes = 0u64;
+                    while t0.elapsed() < time || passes == 0 {
+                        triad(&mut a, &b, &c, 0.5);
+                        passes += 1;
+                    }
+                    std::hint::black_box(&a);
+                    (passes * LEN as u64 * 12) as f64 / t0.elapsed().as_secs_f64() / 1e9
+                })
+            })
+            .collect();
+        hs.into_iter().map(|h| h.join().unwrap_or(0.0)).sum()
+    })
+}
+
+fn triad(a: &mut [f32], b: &[f32], c: &[f32], s: f32) {
+    for ((a, &b), &c) in a.iter_mut().zip(b).zip(c) {
+        *a = b + s * c;
+    }
+}
