@@ -103,10 +103,19 @@ fn collection_is_deterministic() {
 #[test]
 fn default_collection_keeps_about_the_papers_thirty_thousand_steps() {
     let rig = Rig::preset("puma560").unwrap();
-    let col = dataset::collect(&rig, &CollectConfig::default(), |_, _| {}).unwrap();
-    let steps: usize = col.episodes.iter().map(|e| e.q.len()).sum();
-    assert_eq!(col.episodes.len() + col.discarded, 16);
-    assert!((24_000..=32_016).contains(&steps), "kept {steps} steps");
+    // The default spends the paper's budget on 256 short walks; the paper's own is 16 long ones.
+    for (cfg, episodes) in [
+        (CollectConfig::default(), 256),
+        (CollectConfig::paper(), 16),
+    ] {
+        let col = dataset::collect(&rig, &cfg, |_, _| {}).unwrap();
+        let steps: usize = col.episodes.iter().map(|e| e.q.len()).sum();
+        assert_eq!(col.episodes.len() + col.discarded, episodes);
+        assert!(
+            (24_000..=episodes * (cfg.steps + 1)).contains(&steps),
+            "{episodes} episodes kept {steps} steps"
+        );
+    }
 }
 
 fn tmp(name: &str) -> std::path::PathBuf {
