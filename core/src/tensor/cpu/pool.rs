@@ -275,8 +275,12 @@ pub struct SplitStats {
     pub solo: u64,
 }
 
-/// Parallel runs per measured window (about 0.1 s of batch-8 training).
+/// Parallel runs per window of the chosen mode (about 0.1 s of batch-8 training).
 const WINDOW: u32 = 8192;
+/// Parallel runs per probe window (each mode is timed over this many). Shorter than a window:
+/// on a busy machine the hand-off probe is the slow part, and it is what a contended run pays
+/// for watching whether the machine has gone quiet.
+const PROBE_WINDOW: u32 = 2048;
 /// A longer pause between two runs is not counted.
 const GAP: Duration = Duration::from_millis(1);
 /// Windows spent on the chosen mode before measuring both again: from `EXPLOIT_MIN`, doubled
@@ -290,7 +294,8 @@ const EXPLOIT_MAX: u32 = 64;
 /// after it claimed part 1, and the caller then waits a whole time slice; meanwhile a spinning
 /// worker takes CPU the caller would have had. Stealing (above) covers a worker that is merely
 /// late; this covers the rest: every so often one window of parallel runs is timed handing
-/// off and one running solo (the worker parks), and the faster mode runs for the next windows.
+/// off and one running solo (the worker parks), both of [`PROBE_WINDOW`] runs, and the faster
+/// mode runs for the next windows.
 /// Either mode computes the same two parts, so the choice never changes a result. The time
 /// counted is a window's wall time from its first call to its last, everything between the ops
 /// included (a spinning worker slows the caller there too), less any gap over `GAP` between
@@ -344,7 +349,11 @@ impl Adapt {
         };
         self.spent += end.duration_since(from);
         self.last_end = Some(end);
-        if self.runs < WINDOW {
+        let len = match self.phase {
+            Phase::ProbeHandOff | Phase::ProbeSolo(_) => PROBE_WINDOW,
+            Phase::Exploit(_) => WINDOW,
+        };
+        if self.runs < len {
             return;
         }
         let spent = std::mem::take(&mut self.spent);
