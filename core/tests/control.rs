@@ -493,3 +493,43 @@ fn mfac_probing_estimates_the_jacobian_either_way() {
         }
     }
 }
+
+/// Integral action on moving targets: on the tuning paths of both rigs (noise off), the bundled
+/// policies track with a smaller mean error with it than without, and with camera noise on it
+/// does not make tracking worse by more than a tenth.
+#[test]
+fn moving_integral_action_removes_the_tracking_bias() {
+    use visor_core::algo::load_policy;
+    use visor_core::control::{GuardConfig, PolicyController};
+    use visor_core::eval::Experiment;
+    use visor_core::eval::experiments::episodes;
+    for arm in ["puma560", "wpr1"] {
+        let p = load_policy(
+            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join(format!("../web/policies/{arm}_mnmd3bc.safetensors")),
+        )
+        .unwrap();
+        let rig = Rig::from_spec(p.rig.clone()).unwrap();
+        let ep = &episodes(&rig, &Experiment::Lissajous, 0).unwrap()[0];
+        let mean = |gain: f64, noise: bool| {
+            let guard = GuardConfig {
+                moving_integral_gain: gain,
+                ..GuardConfig::default()
+            };
+            let env = EnvConfig {
+                noise,
+                ..EnvConfig::default()
+            };
+            let mut c = PolicyController::new(p.clone()).with_guard(guard);
+            let tr = run_episode(&rig, &env, &mut c, ep, 3).unwrap();
+            run_metrics(&tr.features, &tr.targets, &tr.lost, 10.0).mean_error
+        };
+        let (off, on) = (mean(0.0, false), mean(0.1, false));
+        assert!(on < 0.9 * off, "{arm}: {on:.3} with, {off:.3} without");
+        let (off, on) = (mean(0.0, true), mean(0.1, true));
+        assert!(
+            on < 1.1 * off,
+            "{arm}, noise: {on:.3} with, {off:.3} without"
+        );
+    }
+}

@@ -27,6 +27,15 @@
 //!   term of a PI loop (clamped to the error clip against wind-up). With both, same targets:
 //!   mean error 10.53, MAE at step 50 0.09; κ ∈ {0.2, 0.3, 0.5} and radius 5 or 10 px gave
 //!   10.53–10.63.
+//! - **Integral action on moving targets** (`moving_integral_gain`, 0.1). Along a path the
+//!   inverse model's bias varies slowly, so the same PI term removes it; what it sums is where
+//!   each step landed against the target it was given (the error before a step also holds the
+//!   target's next move, and summing that made tracking several times worse). Chosen on the
+//!   tuning paths (lissajous, `bench/study/*.csv`) with this build's policies: without noise
+//!   gains 0.1 / 0.2 / 0.5 took the puma560's lissajous from 1.35 to 0.74 / 0.57 / 0.36 and the
+//!   wpr1's zigzag from 1.29 to 0.65 / 0.49 / 0.35; with camera noise on, 0.1 still helped on all
+//!   five paths (wpr1 zigzag 1.94 → 1.80) where 0.2 was even and 0.5 worse (2.31), as the sum
+//!   integrates the noise too.
 
 use serde::{Deserialize, Serialize};
 
@@ -51,6 +60,10 @@ pub struct GuardConfig {
     /// units) within which it accumulates; 0 turns it off.
     pub integral_gain: f64,
     pub integral_radius: f64,
+    /// The same integral action on a moving target (one that moves by at most the error clip a
+    /// step), with its own gain; 0 turns it off. It removes the inverse model's slowly varying
+    /// bias along a path, the way a PI loop tracks.
+    pub moving_integral_gain: f64,
 }
 
 impl Default for GuardConfig {
@@ -63,6 +76,7 @@ impl Default for GuardConfig {
             extrapolate: true,
             integral_gain: 0.3,
             integral_radius: 5.0,
+            moving_integral_gain: 0.1,
         }
     }
 }
@@ -89,6 +103,8 @@ pub struct PolicyController {
     /// Steps spent on the current target (0 on a new one: a moving target is always at 0).
     static_steps: usize,
     integral: [f64; 3],
+    /// The target of the previous step (to tell a moving target from a new one).
+    prev_target: Option<[f64; 3]>,
     /// The state with the integral-shifted target (reused, so a step allocates nothing).
     shifted: Vec<f64>,
 }
@@ -110,6 +126,7 @@ impl PolicyController {
             actor,
             static_steps: 0,
             integral: [0.0; 3],
+            prev_target: None,
             shifted: Vec::new(),
         }
     }
@@ -176,11 +193,15 @@ impl Controller for PolicyController {
     fn reset(&mut self) {
         self.static_steps = 0;
         self.integral = [0.0; 3];
+        self.prev_target = None;
         self.best = None;
         self.just_undone = false;
         self.scale = 1.0;
     }
     fn act(&mut self, s: &[f64], dq: &mut [f64]) {
+        let target = [s[3], s[4], s[5]];
+        let prev = self.prev_target.replace(target);
+        let moved = prev.map(|p| feature_distance(&p, &target));
         if self.guard.enabled && self.guard_step(s, dq) {
             return;
         }
@@ -192,13 +213,28 @@ impl Controller for PolicyController {
         let norm = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
         let clip = self.policy.input.error_clip as f64;
         let g = &self.guard;
-        if self.static_steps == 0 {
+        // Static target: its own gain from the second step on. Moving target (a step of at most
+        // the clip): the moving gain. A jump or the first step: start over.
+        let gain = match moved {
+            _ if self.static_steps > 0 => g.integral_gain,
+            Some(d) if d > 0.0 && d <= clip => g.moving_integral_gain,
+            _ => 0.0,
+        };
+        // What the integral sums is where the last step landed against the target it was given
+        // (on a static target, the error itself): before a step on a moving target the error
+        // also holds the target's next move, which is no bias to remove.
+        let landed = match prev {
+            Some(p) => [p[0] - s[0], p[1] - s[1], p[2] - s[2]],
+            None => e,
+        };
+        let landed_norm = feature_distance(&[0.0; 3], &landed);
+        if gain <= 0.0 {
             self.integral = [0.0; 3];
-        } else if g.integral_gain > 0.0 && norm < g.integral_radius && norm.is_finite() {
-            for (i, v) in self.integral.iter_mut().zip(e) {
+        } else if landed_norm < g.integral_radius {
+            for (i, v) in self.integral.iter_mut().zip(landed) {
                 *i += v;
             }
-            let shift = g.integral_gain * self.integral.iter().map(|v| v * v).sum::<f64>().sqrt();
+            let shift = gain * self.integral.iter().map(|v| v * v).sum::<f64>().sqrt();
             if clip.is_finite() && shift > clip {
                 self.integral.iter_mut().for_each(|v| *v *= clip / shift);
             }
@@ -209,7 +245,7 @@ impl Controller for PolicyController {
             self.shifted.clear();
             self.shifted.extend_from_slice(s);
             for c in 0..3 {
-                self.shifted[3 + c] += g.integral_gain * self.integral[c];
+                self.shifted[3 + c] += gain * self.integral[c];
             }
             self.actor.act(&self.policy, &self.shifted, dq, self.scale);
         }
