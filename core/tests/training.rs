@@ -366,6 +366,8 @@ fn policy_controller_matches_the_reference_forward() {
         let s: Vec<f64> = data.obs(i).iter().map(|&v| v as f64).collect();
         let want = pol.act(&s).unwrap();
         let mut got = vec![0.0; 3];
+        // Each state on its own: a first step, before any aid has a history to act on.
+        c.reset();
         c.act(&s, &mut got);
         for (a, b) in got.iter().zip(&want) {
             assert!((a - b).abs() < 1e-6, "{a} vs {b}");
