@@ -14,7 +14,7 @@ const here = path.dirname(fileURLToPath(import.meta.url));
 const repo = path.resolve(here, '..', '..');
 const visorBin = process.env.VISOR_BIN || path.join(repo, 'target', 'debug', 'visor');
 // Documented threshold: MN-MD3+BC's mean error over the last 50 of 400 circle steps on the
-// puma560, with the bundled policy (2.07 ± 0.17 over the full circle in `visor reproduce`, 2.08
+// puma560, with the bundled policy (1.80 ± 0.20 over the full circle in `visor reproduce`, 1.41
 // over those 50 steps in the page).
 const CIRCLE_THRESHOLD = 4;
 
@@ -140,7 +140,7 @@ test('a policy trained in the page replaces MN-MD3+BC and runs', async () => {
   assert.ok(Number.isFinite(mn.recent), `error ${mn.recent}`);
   console.log(`policy trained in the page: circle error (last 50 steps) ${mn.recent}`);
   // A fifth of the full training (20,000 steps, 12,800 recorded): it tracks, if not as well as
-  // the bundled policy (3.9 px here, against 157 with the earlier 16 walks of 800 steps).
+  // the bundled policy (3.4 px here, against 157 with the earlier 16 walks of 800 steps).
   assert.ok(mn.recent < 15, `policy trained in the page: circle error ${mn.recent}`);
   assert.deepEqual(consoleErrors, []);
 });
