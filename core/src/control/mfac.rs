@@ -114,6 +114,23 @@ impl Mfac {
     pub fn phi(&self) -> &DMatrix<f64> {
         &self.phi
     }
+
+    /// Probing step k's move: which joint, and which way.
+    fn probe_move(&self, k: usize) -> (usize, f64) {
+        match self.cfg.probe_return {
+            true if k % 2 == 1 => (k / 2, -1.0),
+            true => (k / 2, 1.0),
+            false => (k, 1.0),
+        }
+    }
+
+    /// The joint whose outward probe the features at probing step k answer, if any.
+    fn probed_joint(&self, k: usize) -> Option<usize> {
+        match self.cfg.probe_return {
+            true => (k % 2 == 1).then_some(k / 2),
+            false => k.checked_sub(1),
+        }
+    }
 }
 
 impl Controller for Mfac {
@@ -151,42 +168,24 @@ impl Controller for Mfac {
             self.n
         };
         if self.probing <= probe_steps {
-            let reads = if self.cfg.probe_return {
-                self.probing % 2 == 1
-            } else {
-                self.probing > 0
-            };
-            if let Some(prev) = &self.prev_y
-                && reads
-            {
-                let j = if self.cfg.probe_return {
-                    self.probing / 2
-                } else {
-                    self.probing - 1
-                };
+            if let (Some(prev), Some(j)) = (&self.prev_y, self.probed_joint(self.probing)) {
                 let col = (&y - prev) / self.cfg.probe;
                 self.phi0.set_column(j, &col);
             }
-            if self.probing == probe_steps {
-                self.phi = self.phi0.clone();
-                self.probing += 1;
-                if !self.cfg.probe_return {
-                    // The last probe's response is in Φ already: no update from it.
-                    self.prev_y = None;
-                }
-            } else {
+            if self.probing < probe_steps {
+                let (j, sign) = self.probe_move(self.probing);
                 dq.fill(0.0);
-                if !self.cfg.probe_return {
-                    dq[self.probing] = self.cfg.probe;
-                } else if self.probing % 2 == 0 {
-                    dq[self.probing / 2] = self.cfg.probe;
-                } else {
-                    dq[self.probing / 2] = -self.cfg.probe;
-                }
+                dq[j] = sign * self.cfg.probe;
                 self.probing += 1;
                 self.prev_y = Some(y);
                 self.prev_du = DVector::from_column_slice(dq);
                 return;
+            }
+            self.phi = self.phi0.clone();
+            self.probing += 1;
+            if !self.cfg.probe_return {
+                // The last probe's response is in Φ already: no update from it.
+                self.prev_y = None;
             }
         }
         // Φ(k) = Φ(k−1) + η (Δy − Φ Δu) Δuᵀ / (μ + ‖Δu‖²)
@@ -206,7 +205,7 @@ impl Controller for Mfac {
             }
         }
         let e = &y_star - &y;
-        let step = match self.cfg.law {
+        let mut step = match self.cfg.law {
             // u(k) = u(k−1) + ρ Φᵀ (y* − y) / (λ + ‖Φ‖²)
             MfacLaw::Compact => {
                 self.phi.transpose()
@@ -223,7 +222,6 @@ impl Controller for Mfac {
                 }
             }
         };
-        let mut step = step;
         let amax = step.amax();
         if amax > self.cfg.max_step {
             step *= self.cfg.max_step / amax;

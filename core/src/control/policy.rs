@@ -103,8 +103,6 @@ pub struct PolicyController {
     /// Steps spent on the current target (0 on a new one: a moving target is always at 0).
     static_steps: usize,
     integral: [f64; 3],
-    /// The target of the previous step (to tell a moving target from a new one).
-    prev_target: Option<[f64; 3]>,
     /// The state with the integral-shifted target (reused, so a step allocates nothing).
     shifted: Vec<f64>,
 }
@@ -126,7 +124,6 @@ impl PolicyController {
             actor,
             static_steps: 0,
             integral: [0.0; 3],
-            prev_target: None,
             shifted: Vec::new(),
         }
     }
@@ -193,14 +190,15 @@ impl Controller for PolicyController {
     fn reset(&mut self) {
         self.static_steps = 0;
         self.integral = [0.0; 3];
-        self.prev_target = None;
         self.best = None;
         self.just_undone = false;
         self.scale = 1.0;
     }
     fn act(&mut self, s: &[f64], dq: &mut [f64]) {
+        // The previous step's target: the guard's record holds it until `guard_step` moves it on
+        // (with the guard off no aid runs, so nothing needs it).
+        let prev = self.best.as_ref().map(|b| b.target);
         let target = [s[3], s[4], s[5]];
-        let prev = self.prev_target.replace(target);
         let moved = prev.map(|p| feature_distance(&p, &target));
         if self.guard.enabled && self.guard_step(s, dq) {
             return;
