@@ -262,11 +262,7 @@ fn a_trained_policy_beats_the_zero_controller() {
     use visor_core::dataset::{self, CollectConfig, RecombineConfig};
     use visor_core::tensor::Cpu;
     let rig = Rig::preset("puma560").unwrap();
-    let collect = CollectConfig {
-        episodes: 8,
-        steps: 1000,
-        ..Default::default()
-    };
+    let collect = CollectConfig::walks(8, 1000);
     let ds = dataset::build(
         &rig,
         &EnvConfig::default(),

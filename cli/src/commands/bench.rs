@@ -124,11 +124,7 @@ fn train_on<B: Backend>(
     stats: impl Fn(&B) -> Option<SplitStats>,
 ) -> anyhow::Result<Vec<Row>> {
     let rig = Rig::preset("puma560")?;
-    let collect = CollectConfig {
-        episodes: 4,
-        steps: 500,
-        ..Default::default()
-    };
+    let collect = CollectConfig::walks(4, 500);
     let ds = dataset::build(
         &rig,
         &EnvConfig::default(),

@@ -60,13 +60,18 @@ impl Default for CollectConfig {
 }
 
 impl CollectConfig {
-    /// The paper's collection: 16 episodes of at most 2,000 steps (§4.1.1).
-    pub fn paper() -> Self {
+    /// `episodes` walks of at most `steps` steps, the rest of the defaults.
+    pub fn walks(episodes: usize, steps: usize) -> Self {
         CollectConfig {
-            episodes: 16,
-            steps: 2000,
+            episodes,
+            steps,
             ..Default::default()
         }
+    }
+
+    /// The paper's collection: 16 episodes of at most 2,000 steps (§4.1.1).
+    pub fn paper() -> Self {
+        Self::walks(16, 2000)
     }
 
     pub fn validate(&self) -> Result<()> {

@@ -341,11 +341,10 @@ pub fn import(
         ));
     }
     // Not collected: the episode count and the longest episode, the rest at defaults.
-    let collect = CollectConfig {
-        episodes: report.episodes_in_file,
-        steps: episodes.iter().map(|e| e.q.len() - 1).max().unwrap_or(0),
-        ..CollectConfig::default()
-    };
+    let collect = CollectConfig::walks(
+        report.episodes_in_file,
+        episodes.iter().map(|e| e.q.len() - 1).max().unwrap_or(0),
+    );
     let discarded = (report.episodes_discarded, report.rows_discarded);
     let ds = super::from_episodes(
         rig,

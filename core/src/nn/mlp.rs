@@ -140,7 +140,6 @@ impl<B: Backend> StackedMlp<B> {
         }
     }
 
-    /// FLOPs of one forward pass.
     /// Parameters of the whole stack (weights and biases of every member).
     pub fn param_count(&self) -> usize {
         self.layers
@@ -149,6 +148,7 @@ impl<B: Backend> StackedMlp<B> {
             .sum()
     }
 
+    /// FLOPs of one forward pass.
     pub fn forward_flops(&self) -> u64 {
         self.layers
             .iter()

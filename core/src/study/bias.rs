@@ -58,11 +58,7 @@ impl BiasConfig {
             states: if quick { 8 } else { 48 },
             horizon: if quick { 60 } else { 500 },
             collect: if quick {
-                CollectConfig {
-                    episodes: 4,
-                    steps: 400,
-                    ..Default::default()
-                }
+                CollectConfig::walks(4, 400)
             } else {
                 CollectConfig::default()
             },

@@ -48,20 +48,12 @@ impl ReproducePlan {
             wpr1_seeds: if quick { seeds.min(2) } else { seeds.min(3) },
             compare_seeds: if quick { seeds.min(2) } else { seeds.min(3) },
             collect: if quick {
-                CollectConfig {
-                    episodes: 64,
-                    steps: 125,
-                    ..Default::default()
-                }
+                CollectConfig::walks(64, 125)
             } else {
                 CollectConfig::default()
             },
             collect_literal: if quick {
-                CollectConfig {
-                    episodes: 4,
-                    steps: 2000,
-                    ..Default::default()
-                }
+                CollectConfig::walks(4, 2000)
             } else {
                 CollectConfig::paper()
             },
@@ -120,31 +112,29 @@ pub fn run_reproduce(
         (
             "puma560",
             "exact",
+            &plan.collect,
             RecombineConfig::exact(),
             StateEncoding::Error,
         ),
         (
             "puma560",
             "literal",
+            &plan.collect_literal,
             RecombineConfig::literal(),
             StateEncoding::Raw,
         ),
         (
             "wpr1",
             "exact",
+            &plan.collect,
             RecombineConfig::exact(),
             StateEncoding::Error,
         ),
     ];
     progress.stage("datasets", specs.len() as u64);
     let mut datasets: Vec<Dataset> = Vec::new();
-    for (arm, tag, recipe, _) in &specs {
+    for (arm, tag, collect, recipe, _) in &specs {
         let rig = Rig::preset(arm)?;
-        let collect = if *tag == "literal" {
-            &plan.collect_literal
-        } else {
-            &plan.collect
-        };
         let ds = dataset::build(&rig, &env, collect, recipe, |_, _| {})?;
         dataset::save(
             &ds,
@@ -160,7 +150,7 @@ pub fn run_reproduce(
     let t0 = Instant::now();
     let mut jobs = Vec::new();
     let mut push = |dataset: usize, algo: Algo, seeds: usize, steps: u64, tag: &str| {
-        let encoding = specs[dataset].3;
+        let encoding = specs[dataset].4;
         for s in 0..seeds {
             let name = format!(
                 "{tag}_{}_seed{s}.safetensors",
