@@ -393,3 +393,58 @@ fn mlp_backward_matches_finite_differences() {
         }
     }
 }
+
+/// `backward_adam` (the weight gradient fed straight into Adam, fused on AVX-512) leaves the
+/// same bits in every weight and moment as `backward` then `adam`, on every kernel level and
+/// thread count, for layers the fused kernel takes (widths of 16 lanes) and those it does not
+/// (the 1- and 6-wide output layers), with the input shared by the stack (`x_div`) as the
+/// critics share it.
+#[test]
+fn fused_backward_adam_gives_the_same_bits() {
+    let st = AdamStep {
+        lr: 3e-4,
+        beta1: 0.9,
+        beta2: 0.999,
+        eps: 1e-8,
+        t: 3,
+    };
+    for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
+        for threads in [1, 2] {
+            for (rows, sizes, x_div) in [
+                (8usize, vec![12usize, 256, 256, 1], 3usize),
+                (8, vec![9, 256, 256, 6], 1),
+                (37, vec![20, 48, 32, 6], 2),
+            ] {
+                let mut be = Cpu::with_threads(threads).with_simd(simd);
+                let streams: Vec<(u64, u64)> = (0..6).map(|g| (g as u64, 0)).collect();
+                let mut fused = StackedMlp::new(&mut be, rows, &sizes, Act::Tanh, &streams, true);
+                let mut plain = StackedMlp::new(&mut be, rows, &sizes, Act::Tanh, &streams, true);
+                let x = rand_vec(6 / x_div * rows * sizes[0], 31);
+                let c = rand_vec(6 * rows * sizes[3], 32);
+                for step in 0..3 {
+                    let st = AdamStep {
+                        t: st.t + step,
+                        ..st
+                    };
+                    fused.forward(&mut be, &x, x_div);
+                    fused.grad_out().copy_from_slice(&c);
+                    fused.backward_adam(&mut be, &x, &st);
+                    plain.forward(&mut be, &x, x_div);
+                    plain.grad_out().copy_from_slice(&c);
+                    plain.backward(&mut be, &x, true, false);
+                    plain.adam(&mut be, &st);
+                }
+                for (l, (f, p)) in fused.layers.iter().zip(&plain.layers).enumerate() {
+                    let (fg, pg) = (f.grads.as_ref().unwrap(), p.grads.as_ref().unwrap());
+                    let what = format!("{simd:?}, {threads} threads, {sizes:?}, layer {l}");
+                    assert!(f.w == p.w && f.b == p.b, "{what}: weights differ");
+                    assert!(fg.mw == pg.mw && fg.vw == pg.vw, "{what}: moments differ");
+                    assert!(
+                        fg.mb == pg.mb && fg.vb == pg.vb,
+                        "{what}: bias moments differ"
+                    );
+                }
+            }
+        }
+    }
+}

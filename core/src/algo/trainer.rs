@@ -344,7 +344,6 @@ impl<B: Backend> Trainer<B> {
             let dq = self.critic.d.last_mut().expect("layers");
             be.sq_err_grad(q, &self.y, m, bsz, scale, dq, &mut self.critic_loss);
         }
-        self.critic.backward(be, &self.x, true, false);
         let critic_step = AdamStep {
             lr: self.cfg.critic_lr,
             beta1: BETA1,
@@ -352,7 +351,7 @@ impl<B: Backend> Trainer<B> {
             eps: EPS,
             t: (t + 1) as u32,
         };
-        self.critic.adam(be, &critic_step);
+        self.critic.backward_adam(be, &self.x, &critic_step);
 
         if t % self.cfg.policy_delay == 0 {
             self.actor_update(be);
@@ -412,7 +411,6 @@ impl<B: Backend> Trainer<B> {
         let dpi = self.actor.d.last_mut().expect("layers");
         be.reduce_stack(&self.da_all, m, bsz * ad, StackReduce::Sum, dpi);
         be.axpby(1.0, &self.bc_grad, 1.0, dpi);
-        self.actor.backward(be, &self.s, true, false);
         let st = AdamStep {
             lr: self.cfg.actor_lr,
             beta1: BETA1,
@@ -420,7 +418,7 @@ impl<B: Backend> Trainer<B> {
             eps: EPS,
             t: (self.step / self.cfg.policy_delay + 1) as u32,
         };
-        self.actor.adam(be, &st);
+        self.actor.backward_adam(be, &self.s, &st);
     }
 
     /// Reads back the losses of the last step (the only readback during training).
@@ -461,17 +459,20 @@ impl<B: Backend> Trainer<B> {
     /// Bytes of parameter-sized traffic in one step if no parameter-sized buffer stayed in cache
     /// between its uses: the memory-bound model of a stacked step (README, Benchmarks). With P_c
     /// and P_a the critics' and actor's parameters (whole stacks) and d the policy delay, every
-    /// step reads the target critics, the critics twice (forward, input gradient), writes their
-    /// gradient, runs Adam over them (reads p, g, m, v; writes p, m, v) and reads the target
-    /// actor: `11 P_c + P_a`; every d-th step adds the actor update (actor forward, critics
-    /// forward and input gradient, actor input gradient and weight gradient, Adam) and both soft
-    /// updates (read p and t, write t): `(13 P_a + 5 P_c) / d`. Activations (a few KB at batch
-    /// 8) are left out.
+    /// step reads the target critics, the critics twice (forward, input gradient), runs Adam
+    /// over them with the weight gradient fused in (reads p, m, v; writes p, m, v) and reads the
+    /// target actor: `9 P_c + P_a`; every d-th step adds the actor update (actor forward, critics
+    /// forward and input gradient, actor input gradient, fused Adam) and both soft updates (read
+    /// p and t, write t): `(11 P_a + 5 P_c) / d`. A backend that stores the gradient between
+    /// the product and Adam (see [`Backend::matmul_adam`]) moves 2 P more per update.
+    /// Activations (a few KB at batch 8) are left out.
+    ///
+    /// [`Backend::matmul_adam`]: crate::tensor::Backend::matmul_adam
     pub fn bytes_per_step(&self) -> f64 {
         let pc = self.critic.param_count() as f64;
         let pa = self.actor.param_count() as f64;
         let d = self.cfg.policy_delay as f64;
-        4.0 * (11.0 * pc + pa + (13.0 * pa + 5.0 * pc) / d)
+        4.0 * (9.0 * pc + pa + (11.0 * pa + 5.0 * pc) / d)
     }
 
     /// FLOPs of one step (GEMMs only, counted as the code runs them). See README for the formula.

@@ -1,7 +1,16 @@
 //! A stacked MLP with a hand-written backward pass and activation caches allocated once.
 
 use super::linear::StackedLinear;
-use crate::tensor::{Act, Backend, MatMul};
+use crate::tensor::{Act, AdamStep, Backend, MatMul};
+
+/// What a backward pass does with the weights.
+#[derive(Clone, Copy)]
+enum Weights<'a> {
+    /// Stores their gradients.
+    Grads,
+    /// Applies one Adam step with them (fused where the backend can).
+    Adam(&'a AdamStep),
+}
 
 /// `G` stacked MLPs `in → hidden… → out`, ReLU between layers and `out_act` at the end.
 pub struct StackedMlp<B: Backend> {
@@ -102,29 +111,25 @@ impl<B: Backend> StackedMlp<B> {
     /// `weights`: compute parameter gradients; `input`: compute `dx`. The actor update needs only
     /// the critics' input gradients, so it skips their weight gradients.
     pub fn backward(&mut self, be: &mut B, x: &B::Buf, weights: bool, input: bool) {
+        self.backward_with(be, x, weights.then_some(Weights::Grads), input);
+    }
+
+    /// Backward pass and one Adam step on every layer (`backward(x, true, false)` then
+    /// [`adam`](Self::adam), with the same result): each layer's weight gradient goes straight
+    /// into its update through [`Backend::matmul_adam`], after the layer's input gradient has
+    /// used the old weights, so a backend that fuses the two passes over the weights once.
+    pub fn backward_adam(&mut self, be: &mut B, x: &B::Buf, st: &AdamStep) {
+        self.backward_with(be, x, Some(Weights::Adam(st)), false);
+    }
+
+    fn backward_with(&mut self, be: &mut B, x: &B::Buf, weights: Option<Weights>, input: bool) {
         let n = self.layers.len();
         for i in (0..n).rev() {
             let act = self.act(i);
             be.act_backward(&mut self.d[i], &self.h[i], act);
             let l = &mut self.layers[i];
-            if weights {
-                let g = l
-                    .grads
-                    .as_mut()
-                    .expect("backward on a non-trainable network");
-                let input_buf = if i == 0 { x } else { &self.h[i - 1] };
-                let a_div = if i == 0 { self.x_div } else { 1 };
-                // gW[g] = in[g]ᵀ · d[g]  (in × rows) · (rows × out)
-                let mm = MatMul {
-                    a_t: true,
-                    a_div,
-                    ..MatMul::new(self.groups, l.inp, l.out, self.rows)
-                };
-                be.matmul(&mm, input_buf, &self.d[i], &mut g.gw);
-                be.bias_grad(&self.d[i], &mut g.gb, self.groups, self.rows, l.out);
-            }
             if i > 0 || input {
-                // d_in[g] = d[g] · W[g]ᵀ  (rows × out) · (out × in)
+                // d_in[g] = d[g] · W[g]ᵀ  (rows × out) · (out × in), before W changes.
                 let mm = MatMul {
                     b_t: true,
                     ..MatMul::new(self.groups, self.rows, l.inp, l.out)
@@ -136,6 +141,31 @@ impl<B: Backend> StackedMlp<B> {
                     &mut before[i - 1]
                 };
                 be.matmul(&mm, &after[0], &l.w, dst);
+            }
+            let Some(weights) = weights else {
+                continue;
+            };
+            let g = l
+                .grads
+                .as_mut()
+                .expect("backward on a non-trainable network");
+            let input_buf = if i == 0 { x } else { &self.h[i - 1] };
+            let a_div = if i == 0 { self.x_div } else { 1 };
+            // gW[g] = in[g]ᵀ · d[g]  (in × rows) · (rows × out)
+            let mm = MatMul {
+                a_t: true,
+                a_div,
+                ..MatMul::new(self.groups, l.inp, l.out, self.rows)
+            };
+            be.bias_grad(&self.d[i], &mut g.gb, self.groups, self.rows, l.out);
+            match weights {
+                Weights::Grads => be.matmul(&mm, input_buf, &self.d[i], &mut g.gw),
+                Weights::Adam(st) => {
+                    be.matmul_adam(
+                        &mm, input_buf, &self.d[i], &mut g.gw, &mut l.w, &mut g.mw, &mut g.vw, st,
+                    );
+                    be.adam(&mut l.b, &g.gb, &mut g.mb, &mut g.vb, st);
+                }
             }
         }
     }
@@ -156,7 +186,7 @@ impl<B: Backend> StackedMlp<B> {
             .sum()
     }
 
-    pub fn adam(&mut self, be: &mut B, st: &crate::tensor::AdamStep) {
+    pub fn adam(&mut self, be: &mut B, st: &AdamStep) {
         for l in &mut self.layers {
             l.adam(be, st);
         }

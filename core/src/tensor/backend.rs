@@ -207,6 +207,29 @@ pub trait Backend {
         v: &mut Self::Buf,
         step: &AdamStep,
     );
+    /// A weight gradient and the Adam step it feeds: `grad = op(A)·op(B)` as [`matmul`]
+    /// computes it, then [`adam`] on `param` with it. A backend may apply the update straight
+    /// from the product without storing it (the CPU does, giving the same bits), so `grad` is
+    /// scratch: its contents afterwards are unspecified.
+    ///
+    /// [`matmul`]: Backend::matmul
+    /// [`adam`]: Backend::adam
+    #[allow(clippy::too_many_arguments)]
+    fn matmul_adam(
+        &mut self,
+        mm: &MatMul,
+        a: &Self::Buf,
+        b: &Self::Buf,
+        grad: &mut Self::Buf,
+        param: &mut Self::Buf,
+        m: &mut Self::Buf,
+        v: &mut Self::Buf,
+        step: &AdamStep,
+    ) {
+        self.matmul(mm, a, b, grad);
+        self.adam(param, grad, m, v, step);
+    }
+
     /// `target = τ · src + (1 − τ) · target` (eq. 10–11).
     fn soft_update(&mut self, src: &Self::Buf, target: &mut Self::Buf, tau: f32) {
         self.axpby(tau, src, 1.0 - tau, target);

@@ -54,6 +54,17 @@ fn both<B: Backend>(
     close(what, &got, &y, rel, abs)
 }
 
+/// The Adam step the suite's optimiser checks take at step t.
+fn adam_step(t: u32) -> AdamStep {
+    AdamStep {
+        lr: 1e-2,
+        beta1: 0.9,
+        beta2: 0.999,
+        eps: 1e-8,
+        t,
+    }
+}
+
 /// Every op of the trait against the CPU backend.
 pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
     let mut cpu = reference();
@@ -269,18 +280,45 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
             (be.upload(&p0), be.upload(&g0), be.zeros(n), be.zeros(n));
         let (mut pc, mut mc, mut vc) = (p0.clone(), vec![0.0; n], vec![0.0; n]);
         for t in 1..=3 {
-            let st = AdamStep {
-                lr: 1e-2,
-                beta1: 0.9,
-                beta2: 0.999,
-                eps: 1e-8,
-                t,
-            };
+            let st = adam_step(t);
             be.adam(&mut pb, &gb, &mut mb, &mut vb, &st);
             cpu.adam(&mut pc, &g0, &mut mc, &mut vc, &st);
         }
         close("adam", &be.read(&pb), &pc, 1e-5, 1e-6)?;
         close("adam m", &be.read(&mb), &mc, 1e-5, 1e-7)?;
+    }
+    // A weight gradient fed to Adam (fused where the backend can): 3 stacked layers sharing one
+    // input, a width the fused CPU kernel takes (32) and one it does not (6).
+    for (inp, out) in [(20usize, 32usize), (20, 6)] {
+        let (rows, groups) = (8, 3);
+        let mm = MatMul {
+            a_t: true,
+            a_div: groups,
+            ..MatMul::new(groups, inp, out, rows)
+        };
+        let (x, d) = (rand_vec(rows * inp, 17), rand_vec(groups * rows * out, 18));
+        let p0 = rand_vec(groups * inp * out, 19);
+        let n = p0.len();
+        let (xb, db) = (be.upload(&x), be.upload(&d));
+        let (mut gb, mut pb, mut mb, mut vb) =
+            (be.zeros(n), be.upload(&p0), be.zeros(n), be.zeros(n));
+        let (mut gc, mut pc, mut mc, mut vc) =
+            (vec![0.0; n], p0.clone(), vec![0.0; n], vec![0.0; n]);
+        for t in 1..=3 {
+            let st = adam_step(t);
+            be.matmul_adam(&mm, &xb, &db, &mut gb, &mut pb, &mut mb, &mut vb, &st);
+            cpu.matmul(&mm, &x, &d, &mut gc);
+            cpu.adam(&mut pc, &gc, &mut mc, &mut vc, &st);
+        }
+        close(
+            &format!("matmul_adam {mm:?}"),
+            &be.read(&pb),
+            &pc,
+            1e-5,
+            1e-6,
+        )?;
+        close("matmul_adam m", &be.read(&mb), &mc, 1e-5, 1e-7)?;
+        close("matmul_adam v", &be.read(&vb), &vc, 1e-4, 1e-9)?;
     }
     if let Some(e) = be.error() {
         return Err(e);

@@ -70,6 +70,93 @@ fn adam_scalar(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &Adam
     }
 }
 
+/// Adam's per-step constants in AVX-512 registers, shared by the flat update below and the one
+/// fused into the weight-gradient product (`small_gemm512::gemm_nn_adam`): both run
+/// [`step16`], so a fused update gives the same bits as a stored gradient and a flat pass.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+pub struct Lanes16 {
+    b1: std::arch::x86_64::__m512,
+    c1: std::arch::x86_64::__m512,
+    b2: std::arch::x86_64::__m512,
+    c2: std::arch::x86_64::__m512,
+    tiny: std::arch::x86_64::__m512,
+    eps: std::arch::x86_64::__m512,
+    step: std::arch::x86_64::__m512,
+    inv_bc2: std::arch::x86_64::__m512,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Lanes16 {
+    /// # Safety
+    /// The CPU must support AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn new(st: &AdamStep) -> Self {
+        use std::arch::x86_64::*;
+        let (b1, b2, eps, step, inv_bc2) = constants(st);
+        Lanes16 {
+            b1: _mm512_set1_ps(b1),
+            c1: _mm512_set1_ps(1.0 - b1),
+            b2: _mm512_set1_ps(b2),
+            c2: _mm512_set1_ps(1.0 - b2),
+            tiny: _mm512_set1_ps(TINY),
+            eps: _mm512_set1_ps(eps),
+            step: _mm512_set1_ps(step),
+            inv_bc2: _mm512_set1_ps(inv_bc2),
+        }
+    }
+}
+
+/// One Adam update of the 16 parameters at `pp` (moments at `mp`, `vp`) from the gradient `gv`.
+///
+/// # Safety
+/// The CPU must support AVX-512F; each pointer addresses 16 floats.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub unsafe fn step16(
+    k: &Lanes16,
+    gv: std::arch::x86_64::__m512,
+    pp: *mut f32,
+    mp: *mut f32,
+    vp: *mut f32,
+) {
+    use std::arch::x86_64::*;
+    let half = _mm512_set1_ps(0.5);
+    let three_half = _mm512_set1_ps(1.5);
+    let two = _mm512_set1_ps(2.0);
+    let zero = _mm512_setzero_ps();
+    let sign = _mm512_set1_epi32(0x7fff_ffff);
+    // SAFETY: 16 floats at each pointer.
+    unsafe {
+        let mn = _mm512_add_ps(
+            _mm512_mul_ps(k.b1, _mm512_loadu_ps(mp)),
+            _mm512_mul_ps(k.c1, gv),
+        );
+        let vn = _mm512_add_ps(
+            _mm512_mul_ps(k.b2, _mm512_loadu_ps(vp)),
+            _mm512_mul_ps(_mm512_mul_ps(k.c2, gv), gv),
+        );
+        let m_abs = _mm512_castsi512_ps(_mm512_and_si512(_mm512_castps_si512(mn), sign));
+        let mn = _mm512_mask_blend_ps(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(m_abs, k.tiny), mn, zero);
+        let live = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(vn, k.tiny);
+        let vn = _mm512_maskz_mov_ps(live, vn);
+        _mm512_storeu_ps(mp, mn);
+        _mm512_storeu_ps(vp, vn);
+        // sqrt(v) = v · rsqrt(v), one Newton step: r ← r (1.5 − 0.5 v r²); zero where v = 0.
+        let r = _mm512_rsqrt14_ps(vn);
+        let hv = _mm512_mul_ps(half, vn);
+        let r = _mm512_mul_ps(r, _mm512_fnmadd_ps(_mm512_mul_ps(hv, r), r, three_half));
+        let s = _mm512_maskz_mul_ps(live, vn, r);
+        let denom = _mm512_fmadd_ps(s, k.inv_bc2, k.eps);
+        // 1 / denom, one Newton step: q ← q (2 − d q).
+        let q = _mm512_rcp14_ps(denom);
+        let q = _mm512_mul_ps(q, _mm512_fnmadd_ps(denom, q, two));
+        let upd = _mm512_mul_ps(_mm512_mul_ps(k.step, mn), q);
+        _mm512_storeu_ps(pp, _mm512_sub_ps(_mm512_loadu_ps(pp), upd));
+    }
+}
+
 /// 16 lanes at a time; returns how many elements it did (a multiple of 16).
 ///
 /// # Safety
@@ -84,51 +171,19 @@ unsafe fn adam_avx512(
     st: &AdamStep,
 ) -> usize {
     use std::arch::x86_64::*;
-    let (b1, b2, eps, step, inv_bc2) = constants(st);
     let n = p.len() / 16 * 16;
     let (pp, gp, mp, vp) = (p.as_mut_ptr(), g.as_ptr(), m.as_mut_ptr(), v.as_mut_ptr());
-    let b1v = _mm512_set1_ps(b1);
-    let c1 = _mm512_set1_ps(1.0 - b1);
-    let b2v = _mm512_set1_ps(b2);
-    let c2 = _mm512_set1_ps(1.0 - b2);
-    let tiny = _mm512_set1_ps(TINY);
-    let epsv = _mm512_set1_ps(eps);
-    let stepv = _mm512_set1_ps(step);
-    let ib = _mm512_set1_ps(inv_bc2);
-    let half = _mm512_set1_ps(0.5);
-    let three_half = _mm512_set1_ps(1.5);
-    let two = _mm512_set1_ps(2.0);
-    let zero = _mm512_setzero_ps();
-    let sign = _mm512_set1_epi32(0x7fff_ffff);
-    // SAFETY: i + 16 <= n <= the length of every slice.
+    // SAFETY: i + 16 <= n <= the length of every slice; AVX-512F as the caller guarantees.
     unsafe {
+        let k = Lanes16::new(st);
         for i in (0..n).step_by(16) {
-            let gv = _mm512_loadu_ps(gp.add(i));
-            let mn = _mm512_add_ps(
-                _mm512_mul_ps(b1v, _mm512_loadu_ps(mp.add(i))),
-                _mm512_mul_ps(c1, gv),
+            step16(
+                &k,
+                _mm512_loadu_ps(gp.add(i)),
+                pp.add(i),
+                mp.add(i),
+                vp.add(i),
             );
-            let vn = _mm512_add_ps(
-                _mm512_mul_ps(b2v, _mm512_loadu_ps(vp.add(i))),
-                _mm512_mul_ps(_mm512_mul_ps(c2, gv), gv),
-            );
-            let m_abs = _mm512_castsi512_ps(_mm512_and_si512(_mm512_castps_si512(mn), sign));
-            let mn = _mm512_mask_blend_ps(_mm512_cmp_ps_mask::<_CMP_LT_OQ>(m_abs, tiny), mn, zero);
-            let live = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(vn, tiny);
-            let vn = _mm512_maskz_mov_ps(live, vn);
-            _mm512_storeu_ps(mp.add(i), mn);
-            _mm512_storeu_ps(vp.add(i), vn);
-            // sqrt(v) = v · rsqrt(v), one Newton step: r ← r (1.5 − 0.5 v r²); zero where v = 0.
-            let r = _mm512_rsqrt14_ps(vn);
-            let hv = _mm512_mul_ps(half, vn);
-            let r = _mm512_mul_ps(r, _mm512_fnmadd_ps(_mm512_mul_ps(hv, r), r, three_half));
-            let s = _mm512_maskz_mul_ps(live, vn, r);
-            let denom = _mm512_fmadd_ps(s, ib, epsv);
-            // 1 / denom, one Newton step: q ← q (2 − d q).
-            let q = _mm512_rcp14_ps(denom);
-            let q = _mm512_mul_ps(q, _mm512_fnmadd_ps(denom, q, two));
-            let upd = _mm512_mul_ps(_mm512_mul_ps(stepv, mn), q);
-            _mm512_storeu_ps(pp.add(i), _mm512_sub_ps(_mm512_loadu_ps(pp.add(i)), upd));
         }
     }
     n

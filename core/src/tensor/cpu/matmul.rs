@@ -311,3 +311,79 @@ pub fn batched(
             .for_each(|(d, s)| *d += s);
     }
 }
+
+/// Whether [`batched_adam`] takes this weight-gradient product: AVX-512, `op(A)ᵀ`-shaped weight
+/// gradients (`a_t`, B plain, overwriting) whose rows are whole 16-lane blocks, so that the fused
+/// update touches exactly the lanes, in exactly the blocks, that a flat Adam pass would.
+pub fn fusable_adam(simd: Simd, mm: &MatMul) -> bool {
+    cfg!(target_arch = "x86_64")
+        && simd == Simd::Avx512
+        && mm.a_t
+        && !mm.b_t
+        && !mm.accumulate
+        && mm.b_div == 1
+        && mm.n.is_multiple_of(16)
+}
+
+/// The weight gradient `op(A)·B` of a stacked layer fed straight to Adam on `param` (see
+/// `small_gemm512::gemm_nn_adam`): split over the weight rows exactly as [`batched`] splits
+/// this product, so each core updates its own half of the parameters and moments, the half a
+/// flat Adam pass would give it. The caller checked [`fusable_adam`].
+#[allow(clippy::too_many_arguments)]
+pub fn batched_adam(
+    pool: &mut Pool,
+    mm: &MatMul,
+    a: &[f32],
+    b: &[f32],
+    param: &mut [f32],
+    m1: &mut [f32],
+    m2: &mut [f32],
+    st: &crate::tensor::AdamStep,
+) {
+    let (m, n, k) = (mm.m, mm.n, mm.k);
+    let (a_sz, b_sz, c_sz) = (m * k, k * n, m * n);
+    let groups = mm.batch;
+    assert!(
+        a.len() >= groups.div_ceil(mm.a_div) * a_sz,
+        "matmul_adam: A too short"
+    );
+    assert!(b.len() >= groups * b_sz, "matmul_adam: B too short");
+    assert!(
+        param.len() >= groups * c_sz && m1.len() >= groups * c_sz && m2.len() >= groups * c_sz,
+        "matmul_adam: parameters or moments too short"
+    );
+    let (ap, bp) = (a.as_ptr() as usize, b.as_ptr() as usize);
+    let (pp, mp, vp) = (
+        SendPtr(param.as_mut_ptr()),
+        SendPtr(m1.as_mut_ptr()),
+        SendPtr(m2.as_mut_ptr()),
+    );
+    pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
+        let (pp, mp, vp) = (pp, mp, vp);
+        for g in 0..groups {
+            let (i0, i1) = part_rows(p, g, groups, m);
+            if i0 >= i1 {
+                continue;
+            }
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: AVX-512F was detected (fusable_adam); rows i0..i1 of group g lie inside
+            // the asserted lengths, and the two parts update disjoint rows.
+            unsafe {
+                let ag = (ap as *const f32).add((g / mm.a_div) * a_sz + i0);
+                let bg = (bp as *const f32).add(g * b_sz);
+                let off = g * c_sz + i0 * n;
+                super::small_gemm512::gemm_nn_adam(
+                    i1 - i0,
+                    n,
+                    k,
+                    (ag, 1, m),
+                    (bg, n),
+                    (pp.ptr().add(off), mp.ptr().add(off), vp.ptr().add(off), n),
+                    st,
+                );
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            let _ = (ap, bp, pp, mp, vp, k, i1);
+        }
+    });
+}

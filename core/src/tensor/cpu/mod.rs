@@ -311,6 +311,25 @@ impl Backend for Cpu {
         fill_blocks(dst, seeds, counter, |key, lo| rng::index(key, lo, n));
     }
 
+    fn matmul_adam(
+        &mut self,
+        mm: &MatMul,
+        a: &Vec<f32>,
+        b: &Vec<f32>,
+        grad: &mut Vec<f32>,
+        param: &mut Vec<f32>,
+        m: &mut Vec<f32>,
+        v: &mut Vec<f32>,
+        st: &AdamStep,
+    ) {
+        if matmul::fusable_adam(self.simd, mm) {
+            matmul::batched_adam(&mut self.pool, mm, a, b, param, m, v, st);
+        } else {
+            self.matmul(mm, a, b, grad);
+            self.adam(param, grad, m, v, st);
+        }
+    }
+
     fn adam(
         &mut self,
         param: &mut Vec<f32>,

@@ -8,6 +8,8 @@
 
 use std::arch::x86_64::*;
 
+use super::adam::{Lanes16, step16};
+
 /// Mask with the low `n` of 16 lanes set.
 fn lanes(n: usize) -> __mmask16 {
     if n >= 16 { 0xffff } else { (1u16 << n) - 1 }
@@ -33,6 +35,36 @@ pub unsafe fn gemm_nn(
     ldc: usize,
     acc: bool,
 ) {
+    // SAFETY: as the caller guarantees.
+    unsafe {
+        column_blocks(
+            m,
+            n,
+            k,
+            (ap, rsa, csa),
+            (bp, ldb),
+            (cp, ldc, acc),
+            Epi::Store,
+        )
+    }
+}
+
+/// All column blocks of `C (+)= A · B`, 48 columns at a time; `epi`'s moments address column 0
+/// like C.
+///
+/// # Safety
+/// As [`gemm_nn`].
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn column_blocks(
+    m: usize,
+    n: usize,
+    k: usize,
+    (ap, rsa, csa): (*const f32, usize, usize),
+    (bp, ldb): (*const f32, usize),
+    (cp, ldc, acc): (*mut f32, usize, bool),
+    epi: Epi,
+) {
     let mut j = 0;
     while j < n {
         let w = (n - j).min(48);
@@ -48,6 +80,17 @@ pub unsafe fn gemm_nn(
                 lanes(w.saturating_sub(32)),
             ],
             acc,
+            epi: match epi {
+                Epi::Store => Epi::Store,
+                // SAFETY: column j of the moments, as of C.
+                Epi::Adam { m, v, k } => unsafe {
+                    Epi::Adam {
+                        m: m.add(j),
+                        v: v.add(j),
+                        k,
+                    }
+                },
+            },
         };
         // SAFETY: the tiles address rows i.., columns j..j+w of the caller's blocks.
         unsafe {
@@ -58,6 +101,39 @@ pub unsafe fn gemm_nn(
             }
         }
         j += w;
+    }
+}
+
+/// `P[m×n] -= Adam(A · B)`: the product as [`gemm_nn`] computes it (same FMA order), taken as
+/// the gradient of the parameters `P` (row stride `ldp`, moments `M`, `V` laid out alike) and
+/// applied by Adam as `adam::adam` applies a stored gradient, tile by tile while it is in
+/// registers. A weight-gradient product followed by Adam then reads and writes the parameters
+/// and moments once, and the gradient never reaches memory.
+///
+/// # Safety
+/// The CPU must support AVX-512F; `n` is a multiple of 16; the pointers address what the
+/// dimensions and strides reach.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn gemm_nn_adam(
+    m: usize,
+    n: usize,
+    k: usize,
+    (ap, rsa, csa): (*const f32, usize, usize),
+    (bp, ldb): (*const f32, usize),
+    (pp, mp, vp, ldp): (*mut f32, *mut f32, *mut f32, usize),
+    st: &crate::tensor::AdamStep,
+) {
+    debug_assert_eq!(n % 16, 0);
+    // SAFETY: AVX-512F as the caller guarantees; column blocks inside the caller's extents.
+    unsafe {
+        let consts = Lanes16::new(st);
+        let epi = Epi::Adam {
+            m: mp,
+            v: vp,
+            k: &consts,
+        };
+        column_blocks(m, n, k, (ap, rsa, csa), (bp, ldb), (pp, ldp, false), epi);
     }
 }
 
@@ -75,16 +151,27 @@ unsafe fn rows_nn<const V: usize>(
     // SAFETY: rows i.. of A and C inside the caller's extents.
     unsafe {
         let at = |i: usize| (ap.add(i * t.rsa), bp, cp.add(i * t.ldc));
+        let row = |i: usize| TileNn {
+            epi: match t.epi {
+                Epi::Store => Epi::Store,
+                Epi::Adam { m, v, k } => Epi::Adam {
+                    m: m.add(i * t.ldc),
+                    v: v.add(i * t.ldc),
+                    k,
+                },
+            },
+            ..*t
+        };
         while i + 8 <= m {
-            tile_nn::<8, V>(t, at(i));
+            tile_nn::<8, V>(&row(i), at(i));
             i += 8;
         }
         while i + 4 <= m {
-            tile_nn::<4, V>(t, at(i));
+            tile_nn::<4, V>(&row(i), at(i));
             i += 4;
         }
         while i < m {
-            tile_nn::<1, V>(t, at(i));
+            tile_nn::<1, V>(&row(i), at(i));
             i += 1;
         }
     }
@@ -100,6 +187,21 @@ struct TileNn {
     ldc: usize,
     masks: [__mmask16; 3],
     acc: bool,
+    /// Where the finished tile goes.
+    epi: Epi,
+}
+
+/// What a finished tile of C does: stored (or added), or taken as the gradient of the
+/// parameters at C's place, updated there by Adam with moments laid out like C.
+#[derive(Clone, Copy)]
+enum Epi {
+    Store,
+    /// The moments of the column block (same offsets as the block of C) and the constants.
+    Adam {
+        m: *mut f32,
+        v: *mut f32,
+        k: *const Lanes16,
+    },
 }
 
 /// An R × 16V tile at `(A, B, C)` (lanes beyond the masks are neither loaded nor stored): R
@@ -119,6 +221,7 @@ unsafe fn tile_nn<const R: usize, const V: usize>(
         ldc,
         masks,
         acc,
+        epi,
     } = *t;
     let mut c = [[_mm512_setzero_ps(); V]; R];
     // SAFETY: the caller's extents cover R rows of A, k rows of B and the masked columns.
@@ -134,6 +237,16 @@ unsafe fn tile_nn<const R: usize, const V: usize>(
                     *cv = _mm512_fmadd_ps(a, *bv, *cv);
                 }
             }
+        }
+        if let Epi::Adam { m, v, k } = epi {
+            // Full lanes only (the caller checked that n is a multiple of 16).
+            for (r, row) in c.iter().enumerate() {
+                for (j, g) in row.iter().enumerate() {
+                    let o = r * ldc + 16 * j;
+                    step16(&*k, *g, cp.add(o), m.add(o), v.add(o));
+                }
+            }
+            return;
         }
         for (r, row) in c.iter_mut().enumerate() {
             let dst = cp.add(r * ldc);
