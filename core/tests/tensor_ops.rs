@@ -448,3 +448,42 @@ fn fused_backward_adam_gives_the_same_bits() {
         }
     }
 }
+
+/// `matmul_bias_act` (the bias and activation applied by the part that computed each block)
+/// gives the bits of `matmul` then `bias_act` on every kernel level and thread count: thin
+/// stacks of odd and even size (the middle group of an odd stack straddles the two parts), a
+/// shared input, a tall product and a transposed one.
+#[test]
+fn fused_forward_gives_the_same_bits() {
+    for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
+        for threads in [1, 2] {
+            let mut be = Cpu::with_threads(threads).with_simd(simd);
+            for (groups, m, n, k, a_t, a_div, act) in [
+                (3usize, 8usize, 256usize, 256usize, false, 1usize, Act::Relu),
+                (3, 8, 256, 12, false, 3, Act::Relu),
+                (4, 8, 96, 64, false, 1, Act::Tanh),
+                (1, 8, 256, 256, false, 1, Act::Relu),
+                (2, 96, 64, 48, false, 1, Act::Tanh),
+                (2, 64, 48, 40, true, 1, Act::Identity),
+            ] {
+                let mm = MatMul {
+                    a_t,
+                    a_div,
+                    ..MatMul::new(groups, m, n, k)
+                };
+                let a = rand_vec(groups / a_div * m * k, 41);
+                let b = rand_vec(groups * k * n, 42);
+                let bias = rand_vec(groups * n, 43);
+                let mut fused = vec![0.0; groups * m * n];
+                be.matmul_bias_act(&mm, &a, &b, &mut fused, &bias, act);
+                let mut plain = vec![0.0; groups * m * n];
+                be.matmul(&mm, &a, &b, &mut plain);
+                be.bias_act(&mut plain, &bias, groups, m, n, act);
+                assert!(
+                    fused == plain,
+                    "{simd:?}, {threads} threads, {mm:?}, {act:?}: the fused forward differs"
+                );
+            }
+        }
+    }
+}

@@ -96,8 +96,7 @@ impl<B: Backend> StackedMlp<B> {
             let act = self.act(i);
             let (before, after) = self.h.split_at_mut(i);
             let input = if i == 0 { x } else { &before[i - 1] };
-            be.matmul(&mm, input, &l.w, &mut after[0]);
-            be.bias_act(&mut after[0], &l.b, self.groups, self.rows, l.out, act);
+            be.matmul_bias_act(&mm, input, &l.w, &mut after[0], &l.b, act);
         }
         self.h.last().expect("at least one layer")
     }

@@ -207,6 +207,25 @@ pub trait Backend {
         v: &mut Self::Buf,
         step: &AdamStep,
     );
+    /// A layer's forward pass: [`matmul`] then [`bias_act`] over `[mm.batch, mm.m, mm.n]` with
+    /// `bias` `[mm.batch, mm.n]`. A backend may apply the bias and activation to each block of
+    /// C as it finishes it (the CPU does, giving the same bits) instead of in a second pass.
+    ///
+    /// [`matmul`]: Backend::matmul
+    /// [`bias_act`]: Backend::bias_act
+    fn matmul_bias_act(
+        &mut self,
+        mm: &MatMul,
+        a: &Self::Buf,
+        b: &Self::Buf,
+        c: &mut Self::Buf,
+        bias: &Self::Buf,
+        act: Act,
+    ) {
+        self.matmul(mm, a, b, c);
+        self.bias_act(c, bias, mm.batch, mm.m, mm.n, act);
+    }
+
     /// A weight gradient and the Adam step it feeds: `grad = op(A)·op(B)` as [`matmul`]
     /// computes it, then [`adam`] on `param` with it. A backend may apply the update straight
     /// from the product without storing it (the CPU does, giving the same bits), so `grad` is

@@ -287,6 +287,38 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         close("adam", &be.read(&pb), &pc, 1e-5, 1e-6)?;
         close("adam m", &be.read(&mb), &mc, 1e-5, 1e-7)?;
     }
+    // A layer's forward pass with its bias and activation (fused where the backend can): thin
+    // products of an odd and an even stack (their k summed in halves by the CPU), a tall one
+    // (split by rows) and a transposed layout.
+    for (groups, m, n, k, a_t, act) in [
+        (3usize, 8usize, 40usize, 50usize, false, Act::Relu),
+        (2, 8, 40, 50, false, Act::Tanh),
+        (3, 70, 24, 30, false, Act::Relu),
+        (2, 16, 24, 30, true, Act::Identity),
+    ] {
+        let mm = MatMul {
+            a_t,
+            ..MatMul::new(groups, m, n, k)
+        };
+        let (a, b, bias) = (
+            rand_vec(groups * m * k, 24),
+            rand_vec(groups * k * n, 25),
+            rand_vec(groups * n, 26),
+        );
+        let (ab, bb, biasb) = (be.upload(&a), be.upload(&b), be.upload(&bias));
+        let mut cb = be.zeros(groups * m * n);
+        be.matmul_bias_act(&mm, &ab, &bb, &mut cb, &biasb, act);
+        let mut cc = vec![0.0; groups * m * n];
+        cpu.matmul(&mm, &a, &b, &mut cc);
+        cpu.bias_act(&mut cc, &bias, groups, m, n, act);
+        close(
+            &format!("matmul_bias_act {mm:?} {act:?}"),
+            &be.read(&cb),
+            &cc,
+            1e-5,
+            1e-5,
+        )?;
+    }
     // A weight gradient fed to Adam (fused where the backend can): 3 stacked layers sharing one
     // input, a width the fused CPU kernel takes (32) and one it does not (6).
     for (inp, out) in [(20usize, 32usize), (20, 6)] {

@@ -14,9 +14,10 @@
 //! fast as `matrixmultiply`'s packed AVX2 sgemm on one core); with AVX2 only thin products do,
 //! and the rest go to `matrixmultiply`, as they do on other targets (wasm32).
 
+use super::elementwise;
 use super::pool::{Pool, SendPtr};
 use super::simd::Simd;
-use crate::tensor::backend::MatMul;
+use crate::tensor::backend::{Act, MatMul};
 
 /// With AVX2, sub-products whose smallest dimension is at most this go to the unpacked kernels.
 #[cfg(target_arch = "x86_64")]
@@ -173,6 +174,10 @@ fn part_rows(p: usize, g: usize, groups: usize, per: usize) -> (usize, usize) {
     (lo.max(base) - base, hi.min(base + per).max(base) - base)
 }
 
+/// `C (+)= op(A)·op(B)`, then, with `post = Some((bias, act))`, `C = act(C + bias)` as
+/// `bias_act` computes it, each part on the rows it wrote while they are in its cache (see
+/// [`batched`]'s notes on the thin forward products).
+#[allow(clippy::too_many_arguments)]
 pub fn batched(
     pool: &mut Pool,
     simd: Simd,
@@ -181,6 +186,7 @@ pub fn batched(
     a: &[f32],
     b: &[f32],
     c: &mut [f32],
+    post: Option<(&[f32], Act)>,
 ) {
     let (m, n, k) = (mm.m, mm.n, mm.k);
     let (a_sz, b_sz, c_sz) = (m * k, k * n, m * n);
@@ -197,6 +203,9 @@ pub fn batched(
     // Row-major op(A) is m × k: stored as m × k (rs = k, cs = 1) or, transposed, as k × m.
     let (rsa, csa) = if mm.a_t { (1, m) } else { (k, 1) };
     let (rsb, csb) = if mm.b_t { (1, k) } else { (n, 1) };
+    if let Some((bias, _)) = post {
+        assert!(bias.len() >= groups * n, "matmul: bias too short");
+    }
     let k_split = !mm.a_t && !mm.b_t && m < ROW_SPLIT;
     // Thin forward products: every group is summed as two halves of k, the second into its own
     // scratch block and added after, whether or not the cores split there. The order of every
@@ -295,6 +304,31 @@ pub fn batched(
             }
         }
     };
+    // A group's rows of C, finished: its second half of k added (when it has one) and `post`
+    // applied, rows `r0..r1` of the group.
+    let finish = |g: usize, (r0, r1): (usize, usize)| {
+        let (cp, sp) = (cp, sp);
+        // SAFETY: rows r0..r1 of group g of C (and of the scratch buffer), inside the asserted
+        // lengths; the part calling this wrote them and no other part touches them.
+        let rows = unsafe { cp.slice(g * c_sz + r0 * n, g * c_sz + r1 * n) };
+        if halves {
+            let second = unsafe { sp.slice(g * c_sz + r0 * n, g * c_sz + r1 * n) };
+            rows.iter_mut()
+                .zip(second.iter())
+                .for_each(|(d, s)| *d += s);
+        }
+        if let Some((bias, act)) = post {
+            elementwise::bias_act_rows(rows, g * m + r0, bias, m, n, act);
+        }
+    };
+    // With halves, group g's halves are half-products 2g and 2g + 1; part 0 runs the first
+    // `groups` of them, so when `groups` is odd the middle group straddles the parts and is
+    // finished after both; every other group is finished by the part that computed it.
+    let straddler = (halves && groups % 2 == 1).then_some(groups / 2);
+    // Forward products finish in their parts; the gradient layouts (which `post` rarely meets)
+    // after both parts are done, on this thread.
+    let forward = !mm.a_t && !mm.b_t;
+    let finished_in_part = halves || (forward && post.is_some());
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
         for g in 0..groups {
             if let Some(sub) = share(p, g) {
@@ -302,13 +336,26 @@ pub fn batched(
                 unsafe { run_sub(simd, &sub) };
             }
         }
+        if !finished_in_part {
+            return;
+        }
+        for g in 0..groups {
+            if halves {
+                let owner = if 2 * g + 1 < groups { 0 } else { 1 };
+                if Some(g) != straddler && owner == p {
+                    finish(g, (0, m));
+                }
+            } else {
+                // Row-split forward products: each part its own rows.
+                finish(g, part_rows(p, 0, 1, m));
+            }
+        }
     });
-    if halves {
-        // Every group's second half of k, added in a fixed order.
-        c[..groups * c_sz]
-            .iter_mut()
-            .zip(&scratch[..groups * c_sz])
-            .for_each(|(d, s)| *d += s);
+    if let Some(g) = straddler {
+        finish(g, (0, m));
+    }
+    if post.is_some() && !forward {
+        (0..groups).for_each(|g| finish(g, (0, m)));
     }
 }
 

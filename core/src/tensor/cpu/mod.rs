@@ -145,7 +145,38 @@ impl Backend for Cpu {
     }
 
     fn matmul(&mut self, mm: &MatMul, a: &Vec<f32>, b: &Vec<f32>, c: &mut Vec<f32>) {
-        matmul::batched(&mut self.pool, self.simd, &mut self.scratch, mm, a, b, c);
+        matmul::batched(
+            &mut self.pool,
+            self.simd,
+            &mut self.scratch,
+            mm,
+            a,
+            b,
+            c,
+            None,
+        );
+    }
+
+    fn matmul_bias_act(
+        &mut self,
+        mm: &MatMul,
+        a: &Vec<f32>,
+        b: &Vec<f32>,
+        c: &mut Vec<f32>,
+        bias: &Vec<f32>,
+        act: Act,
+    ) {
+        let post = Some((bias.as_slice(), act));
+        matmul::batched(
+            &mut self.pool,
+            self.simd,
+            &mut self.scratch,
+            mm,
+            a,
+            b,
+            c,
+            post,
+        );
     }
 
     fn bias_act(

@@ -37,7 +37,7 @@ pub unsafe fn gemm_nn(
 ) {
     // SAFETY: as the caller guarantees.
     unsafe {
-        column_blocks(
+        column_blocks::<false>(
             m,
             n,
             k,
@@ -56,7 +56,7 @@ pub unsafe fn gemm_nn(
 /// As [`gemm_nn`].
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
-unsafe fn column_blocks(
+unsafe fn column_blocks<const ADAM: bool>(
     m: usize,
     n: usize,
     k: usize,
@@ -95,9 +95,9 @@ unsafe fn column_blocks(
         // SAFETY: the tiles address rows i.., columns j..j+w of the caller's blocks.
         unsafe {
             match w.div_ceil(16) {
-                3 => rows_nn::<3>(&t, m, ap, bp.add(j), cp.add(j)),
-                2 => rows_nn::<2>(&t, m, ap, bp.add(j), cp.add(j)),
-                _ => rows_nn::<1>(&t, m, ap, bp.add(j), cp.add(j)),
+                3 => rows_nn::<3, ADAM>(&t, m, ap, bp.add(j), cp.add(j)),
+                2 => rows_nn::<2, ADAM>(&t, m, ap, bp.add(j), cp.add(j)),
+                _ => rows_nn::<1, ADAM>(&t, m, ap, bp.add(j), cp.add(j)),
             }
         }
         j += w;
@@ -133,14 +133,14 @@ pub unsafe fn gemm_nn_adam(
             v: vp,
             k: &consts,
         };
-        column_blocks(m, n, k, (ap, rsa, csa), (bp, ldb), (pp, ldp, false), epi);
+        column_blocks::<true>(m, n, k, (ap, rsa, csa), (bp, ldb), (pp, ldp, false), epi);
     }
 }
 
 /// All rows of one column block of V vectors: tiles of 8 rows, then 4, then 1.
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn rows_nn<const V: usize>(
+unsafe fn rows_nn<const V: usize, const ADAM: bool>(
     t: &TileNn,
     m: usize,
     ap: *const f32,
@@ -163,15 +163,15 @@ unsafe fn rows_nn<const V: usize>(
             ..*t
         };
         while i + 8 <= m {
-            tile_nn::<8, V>(&row(i), at(i));
+            tile_nn::<8, V, ADAM>(&row(i), at(i));
             i += 8;
         }
         while i + 4 <= m {
-            tile_nn::<4, V>(&row(i), at(i));
+            tile_nn::<4, V, ADAM>(&row(i), at(i));
             i += 4;
         }
         while i < m {
-            tile_nn::<1, V>(&row(i), at(i));
+            tile_nn::<1, V, ADAM>(&row(i), at(i));
             i += 1;
         }
     }
@@ -209,7 +209,7 @@ enum Epi {
 /// third fewer broadcasts per FMA than 8 × 32.
 #[target_feature(enable = "avx512f")]
 #[inline]
-unsafe fn tile_nn<const R: usize, const V: usize>(
+unsafe fn tile_nn<const R: usize, const V: usize, const ADAM: bool>(
     t: &TileNn,
     (ap, bp, cp): (*const f32, *const f32, *mut f32),
 ) {
@@ -238,7 +238,7 @@ unsafe fn tile_nn<const R: usize, const V: usize>(
                 }
             }
         }
-        if let Epi::Adam { m, v, k } = epi {
+        if let (true, Epi::Adam { m, v, k }) = (ADAM, epi) {
             // Full lanes only (the caller checked that n is a multiple of 16).
             for (r, row) in c.iter().enumerate() {
                 for (j, g) in row.iter().enumerate() {
