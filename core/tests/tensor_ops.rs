@@ -394,8 +394,9 @@ fn mlp_backward_matches_finite_differences() {
     }
 }
 
-/// `backward_adam` (the weight gradient fed straight into Adam, fused on AVX-512) leaves the
-/// same bits in every weight and moment as `backward` then `adam`, on every kernel level and
+/// `backward_adam` (the weight gradient fed straight into Adam and the soft update, fused on
+/// AVX-512) leaves the same bits in every weight, moment and target weight as `backward`,
+/// `adam` and `soft_update_from`, on every kernel level and
 /// thread count, for layers the fused kernel takes (widths of 16 lanes) and those it does not
 /// (the 1- and 6-wide output layers), with the input shared by the stack (`x_div`) as the
 /// critics share it.
@@ -419,6 +420,11 @@ fn fused_backward_adam_gives_the_same_bits() {
                 let streams: Vec<(u64, u64)> = (0..6).map(|g| (g as u64, 0)).collect();
                 let mut fused = StackedMlp::new(&mut be, rows, &sizes, Act::Tanh, &streams, true);
                 let mut plain = StackedMlp::new(&mut be, rows, &sizes, Act::Tanh, &streams, true);
+                let target = |be: &mut Cpu| {
+                    let streams: Vec<(u64, u64)> = (0..6).map(|g| (g as u64 + 9, 0)).collect();
+                    StackedMlp::new(be, rows, &sizes, Act::Tanh, &streams, false)
+                };
+                let (mut fused_t, mut plain_t) = (target(&mut be), target(&mut be));
                 let x = rand_vec(6 / x_div * rows * sizes[0], 31);
                 let c = rand_vec(6 * rows * sizes[3], 32);
                 for step in 0..3 {
@@ -428,11 +434,22 @@ fn fused_backward_adam_gives_the_same_bits() {
                     };
                     fused.forward(&mut be, &x, x_div);
                     fused.grad_out().copy_from_slice(&c);
-                    fused.backward_adam(&mut be, &x, &st);
+                    // The soft update on every other step, as the policy delay has it.
+                    let soft = step % 2 == 0;
+                    fused.backward_adam(&mut be, &x, &st, soft.then_some((&mut fused_t, 0.005)));
                     plain.forward(&mut be, &x, x_div);
                     plain.grad_out().copy_from_slice(&c);
                     plain.backward(&mut be, &x, true, false);
                     plain.adam(&mut be, &st);
+                    if soft {
+                        plain_t.soft_update_from(&mut be, &plain, 0.005);
+                    }
+                }
+                for (l, (f, p)) in fused_t.layers.iter().zip(&plain_t.layers).enumerate() {
+                    assert!(
+                        f.w == p.w && f.b == p.b,
+                        "{simd:?}, {threads} threads, {sizes:?}, layer {l}: targets differ"
+                    );
                 }
                 for (l, (f, p)) in fused.layers.iter().zip(&plain.layers).enumerate() {
                     let (fg, pg) = (f.grads.as_ref().unwrap(), p.grads.as_ref().unwrap());

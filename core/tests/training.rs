@@ -462,7 +462,7 @@ fn state_encoding_is_stored_with_the_policy_and_old_files_load_raw() {
 }
 
 /// The benchmark's traffic model counts each stack's parameters as the README's formula says:
-/// for the puma560 layout at 256-256 with M = 3 and d = 2, 11.4 MB a step per agent, K times
+/// for the puma560 layout at 256-256 with M = 3 and d = 2, 10.8 MB a step per agent, K times
 /// that for K stacked agents.
 #[test]
 fn the_traffic_model_counts_parameters_per_use() {
@@ -475,9 +475,9 @@ fn the_traffic_model_counts_parameters_per_use() {
     let pa = 9.0 * 256.0 + 256.0 + 256.0 * 256.0 + 256.0 + 256.0 * 3.0 + 3.0;
     assert_eq!(one.critic.param_count() as f64, pc);
     assert_eq!(one.actor.param_count() as f64, pa);
-    let want = 4.0 * (9.0 * pc + pa + (11.0 * pa + 5.0 * pc) / 2.0);
+    let want = 4.0 * (9.0 * pc + pa + (10.0 * pa + 4.0 * pc) / 2.0);
     assert_eq!(one.bytes_per_step(), want);
-    assert!((want / 1e6 - 11.4).abs() < 0.05, "{want}");
+    assert!((want / 1e6 - 10.8).abs() < 0.05, "{want}");
     let four = Trainer::new(&mut be, cfg, 4, &data, 0.05).unwrap();
     assert_eq!(four.bytes_per_step(), 4.0 * want);
 }

@@ -351,13 +351,17 @@ impl<B: Backend> Trainer<B> {
             eps: EPS,
             t: (t + 1) as u32,
         };
-        self.critic.backward_adam(be, &self.x, &critic_step);
+        // Every d-th step both target networks follow (eq. 10–11). The critics' soft update
+        // rides on their Adam step: the actor update below does not change the critics, so
+        // this is the update after it, one pass over the weights sooner.
+        let delayed = t.is_multiple_of(self.cfg.policy_delay);
+        let tau = self.cfg.tau;
+        let critic_soft = delayed.then_some((&mut self.critic_target, tau));
+        self.critic
+            .backward_adam(be, &self.x, &critic_step, critic_soft);
 
-        if t % self.cfg.policy_delay == 0 {
+        if delayed {
             self.actor_update(be);
-            let tau = self.cfg.tau;
-            self.actor_target.soft_update_from(be, &self.actor, tau);
-            self.critic_target.soft_update_from(be, &self.critic, tau);
         }
         self.step += 1;
     }
@@ -418,7 +422,8 @@ impl<B: Backend> Trainer<B> {
             eps: EPS,
             t: (self.step / self.cfg.policy_delay + 1) as u32,
         };
-        self.actor.backward_adam(be, &self.s, &st);
+        let soft = Some((&mut self.actor_target, self.cfg.tau));
+        self.actor.backward_adam(be, &self.s, &st, soft);
     }
 
     /// Reads back the losses of the last step (the only readback during training).
@@ -462,17 +467,18 @@ impl<B: Backend> Trainer<B> {
     /// step reads the target critics, the critics twice (forward, input gradient), runs Adam
     /// over them with the weight gradient fused in (reads p, m, v; writes p, m, v) and reads the
     /// target actor: `9 P_c + P_a`; every d-th step adds the actor update (actor forward, critics
-    /// forward and input gradient, actor input gradient, fused Adam) and both soft updates (read
-    /// p and t, write t): `(11 P_a + 5 P_c) / d`. A backend that stores the gradient between
-    /// the product and Adam (see [`Backend::matmul_adam`]) moves 2 P more per update.
-    /// Activations (a few KB at batch 8) are left out.
+    /// forward and input gradient, actor input gradient, fused Adam) and both soft updates fused
+    /// into the Adam passes (read and write t): `(10 P_a + 4 P_c) / d`. A backend that stores
+    /// the gradient and runs the soft update as its own pass (see [`Backend::matmul_adam`])
+    /// moves 2 P more per update and P more per soft update. Activations (a few KB at batch 8)
+    /// are left out.
     ///
     /// [`Backend::matmul_adam`]: crate::tensor::Backend::matmul_adam
     pub fn bytes_per_step(&self) -> f64 {
         let pc = self.critic.param_count() as f64;
         let pa = self.actor.param_count() as f64;
         let d = self.cfg.policy_delay as f64;
-        4.0 * (9.0 * pc + pa + (11.0 * pa + 5.0 * pc) / d)
+        4.0 * (9.0 * pc + pa + (10.0 * pa + 4.0 * pc) / d)
     }
 
     /// FLOPs of one step (GEMMs only, counted as the code runs them). See README for the formula.

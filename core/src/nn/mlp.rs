@@ -4,12 +4,12 @@ use super::linear::StackedLinear;
 use crate::tensor::{Act, AdamStep, Backend, MatMul};
 
 /// What a backward pass does with the weights.
-#[derive(Clone, Copy)]
-enum Weights<'a> {
+enum Weights<'a, B: Backend> {
     /// Stores their gradients.
     Grads,
-    /// Applies one Adam step with them (fused where the backend can).
-    Adam(&'a AdamStep),
+    /// Applies one Adam step with them (fused where the backend can), then the soft update of
+    /// the target network, when given, from the new weights.
+    Adam(&'a AdamStep, Option<(&'a mut StackedMlp<B>, f32)>),
 }
 
 /// `G` stacked MLPs `in → hidden… → out`, ReLU between layers and `out_act` at the end.
@@ -113,15 +113,29 @@ impl<B: Backend> StackedMlp<B> {
         self.backward_with(be, x, weights.then_some(Weights::Grads), input);
     }
 
-    /// Backward pass and one Adam step on every layer (`backward(x, true, false)` then
-    /// [`adam`](Self::adam), with the same result): each layer's weight gradient goes straight
-    /// into its update through [`Backend::matmul_adam`], after the layer's input gradient has
-    /// used the old weights, so a backend that fuses the two passes over the weights once.
-    pub fn backward_adam(&mut self, be: &mut B, x: &B::Buf, st: &AdamStep) {
-        self.backward_with(be, x, Some(Weights::Adam(st)), false);
+    /// Backward pass and one Adam step on every layer, then, with `soft = Some((target, τ))`, the
+    /// soft update of `target` (`backward(x, true, false)`, [`adam`](Self::adam) and
+    /// `target.soft_update_from(self, τ)`, with the same result): each layer's weight gradient
+    /// goes straight into its update through [`Backend::matmul_adam`], after the layer's input
+    /// gradient has used the old weights, so a backend that fuses them passes over the weights
+    /// once.
+    pub fn backward_adam(
+        &mut self,
+        be: &mut B,
+        x: &B::Buf,
+        st: &AdamStep,
+        soft: Option<(&mut StackedMlp<B>, f32)>,
+    ) {
+        self.backward_with(be, x, Some(Weights::Adam(st, soft)), false);
     }
 
-    fn backward_with(&mut self, be: &mut B, x: &B::Buf, weights: Option<Weights>, input: bool) {
+    fn backward_with(
+        &mut self,
+        be: &mut B,
+        x: &B::Buf,
+        mut weights: Option<Weights<B>>,
+        input: bool,
+    ) {
         let n = self.layers.len();
         for i in (0..n).rev() {
             let act = self.act(i);
@@ -141,7 +155,7 @@ impl<B: Backend> StackedMlp<B> {
                 };
                 be.matmul(&mm, &after[0], &l.w, dst);
             }
-            let Some(weights) = weights else {
+            let Some(weights) = weights.as_mut() else {
                 continue;
             };
             let g = l
@@ -159,11 +173,14 @@ impl<B: Backend> StackedMlp<B> {
             be.bias_grad(&self.d[i], &mut g.gb, self.groups, self.rows, l.out);
             match weights {
                 Weights::Grads => be.matmul(&mm, input_buf, &self.d[i], &mut g.gw),
-                Weights::Adam(st) => {
-                    be.matmul_adam(
-                        &mm, input_buf, &self.d[i], &mut g.gw, &mut l.w, &mut g.mw, &mut g.vw, st,
-                    );
+                Weights::Adam(st, soft) => {
+                    let soft_w = soft.as_mut().map(|(t, tau)| (&mut t.layers[i].w, *tau));
+                    let params = (&mut l.w, &mut g.mw, &mut g.vw);
+                    be.matmul_adam(&mm, input_buf, &self.d[i], &mut g.gw, params, st, soft_w);
                     be.adam(&mut l.b, &g.gb, &mut g.mb, &mut g.vb, st);
+                    if let Some((t, tau)) = soft {
+                        be.soft_update(&l.b, &mut t.layers[i].b, *tau);
+                    }
                 }
             }
         }

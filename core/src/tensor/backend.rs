@@ -227,12 +227,14 @@ pub trait Backend {
     }
 
     /// A weight gradient and the Adam step it feeds: `grad = op(A)·op(B)` as [`matmul`]
-    /// computes it, then [`adam`] on `param` with it. A backend may apply the update straight
-    /// from the product without storing it (the CPU does, giving the same bits), so `grad` is
-    /// scratch: its contents afterwards are unspecified.
+    /// computes it, then [`adam`] on `param` with it, then, with `soft = Some((target, τ))`,
+    /// [`soft_update`] of `target` from the new `param`. A backend may apply the update straight
+    /// from the product without storing it, and the soft update in the same pass (the CPU does,
+    /// giving the same bits), so `grad` is scratch: its contents afterwards are unspecified.
     ///
     /// [`matmul`]: Backend::matmul
     /// [`adam`]: Backend::adam
+    /// [`soft_update`]: Backend::soft_update
     #[allow(clippy::too_many_arguments)]
     fn matmul_adam(
         &mut self,
@@ -240,13 +242,15 @@ pub trait Backend {
         a: &Self::Buf,
         b: &Self::Buf,
         grad: &mut Self::Buf,
-        param: &mut Self::Buf,
-        m: &mut Self::Buf,
-        v: &mut Self::Buf,
+        (param, m, v): (&mut Self::Buf, &mut Self::Buf, &mut Self::Buf),
         step: &AdamStep,
+        soft: Option<(&mut Self::Buf, f32)>,
     ) {
         self.matmul(mm, a, b, grad);
         self.adam(param, grad, m, v, step);
+        if let Some((target, tau)) = soft {
+            self.soft_update(param, target, tau);
+        }
     }
 
     /// `target = τ · src + (1 − τ) · target` (eq. 10–11).

@@ -336,11 +336,27 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
             (be.zeros(n), be.upload(&p0), be.zeros(n), be.zeros(n));
         let (mut gc, mut pc, mut mc, mut vc) =
             (vec![0.0; n], p0.clone(), vec![0.0; n], vec![0.0; n]);
+        let t0 = rand_vec(n, 20);
+        let (mut tb, mut tc) = (be.upload(&t0), t0.clone());
         for t in 1..=3 {
             let st = adam_step(t);
-            be.matmul_adam(&mm, &xb, &db, &mut gb, &mut pb, &mut mb, &mut vb, &st);
+            // The soft update on odd steps, as the trainer runs it every d-th step.
+            let soft = t % 2 == 1;
+            let tb_soft = soft.then_some((&mut tb, 0.3));
+            be.matmul_adam(
+                &mm,
+                &xb,
+                &db,
+                &mut gb,
+                (&mut pb, &mut mb, &mut vb),
+                &st,
+                tb_soft,
+            );
             cpu.matmul(&mm, &x, &d, &mut gc);
             cpu.adam(&mut pc, &gc, &mut mc, &mut vc, &st);
+            if soft {
+                cpu.soft_update(&pc, &mut tc, 0.3);
+            }
         }
         close(
             &format!("matmul_adam {mm:?}"),
@@ -351,6 +367,7 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         )?;
         close("matmul_adam m", &be.read(&mb), &mc, 1e-5, 1e-7)?;
         close("matmul_adam v", &be.read(&vb), &vc, 1e-4, 1e-9)?;
+        close("matmul_adam soft update", &be.read(&tb), &tc, 1e-5, 1e-6)?;
     }
     if let Some(e) = be.error() {
         return Err(e);

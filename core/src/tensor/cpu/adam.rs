@@ -107,7 +107,8 @@ impl Lanes16 {
     }
 }
 
-/// One Adam update of the 16 parameters at `pp` (moments at `mp`, `vp`) from the gradient `gv`.
+/// One Adam update of the 16 parameters at `pp` (moments at `mp`, `vp`) from the gradient `gv`;
+/// returns the new parameters.
 ///
 /// # Safety
 /// The CPU must support AVX-512F; each pointer addresses 16 floats.
@@ -120,7 +121,7 @@ pub unsafe fn step16(
     pp: *mut f32,
     mp: *mut f32,
     vp: *mut f32,
-) {
+) -> std::arch::x86_64::__m512 {
     use std::arch::x86_64::*;
     let half = _mm512_set1_ps(0.5);
     let three_half = _mm512_set1_ps(1.5);
@@ -153,7 +154,9 @@ pub unsafe fn step16(
         let q = _mm512_rcp14_ps(denom);
         let q = _mm512_mul_ps(q, _mm512_fnmadd_ps(denom, q, two));
         let upd = _mm512_mul_ps(_mm512_mul_ps(k.step, mn), q);
-        _mm512_storeu_ps(pp, _mm512_sub_ps(_mm512_loadu_ps(pp), upd));
+        let p = _mm512_sub_ps(_mm512_loadu_ps(pp), upd);
+        _mm512_storeu_ps(pp, p);
+        p
     }
 }
 

@@ -2,26 +2,6 @@
 
 use crate::tensor::backend::{Act, StackReduce};
 
-/// `x = act(x + bias)` on whole rows of a `[G, rows, cols]` buffer: `x` holds rows `r0..` (row r
-/// belongs to group `r / rows`, whose bias is `bias[g·cols..]`).
-pub fn bias_act_rows(x: &mut [f32], r0: usize, bias: &[f32], rows: usize, cols: usize, act: Act) {
-    for (i, row) in x.chunks_exact_mut(cols).enumerate() {
-        let g = (r0 + i) / rows;
-        let b = &bias[g * cols..(g + 1) * cols];
-        match act {
-            Act::Identity => row.iter_mut().zip(b).for_each(|(v, &b)| *v += b),
-            Act::Relu => row
-                .iter_mut()
-                .zip(b)
-                .for_each(|(v, &b)| *v = (*v + b).max(0.0)),
-            Act::Tanh => row
-                .iter_mut()
-                .zip(b)
-                .for_each(|(v, &b)| *v = (*v + b).tanh()),
-        }
-    }
-}
-
 pub fn bias_grad(dy: &[f32], db: &mut [f32], groups: usize, rows: usize, cols: usize) {
     for g in 0..groups {
         let out = &mut db[g * cols..(g + 1) * cols];
@@ -98,6 +78,27 @@ macro_rules! multiversion {
         }
     };
 }
+
+// `x = act(x + bias)` on whole rows of a `[G, rows, cols]` buffer: `x` holds rows `r0..` (row r
+// belongs to group `r / rows`, whose bias is `bias[g·cols..]`). Built for AVX2 too: forward
+// products run it on every block they finish.
+multiversion!(bias_act_rows, (x: &mut [f32], r0: usize, bias: &[f32], rows: usize, cols: usize, act: Act), {
+    for (i, row) in x.chunks_exact_mut(cols).enumerate() {
+        let g = (r0 + i) / rows;
+        let b = &bias[g * cols..(g + 1) * cols];
+        match act {
+            Act::Identity => row.iter_mut().zip(b).for_each(|(v, &b)| *v += b),
+            Act::Relu => row
+                .iter_mut()
+                .zip(b)
+                .for_each(|(v, &b)| *v = (*v + b).max(0.0)),
+            Act::Tanh => row
+                .iter_mut()
+                .zip(b)
+                .for_each(|(v, &b)| *v = (*v + b).tanh()),
+        }
+    }
+});
 
 multiversion!(act_backward, (dy: &mut [f32], y: &[f32], act: Act), {
     match act {

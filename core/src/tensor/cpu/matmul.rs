@@ -100,9 +100,12 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
                         s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
                     );
                 }
-            } else if s.rsb == 1 && simd == Simd::Avx512 && s.m >= TRANSPOSE_M {
+            } else if s.rsb == 1 && simd == Simd::Avx512 && (s.m >= TRANSPOSE_M || s.k == 1) {
                 // Many rows of A against Bᵀ: the broadcast kernel on a transposed copy of B
-                // beats the dot-product kernel by far more than the copy costs.
+                // beats the dot-product kernel by far more than the copy costs. So does k = 1
+                // (the input gradient of a 1-wide output layer, an outer product), where the
+                // dot-product kernel spends a 16-way reduction on every single product; both
+                // kernels round each product once there, so the bits are the same.
                 return TRANSPOSED.with(|t| {
                     let mut t = t.borrow_mut();
                     transpose(s.b, s.csb, s.n, s.k, &mut t);
@@ -382,10 +385,9 @@ pub fn batched_adam(
     mm: &MatMul,
     a: &[f32],
     b: &[f32],
-    param: &mut [f32],
-    m1: &mut [f32],
-    m2: &mut [f32],
+    (param, m1, m2): (&mut [f32], &mut [f32], &mut [f32]),
     st: &crate::tensor::AdamStep,
+    soft: Option<(&mut [f32], f32)>,
 ) {
     let (m, n, k) = (mm.m, mm.n, mm.k);
     let (a_sz, b_sz, c_sz) = (m * k, k * n, m * n);
@@ -399,6 +401,13 @@ pub fn batched_adam(
         param.len() >= groups * c_sz && m1.len() >= groups * c_sz && m2.len() >= groups * c_sz,
         "matmul_adam: parameters or moments too short"
     );
+    let (tp, tau) = match soft {
+        Some((t, tau)) => {
+            assert!(t.len() >= groups * c_sz, "matmul_adam: target too short");
+            (SendPtr(t.as_mut_ptr()), tau)
+        }
+        None => (SendPtr(std::ptr::null_mut()), 0.0),
+    };
     let (ap, bp) = (a.as_ptr() as usize, b.as_ptr() as usize);
     let (pp, mp, vp) = (
         SendPtr(param.as_mut_ptr()),
@@ -406,7 +415,7 @@ pub fn batched_adam(
         SendPtr(m2.as_mut_ptr()),
     );
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
-        let (pp, mp, vp) = (pp, mp, vp);
+        let (pp, mp, vp, tp) = (pp, mp, vp, tp);
         for g in 0..groups {
             let (i0, i1) = part_rows(p, g, groups, m);
             if i0 >= i1 {
@@ -427,10 +436,11 @@ pub fn batched_adam(
                     (bg, n),
                     (pp.ptr().add(off), mp.ptr().add(off), vp.ptr().add(off), n),
                     st,
+                    (!tp.ptr().is_null()).then(|| (tp.ptr().add(off), tau)),
                 );
             }
             #[cfg(not(target_arch = "x86_64"))]
-            let _ = (ap, bp, pp, mp, vp, k, i1);
+            let _ = (ap, bp, pp, mp, vp, tp, tau, k, i1);
         }
     });
 }

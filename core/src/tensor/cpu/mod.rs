@@ -348,16 +348,19 @@ impl Backend for Cpu {
         a: &Vec<f32>,
         b: &Vec<f32>,
         grad: &mut Vec<f32>,
-        param: &mut Vec<f32>,
-        m: &mut Vec<f32>,
-        v: &mut Vec<f32>,
+        (param, m, v): (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
         st: &AdamStep,
+        soft: Option<(&mut Vec<f32>, f32)>,
     ) {
         if matmul::fusable_adam(self.simd, mm) {
-            matmul::batched_adam(&mut self.pool, mm, a, b, param, m, v, st);
+            let soft = soft.map(|(t, tau)| (t.as_mut_slice(), tau));
+            matmul::batched_adam(&mut self.pool, mm, a, b, (param, m, v), st, soft);
         } else {
             self.matmul(mm, a, b, grad);
             self.adam(param, grad, m, v, st);
+            if let Some((target, tau)) = soft {
+                self.soft_update(param, target, tau);
+            }
         }
     }
 

@@ -83,10 +83,11 @@ unsafe fn column_blocks<const ADAM: bool>(
             epi: match epi {
                 Epi::Store => Epi::Store,
                 // SAFETY: column j of the moments, as of C.
-                Epi::Adam { m, v, k } => unsafe {
+                Epi::Adam { m, v, t, k } => unsafe {
                     Epi::Adam {
                         m: m.add(j),
                         v: v.add(j),
+                        t: if t.is_null() { t } else { t.add(j) },
                         k,
                     }
                 },
@@ -123,15 +124,23 @@ pub unsafe fn gemm_nn_adam(
     (bp, ldb): (*const f32, usize),
     (pp, mp, vp, ldp): (*mut f32, *mut f32, *mut f32, usize),
     st: &crate::tensor::AdamStep,
+    soft: Option<(*mut f32, f32)>,
 ) {
     debug_assert_eq!(n % 16, 0);
     // SAFETY: AVX-512F as the caller guarantees; column blocks inside the caller's extents.
     unsafe {
         let consts = Lanes16::new(st);
+        let (t, tau) = soft.unwrap_or((std::ptr::null_mut(), 0.0));
+        let lanes = EpiLanes {
+            adam: consts,
+            tau: _mm512_set1_ps(tau),
+            keep: _mm512_set1_ps(1.0 - tau),
+        };
         let epi = Epi::Adam {
             m: mp,
             v: vp,
-            k: &consts,
+            t,
+            k: &lanes,
         };
         column_blocks::<true>(m, n, k, (ap, rsa, csa), (bp, ldb), (pp, ldp, false), epi);
     }
@@ -154,9 +163,10 @@ unsafe fn rows_nn<const V: usize, const ADAM: bool>(
         let row = |i: usize| TileNn {
             epi: match t.epi {
                 Epi::Store => Epi::Store,
-                Epi::Adam { m, v, k } => Epi::Adam {
+                Epi::Adam { m, v, t: tg, k } => Epi::Adam {
                     m: m.add(i * t.ldc),
                     v: v.add(i * t.ldc),
+                    t: if tg.is_null() { tg } else { tg.add(i * t.ldc) },
                     k,
                 },
             },
@@ -197,11 +207,21 @@ struct TileNn {
 enum Epi {
     Store,
     /// The moments of the column block (same offsets as the block of C) and the constants.
+    /// The moments and the soft update's target (null: none) of the block, laid out like C.
     Adam {
         m: *mut f32,
         v: *mut f32,
-        k: *const Lanes16,
+        t: *mut f32,
+        k: *const EpiLanes,
     },
+}
+
+/// The fused epilogue's constants: Adam's, and the soft update's `T = τ · p + (1 − τ) · T`,
+/// computed as `axpby` computes it.
+struct EpiLanes {
+    adam: Lanes16,
+    tau: __m512,
+    keep: __m512,
 }
 
 /// An R × 16V tile at `(A, B, C)` (lanes beyond the masks are neither loaded nor stored): R
@@ -238,12 +258,19 @@ unsafe fn tile_nn<const R: usize, const V: usize, const ADAM: bool>(
                 }
             }
         }
-        if let (true, Epi::Adam { m, v, k }) = (ADAM, epi) {
+        if let (true, Epi::Adam { m, v, t, k }) = (ADAM, epi) {
+            let k = &*k;
             // Full lanes only (the caller checked that n is a multiple of 16).
             for (r, row) in c.iter().enumerate() {
                 for (j, g) in row.iter().enumerate() {
                     let o = r * ldc + 16 * j;
-                    step16(&*k, *g, cp.add(o), m.add(o), v.add(o));
+                    let p = step16(&k.adam, *g, cp.add(o), m.add(o), v.add(o));
+                    if !t.is_null() {
+                        let old = _mm512_loadu_ps(t.add(o));
+                        let new =
+                            _mm512_add_ps(_mm512_mul_ps(k.tau, p), _mm512_mul_ps(k.keep, old));
+                        _mm512_storeu_ps(t.add(o), new);
+                    }
                 }
             }
             return;
