@@ -281,6 +281,16 @@ const WINDOW: u32 = 8192;
 /// on a busy machine the hand-off probe is the slow part, and it is what a contended run pays
 /// for watching whether the machine has gone quiet.
 const PROBE_WINDOW: u32 = 2048;
+/// A window also ends once it has counted this much time, after at least [`MIN_RUNS`] runs: a
+/// batch-256 run takes ~150 µs, so a window of [`PROBE_WINDOW`] runs would spend a third of a
+/// second handing off to a worker that a busy machine keeps descheduling before the solo probe
+/// could even start. Capped by time, slow ops probe and switch as often in wall time as fast
+/// ones.
+const PROBE_TIME: Duration = Duration::from_millis(25);
+const WINDOW_TIME: Duration = Duration::from_millis(250);
+/// Runs a window needs before its time cap applies, so that it spans several training steps
+/// (about 13 parallel runs each) and the two probes compare the same mix of ops per run.
+const MIN_RUNS: u32 = 128;
 /// A longer pause between two runs is not counted.
 const GAP: Duration = Duration::from_millis(1);
 /// Windows spent on the chosen mode before measuring both again: from `EXPLOIT_MIN`, doubled
@@ -294,8 +304,8 @@ const EXPLOIT_MAX: u32 = 64;
 /// after it claimed part 1, and the caller then waits a whole time slice; meanwhile a spinning
 /// worker takes CPU the caller would have had. Stealing (above) covers a worker that is merely
 /// late; this covers the rest: every so often one window of parallel runs is timed handing
-/// off and one running solo (the worker parks), both of [`PROBE_WINDOW`] runs, and the faster
-/// mode runs for the next windows.
+/// off and one running solo (the worker parks), each of [`PROBE_WINDOW`] runs or
+/// [`PROBE_TIME`], and the mode with the shorter time per run runs for the next windows.
 /// Either mode computes the same two parts, so the choice never changes a result. The time
 /// counted is a window's wall time from its first call to its last, everything between the ops
 /// included (a spinning worker slows the caller there too), less any gap over `GAP` between
@@ -318,7 +328,7 @@ struct Adapt {
 enum Phase {
     /// Timing the hand-off.
     ProbeHandOff,
-    /// Timing solo runs, after the hand-off took this long.
+    /// Timing solo runs, after the hand-off took this long a run.
     ProbeSolo(Duration),
     /// Running the choice for this many more windows.
     Exploit(u32),
@@ -349,15 +359,15 @@ impl Adapt {
         };
         self.spent += end.duration_since(from);
         self.last_end = Some(end);
-        let len = match self.phase {
-            Phase::ProbeHandOff | Phase::ProbeSolo(_) => PROBE_WINDOW,
-            Phase::Exploit(_) => WINDOW,
+        let (len, cap) = match self.phase {
+            Phase::ProbeHandOff | Phase::ProbeSolo(_) => (PROBE_WINDOW, PROBE_TIME),
+            Phase::Exploit(_) => (WINDOW, WINDOW_TIME),
         };
-        if self.runs < len {
+        if self.runs < len && (self.runs < MIN_RUNS || self.spent < cap) {
             return;
         }
-        let spent = std::mem::take(&mut self.spent);
-        self.runs = 0;
+        // The probes may end after different numbers of runs: compare time per run.
+        let spent = std::mem::take(&mut self.spent) / std::mem::take(&mut self.runs);
         self.phase = match self.phase {
             Phase::ProbeHandOff => {
                 self.solo = true;
@@ -484,6 +494,27 @@ mod tests {
         let mut a = Adapt::new();
         let solo = drive(&mut a, 200, us(10), us(10));
         assert!(solo <= 8 * WINDOW as u64, "{solo} solo runs");
+    }
+
+    /// Slow runs (batch 256 on a busy machine: handing off 150 µs a run, solo 130 µs) settle on
+    /// solo within a small part of the first second, as fast ones do: the windows are capped by
+    /// time as well as by runs.
+    #[test]
+    fn slow_runs_probe_as_quickly_in_wall_time() {
+        let us = Duration::from_micros;
+        let mut a = Adapt::new();
+        let (mut t, mut solo_time) = (Instant::now(), Duration::ZERO);
+        let start = t;
+        while t - start < Duration::from_secs(1) {
+            let dt = if a.solo { us(130) } else { us(150) };
+            solo_time += if a.solo { dt } else { Duration::ZERO };
+            a.record(t, t + dt);
+            t += dt;
+        }
+        assert!(
+            solo_time > Duration::from_millis(900),
+            "solo for {solo_time:?} of 1 s"
+        );
     }
 
     #[test]
