@@ -294,8 +294,10 @@ const MIN_RUNS: u32 = 128;
 /// A longer pause between two runs is not counted.
 const GAP: Duration = Duration::from_millis(1);
 /// Windows spent on the chosen mode before measuring both again: from `EXPLOIT_MIN`, doubled
-/// each time a probe confirms the choice, up to `EXPLOIT_MAX`.
-const EXPLOIT_MIN: u32 = 4;
+/// each time a probe confirms the choice, up to `EXPLOIT_MAX`. A change of mode stays one window
+/// only, so a probe that noise misled (a quiet machine's hand-off timed slower than solo) costs
+/// one window, not four, before the next probe corrects it.
+const EXPLOIT_MIN: u32 = 1;
 const EXPLOIT_MAX: u32 = 64;
 
 /// The measured choice between handing part 1 to the worker and running both parts here.
@@ -326,6 +328,9 @@ struct Adapt {
 
 #[derive(Clone, Copy)]
 enum Phase {
+    /// The first window, handing off and not timed: a run's first ops (cold caches, first
+    /// touches of fresh buffers, a parked worker waking) say nothing about the split.
+    WarmUp,
     /// Timing the hand-off.
     ProbeHandOff,
     /// Timing solo runs, after the hand-off took this long a run.
@@ -341,7 +346,7 @@ impl Adapt {
             runs: 0,
             spent: Duration::ZERO,
             last_end: None,
-            phase: Phase::ProbeHandOff,
+            phase: Phase::WarmUp,
             exploit: EXPLOIT_MIN,
             last: false,
             total: 0,
@@ -360,7 +365,7 @@ impl Adapt {
         self.spent += end.duration_since(from);
         self.last_end = Some(end);
         let (len, cap) = match self.phase {
-            Phase::ProbeHandOff | Phase::ProbeSolo(_) => (PROBE_WINDOW, PROBE_TIME),
+            Phase::WarmUp | Phase::ProbeHandOff | Phase::ProbeSolo(_) => (PROBE_WINDOW, PROBE_TIME),
             Phase::Exploit(_) => (WINDOW, WINDOW_TIME),
         };
         if self.runs < len && (self.runs < MIN_RUNS || self.spent < cap) {
@@ -369,6 +374,7 @@ impl Adapt {
         // The probes may end after different numbers of runs: compare time per run.
         let spent = std::mem::take(&mut self.spent) / std::mem::take(&mut self.runs);
         self.phase = match self.phase {
+            Phase::WarmUp => Phase::ProbeHandOff,
             Phase::ProbeHandOff => {
                 self.solo = true;
                 Phase::ProbeSolo(spent)
@@ -494,6 +500,32 @@ mod tests {
         let mut a = Adapt::new();
         let solo = drive(&mut a, 200, us(10), us(10));
         assert!(solo <= 8 * WINDOW as u64, "{solo} solo runs");
+    }
+
+    /// A quiet machine where handing off is slow for a moment (here 40 µs a run instead of 10
+    /// from 20 to 60 ms, over the first probe) misleads that probe into solo; that costs one
+    /// window before the next probe hands off again.
+    #[test]
+    fn a_misled_probe_costs_one_window() {
+        let us = Duration::from_micros;
+        let mut a = Adapt::new();
+        let mut t = Instant::now();
+        let start = t;
+        for _ in 0..100 * WINDOW {
+            let hiccup = (us(20_000)..us(60_000)).contains(&(t - start));
+            let dt = match (a.solo, hiccup) {
+                (true, _) => us(18),
+                (false, true) => us(40),
+                (false, false) => us(10),
+            };
+            a.record(t, t + dt);
+            t += dt;
+        }
+        assert!(
+            a.solo_runs <= 2 * WINDOW as u64 + 8 * PROBE_WINDOW as u64,
+            "{}",
+            a.solo_runs
+        );
     }
 
     /// Slow runs (batch 256 on a busy machine: handing off 150 µs a run, solo 130 µs) settle on
