@@ -415,6 +415,9 @@ fn fused_backward_adam_gives_the_same_bits() {
                 (8usize, vec![12usize, 256, 256, 1], 3usize),
                 (8, vec![9, 256, 256, 6], 1),
                 (37, vec![20, 48, 32, 6], 2),
+                // 9-row layers over 6 members: the split cuts a member after 3 rows, so the AVX2
+                // kernel has rows left over from its 4-row tiles.
+                (8, vec![9, 32, 16, 6], 1),
             ] {
                 let mut be = Cpu::with_threads(threads).with_simd(simd);
                 let streams: Vec<(u64, u64)> = (0..6).map(|g| (g as u64, 0)).collect();
