@@ -246,11 +246,7 @@ pub trait Backend {
         step: &AdamStep,
         soft: Option<(&mut Self::Buf, f32)>,
     ) {
-        self.matmul(mm, a, b, grad);
-        self.adam(param, grad, m, v, step);
-        if let Some((target, tau)) = soft {
-            self.soft_update(param, target, tau);
-        }
+        matmul_adam_unfused(self, mm, (a, b, grad), (param, m, v), step, soft);
     }
 
     /// `target = τ · src + (1 − τ) · target` (eq. 10–11).
@@ -266,5 +262,22 @@ pub trait Backend {
     /// callers check here at log points. Always `None` on the CPU.
     fn error(&mut self) -> Option<String> {
         None
+    }
+}
+
+/// [`Backend::matmul_adam`] as its three separate ops: the trait's default, and what a backend
+/// that fuses some shapes runs for the rest.
+pub fn matmul_adam_unfused<B: Backend + ?Sized>(
+    be: &mut B,
+    mm: &MatMul,
+    (a, b, grad): (&B::Buf, &B::Buf, &mut B::Buf),
+    (param, m, v): (&mut B::Buf, &mut B::Buf, &mut B::Buf),
+    step: &AdamStep,
+    soft: Option<(&mut B::Buf, f32)>,
+) {
+    be.matmul(mm, a, b, grad);
+    be.adam(param, grad, m, v, step);
+    if let Some((target, tau)) = soft {
+        be.soft_update(param, target, tau);
     }
 }

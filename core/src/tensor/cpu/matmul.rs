@@ -177,6 +177,25 @@ fn part_rows(p: usize, g: usize, groups: usize, per: usize) -> (usize, usize) {
     (lo.max(base) - base, hi.min(base + per).max(base) - base)
 }
 
+/// Panics unless A and B hold every group `mm` reads (`op` names the caller's op).
+fn check_inputs(op: &str, mm: &MatMul, a: &[f32], b: &[f32]) {
+    let groups = mm.batch;
+    assert!(
+        a.len() >= groups.div_ceil(mm.a_div) * mm.m * mm.k,
+        "{op}: A too short"
+    );
+    assert!(
+        b.len() >= groups.div_ceil(mm.b_div) * mm.k * mm.n,
+        "{op}: B too short"
+    );
+}
+
+/// Half-products `0..groups` of a stack summed in halves of k (group g's are `2g` and `2g + 1`)
+/// run in part 0, the rest in part 1: part 0 gets the first half of the flat weight buffer.
+fn half_part(h: usize, groups: usize) -> usize {
+    usize::from(h >= groups)
+}
+
 /// `C (+)= op(A)·op(B)`, then, with `post = Some((bias, act))`, `C = act(C + bias)` as
 /// `bias_act` computes it, each part on the rows it wrote while they are in its cache (see
 /// [`batched`]'s notes on the thin forward products).
@@ -194,14 +213,7 @@ pub fn batched(
     let (m, n, k) = (mm.m, mm.n, mm.k);
     let (a_sz, b_sz, c_sz) = (m * k, k * n, m * n);
     let groups = mm.batch;
-    assert!(
-        a.len() >= groups.div_ceil(mm.a_div) * a_sz,
-        "matmul: A too short"
-    );
-    assert!(
-        b.len() >= groups.div_ceil(mm.b_div) * b_sz,
-        "matmul: B too short"
-    );
+    check_inputs("matmul", mm, a, b);
     assert!(c.len() >= groups * c_sz, "matmul: C too short");
     // Row-major op(A) is m × k: stored as m × k (rs = k, cs = 1) or, transposed, as k × m.
     let (rsa, csa) = if mm.a_t { (1, m) } else { (k, 1) };
@@ -247,14 +259,7 @@ pub fn batched(
             let nonempty = |(lo, hi): (usize, usize)| (lo < hi).then_some((lo, hi));
             match (mm.a_t, mm.b_t) {
                 (false, false) if halves => {
-                    // Half h of group g is half-product 2g + h; part 0 runs the first `groups`
-                    // of them (the first half of the flat weight buffer), part 1 the rest.
-                    let (h0, h1) = if p == 0 {
-                        (0, groups)
-                    } else {
-                        (groups, 2 * groups)
-                    };
-                    let own = |h: usize| (h0..h1).contains(&(2 * g + h));
+                    let own = |h: usize| half_part(2 * g + h, groups) == p;
                     let sub = |h: usize| {
                         let (k0, k1) = if h == 0 { (0, half) } else { (half, k) };
                         Sub {
@@ -324,10 +329,13 @@ pub fn batched(
             elementwise::bias_act_rows(rows, g * m + r0, bias, m, n, act);
         }
     };
-    // With halves, group g's halves are half-products 2g and 2g + 1; part 0 runs the first
-    // `groups` of them, so when `groups` is odd the middle group straddles the parts and is
-    // finished after both; every other group is finished by the part that computed it.
-    let straddler = (halves && groups % 2 == 1).then_some(groups / 2);
+    // With halves, a group whose two halves ran in one part is finished by that part; the one
+    // whose halves straddle the parts (the middle group of an odd stack) after both.
+    let whole_in = |g: usize| {
+        let part = half_part(2 * g, groups);
+        (part == half_part(2 * g + 1, groups)).then_some(part)
+    };
+    let straddler = (0..groups).find(|&g| halves && whole_in(g).is_none());
     // Forward products finish in their parts; the gradient layouts (which `post` rarely meets)
     // after both parts are done, on this thread.
     let forward = !mm.a_t && !mm.b_t;
@@ -344,8 +352,7 @@ pub fn batched(
         }
         for g in 0..groups {
             if halves {
-                let owner = if 2 * g + 1 < groups { 0 } else { 1 };
-                if Some(g) != straddler && owner == p {
+                if whole_in(g) == Some(p) {
                     finish(g, (0, m));
                 }
             } else {
@@ -392,11 +399,7 @@ pub fn batched_adam(
     let (m, n, k) = (mm.m, mm.n, mm.k);
     let (a_sz, b_sz, c_sz) = (m * k, k * n, m * n);
     let groups = mm.batch;
-    assert!(
-        a.len() >= groups.div_ceil(mm.a_div) * a_sz,
-        "matmul_adam: A too short"
-    );
-    assert!(b.len() >= groups * b_sz, "matmul_adam: B too short");
+    check_inputs("matmul_adam", mm, a, b);
     assert!(
         param.len() >= groups * c_sz && m1.len() >= groups * c_sz && m2.len() >= groups * c_sz,
         "matmul_adam: parameters or moments too short"

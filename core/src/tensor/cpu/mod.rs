@@ -17,7 +17,7 @@ mod small_gemm;
 #[cfg(target_arch = "x86_64")]
 mod small_gemm512;
 
-use super::backend::{Act, AdamStep, Backend, MatMul, StackReduce};
+use super::backend::{Act, AdamStep, Backend, MatMul, StackReduce, matmul_adam_unfused};
 use super::rng;
 
 /// Elementwise ops over at least this many elements are split over the two parts.
@@ -356,11 +356,7 @@ impl Backend for Cpu {
             let soft = soft.map(|(t, tau)| (t.as_mut_slice(), tau));
             matmul::batched_adam(&mut self.pool, mm, a, b, (param, m, v), st, soft);
         } else {
-            self.matmul(mm, a, b, grad);
-            self.adam(param, grad, m, v, st);
-            if let Some((target, tau)) = soft {
-                self.soft_update(param, target, tau);
-            }
+            matmul_adam_unfused(self, mm, (a, b, grad), (param, m, v), st, soft);
         }
     }
 

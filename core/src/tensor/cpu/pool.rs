@@ -469,16 +469,30 @@ mod tests {
         assert!(pool.stats().stolen > 0, "{:?}", pool.stats());
     }
 
+    /// Feeds runs to `a` while `go(runs fed, simulated time)` holds, each taking
+    /// `dt(solo, simulated time)`; returns the solo runs and the simulated time spent solo.
+    fn feed(
+        a: &mut Adapt,
+        go: impl Fn(u32, Duration) -> bool,
+        dt: impl Fn(bool, Duration) -> Duration,
+    ) -> (u64, Duration) {
+        let start = Instant::now();
+        let (mut t, mut runs, mut solo_time) = (start, 0, Duration::ZERO);
+        let before = a.solo_runs;
+        while go(runs, t - start) {
+            let d = dt(a.solo, t - start);
+            solo_time += if a.solo { d } else { Duration::ZERO };
+            a.record(t, t + d);
+            t += d;
+            runs += 1;
+        }
+        (a.solo_runs - before, solo_time)
+    }
+
     /// Feeds `windows` windows whose runs take `hand_off` or `solo` each, by mode.
     fn drive(a: &mut Adapt, windows: u32, hand_off: Duration, solo: Duration) -> u64 {
-        let mut t = Instant::now();
-        let before = a.solo_runs;
-        for _ in 0..windows * WINDOW {
-            let dt = if a.solo { solo } else { hand_off };
-            a.record(t, t + dt);
-            t += dt;
-        }
-        a.solo_runs - before
+        let go = |runs, _| runs < windows * WINDOW;
+        feed(a, go, |s, _| if s { solo } else { hand_off }).0
     }
 
     #[test]
@@ -509,18 +523,14 @@ mod tests {
     fn a_misled_probe_costs_one_window() {
         let us = Duration::from_micros;
         let mut a = Adapt::new();
-        let mut t = Instant::now();
-        let start = t;
-        for _ in 0..100 * WINDOW {
-            let hiccup = (us(20_000)..us(60_000)).contains(&(t - start));
-            let dt = match (a.solo, hiccup) {
+        let go = |runs, _| runs < 100 * WINDOW;
+        feed(&mut a, go, |solo, now| {
+            match (solo, (us(20_000)..us(60_000)).contains(&now)) {
                 (true, _) => us(18),
                 (false, true) => us(40),
                 (false, false) => us(10),
-            };
-            a.record(t, t + dt);
-            t += dt;
-        }
+            }
+        });
         assert!(
             a.solo_runs <= 2 * WINDOW as u64 + 8 * PROBE_WINDOW as u64,
             "{}",
@@ -535,14 +545,8 @@ mod tests {
     fn slow_runs_probe_as_quickly_in_wall_time() {
         let us = Duration::from_micros;
         let mut a = Adapt::new();
-        let (mut t, mut solo_time) = (Instant::now(), Duration::ZERO);
-        let start = t;
-        while t - start < Duration::from_secs(1) {
-            let dt = if a.solo { us(130) } else { us(150) };
-            solo_time += if a.solo { dt } else { Duration::ZERO };
-            a.record(t, t + dt);
-            t += dt;
-        }
+        let go = |_, now| now < Duration::from_secs(1);
+        let (_, solo_time) = feed(&mut a, go, |solo, _| if solo { us(130) } else { us(150) });
         assert!(
             solo_time > Duration::from_millis(900),
             "solo for {solo_time:?} of 1 s"

@@ -50,7 +50,8 @@ pub unsafe fn gemm_nn(
 }
 
 /// All column blocks of `C (+)= A · B`, 48 columns at a time; `epi`'s moments address column 0
-/// like C.
+/// like C. `ADAM` is `epi`'s variant as a constant, so that each tile is compiled for its own
+/// epilogue: chosen at run time inside the tile, it cost about 15% of a batch-8 step.
 ///
 /// # Safety
 /// As [`gemm_nn`].
@@ -80,18 +81,8 @@ unsafe fn column_blocks<const ADAM: bool>(
                 lanes(w.saturating_sub(32)),
             ],
             acc,
-            epi: match epi {
-                Epi::Store => Epi::Store,
-                // SAFETY: column j of the moments, as of C.
-                Epi::Adam { m, v, t, k } => unsafe {
-                    Epi::Adam {
-                        m: m.add(j),
-                        v: v.add(j),
-                        t: if t.is_null() { t } else { t.add(j) },
-                        k,
-                    }
-                },
-            },
+            // SAFETY: column j of the moments, as of C.
+            epi: unsafe { epi.offset(j) },
         };
         // SAFETY: the tiles address rows i.., columns j..j+w of the caller's blocks.
         unsafe {
@@ -161,15 +152,7 @@ unsafe fn rows_nn<const V: usize, const ADAM: bool>(
     unsafe {
         let at = |i: usize| (ap.add(i * t.rsa), bp, cp.add(i * t.ldc));
         let row = |i: usize| TileNn {
-            epi: match t.epi {
-                Epi::Store => Epi::Store,
-                Epi::Adam { m, v, t: tg, k } => Epi::Adam {
-                    m: m.add(i * t.ldc),
-                    v: v.add(i * t.ldc),
-                    t: if tg.is_null() { tg } else { tg.add(i * t.ldc) },
-                    k,
-                },
-            },
+            epi: t.epi.offset(i * t.ldc),
             ..*t
         };
         while i + 8 <= m {
@@ -206,14 +189,35 @@ struct TileNn {
 #[derive(Clone, Copy)]
 enum Epi {
     Store,
-    /// The moments of the column block (same offsets as the block of C) and the constants.
-    /// The moments and the soft update's target (null: none) of the block, laid out like C.
+    /// The moments and the soft update's target (null: none) of the block, laid out like C,
+    /// and the constants.
     Adam {
         m: *mut f32,
         v: *mut f32,
         t: *mut f32,
         k: *const EpiLanes,
     },
+}
+
+impl Epi {
+    /// The same epilogue for the block `o` elements further on (as C's pointer moves).
+    ///
+    /// # Safety
+    /// The moments (and target) extend at least as far as C does.
+    unsafe fn offset(self, o: usize) -> Epi {
+        match self {
+            Epi::Store => Epi::Store,
+            // SAFETY: as the caller guarantees.
+            Epi::Adam { m, v, t, k } => unsafe {
+                Epi::Adam {
+                    m: m.add(o),
+                    v: v.add(o),
+                    t: if t.is_null() { t } else { t.add(o) },
+                    k,
+                }
+            },
+        }
+    }
 }
 
 /// The fused epilogue's constants: Adam's, and the soft update's `T = τ · p + (1 − τ) · T`,
