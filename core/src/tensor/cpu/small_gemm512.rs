@@ -69,21 +69,8 @@ unsafe fn column_blocks<const ADAM: bool>(
     let mut j = 0;
     while j < n {
         let w = (n - j).min(48);
-        let t = TileNn {
-            k,
-            rsa,
-            csa,
-            ldb,
-            ldc,
-            masks: [
-                lanes(w),
-                lanes(w.saturating_sub(16)),
-                lanes(w.saturating_sub(32)),
-            ],
-            acc,
-            // SAFETY: column j of the moments, as of C.
-            epi: unsafe { epi.offset(j) },
-        };
+        // SAFETY: column j of the moments, as of C.
+        let t = TileNn::block(k, (rsa, csa, ldb, ldc), w, acc, unsafe { epi.offset(j) });
         // SAFETY: the tiles address rows i.., columns j..j+w of the caller's blocks.
         unsafe {
             match w.div_ceil(16) {
@@ -133,7 +120,67 @@ pub unsafe fn gemm_nn_adam(
             t,
             k: &lanes,
         };
-        column_blocks::<true>(m, n, k, (ap, rsa, csa), (bp, ldb), (pp, ldp, false), epi);
+        if k <= ROW_ORDER_K {
+            adam_rows(m, n, k, (ap, rsa, csa), (bp, ldb), (pp, ldp), epi);
+        } else {
+            column_blocks::<true>(m, n, k, (ap, rsa, csa), (bp, ldb), (pp, ldp, false), epi);
+        }
+    }
+}
+
+/// Adam products with at most this many rows in the batch (k) walk their tiles in memory order
+/// ([`adam_rows`]); longer ones walk column blocks as [`gemm_nn`] does, so that a block of B is
+/// reused down all the rows while it is in L1 (at batch 256 the memory-order walk re-reads all
+/// of B every four rows). Measured in whole training steps: 1.05–1.07× at batch 8, even at 16–64.
+const ROW_ORDER_K: usize = 16;
+
+/// The Adam product's tiles in memory order: 4 rows × 48 columns at a time along the rows, then
+/// the next 4 rows. At batch 8, A and B are a few KB that stay in L1, and what streams is the
+/// output side: parameters and moments (and the target), 12–16 bytes each way per element.
+/// Walked this way they are a dozen sequential streams the prefetchers follow; walked down
+/// 48-column blocks, every tile touched a fresh line in each of 24 rows a kilobyte apart, and the
+/// update alone ran 1.3× slower (three 256 × 256 layers, one core). Eight-row tiles measured
+/// 1.1× slower than four here (twice the streams for the same reuse of B); prefetching ahead did
+/// not help. Each element's FMA chain is the same whatever the tile, so the bits are too.
+///
+/// # Safety
+/// As [`gemm_nn_adam`].
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn adam_rows(
+    m: usize,
+    n: usize,
+    k: usize,
+    (ap, rsa, csa): (*const f32, usize, usize),
+    (bp, ldb): (*const f32, usize),
+    (pp, ldp): (*mut f32, usize),
+    epi: Epi,
+) {
+    let mut i = 0;
+    while i < m {
+        let r = if i + 4 <= m { 4 } else { 1 };
+        let mut j = 0;
+        while j < n {
+            let w = (n - j).min(48);
+            // SAFETY: row i, column j of the moments, as of the parameters.
+            let epi = unsafe { epi.offset(i * ldp + j) };
+            let t = TileNn::block(k, (rsa, csa, ldb, ldp), w, false, epi);
+            // SAFETY: rows i..i + r, columns j..j + w (n is a multiple of 16) inside the
+            // caller's extents.
+            unsafe {
+                let at = (ap.add(i * rsa), bp.add(j), pp.add(i * ldp + j));
+                match (r, w / 16) {
+                    (4, 3) => tile_nn::<4, 3, true>(&t, at),
+                    (4, 2) => tile_nn::<4, 2, true>(&t, at),
+                    (4, _) => tile_nn::<4, 1, true>(&t, at),
+                    (_, 3) => tile_nn::<1, 3, true>(&t, at),
+                    (_, 2) => tile_nn::<1, 2, true>(&t, at),
+                    _ => tile_nn::<1, 1, true>(&t, at),
+                }
+            }
+            j += w;
+        }
+        i += r;
     }
 }
 
@@ -182,6 +229,32 @@ struct TileNn {
     acc: bool,
     /// Where the finished tile goes.
     epi: Epi,
+}
+
+impl TileNn {
+    /// The tiles of a block `w` ≤ 48 columns wide.
+    fn block(
+        k: usize,
+        (rsa, csa, ldb, ldc): (usize, usize, usize, usize),
+        w: usize,
+        acc: bool,
+        epi: Epi,
+    ) -> Self {
+        TileNn {
+            k,
+            rsa,
+            csa,
+            ldb,
+            ldc,
+            masks: [
+                lanes(w),
+                lanes(w.saturating_sub(16)),
+                lanes(w.saturating_sub(32)),
+            ],
+            acc,
+            epi,
+        }
+    }
 }
 
 /// What a finished tile of C does: stored (or added), or taken as the gradient of the
