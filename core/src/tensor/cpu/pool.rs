@@ -296,9 +296,13 @@ const GAP: Duration = Duration::from_millis(1);
 /// Windows spent on the chosen mode before measuring both again: from `EXPLOIT_MIN`, doubled
 /// each time a probe confirms the choice, up to `EXPLOIT_MAX`. A change of mode stays one window
 /// only, so a probe that noise misled (a quiet machine's hand-off timed slower than solo) costs
-/// one window, not four, before the next probe corrects it.
+/// one window, not four, before the next probe corrects it. A stay also ends early after any of
+/// its windows runs more than [`MARGIN`] slower a run than the other mode did in the probe (see
+/// [`Adapt`]).
 const EXPLOIT_MIN: u32 = 1;
 const EXPLOIT_MAX: u32 = 64;
+/// The hysteresis of a change of mode, and how much slower than its rival a stay may run.
+const MARGIN: f64 = 0.1;
 
 /// The measured choice between handing part 1 to the worker and running both parts here.
 ///
@@ -312,6 +316,14 @@ const EXPLOIT_MAX: u32 = 64;
 /// counted is a window's wall time from its first call to its last, everything between the ops
 /// included (a spinning worker slows the caller there too), less any gap over `GAP` between
 /// two calls (the caller doing something else), so pauses do not bias it.
+///
+/// The first choice goes to the faster mode; later ones need a [`MARGIN`] to change mode. With
+/// one busy process, a first probe once timed handing off at 41.6 µs a run and solo at 38.0:
+/// behind the margin the hand-off stayed, and its next three windows ran at 39–50 µs a run
+/// with a quarter to two fifths of the ops taken back from a descheduled worker, so the whole
+/// run came out at 0.86× one thread. So the windows of a stay are checked as well: one that
+/// runs more than the margin slower a run than the other mode did in the probe ends the stay
+/// and probes again.
 struct Adapt {
     solo: bool,
     runs: u32,
@@ -320,8 +332,10 @@ struct Adapt {
     last_end: Option<Instant>,
     phase: Phase,
     exploit: u32,
-    /// The previous probe's choice.
-    last: bool,
+    /// The previous probe's choice (none before the first).
+    last: Option<bool>,
+    /// The other mode's time per run in that probe.
+    rival: Duration,
     total: u64,
     solo_runs: u64,
 }
@@ -348,7 +362,8 @@ impl Adapt {
             last_end: None,
             phase: Phase::WarmUp,
             exploit: EXPLOIT_MIN,
-            last: false,
+            last: None,
+            rival: Duration::ZERO,
             total: 0,
             solo_runs: 0,
         }
@@ -380,19 +395,32 @@ impl Adapt {
                 Phase::ProbeSolo(spent)
             }
             Phase::ProbeSolo(hand_off) => {
-                // Hysteresis: a change of mode needs a clear margin (10%), so noise neither takes
-                // a quiet machine's second core away nor hands work to a worker that a busy
-                // machine keeps descheduling.
+                // Hysteresis: a change of mode needs a clear margin, so noise neither takes a
+                // quiet machine's second core away nor hands work to a worker that a busy
+                // machine keeps descheduling. The first choice has no incumbent to favour.
                 let ratio = spent.as_secs_f64() / hand_off.as_secs_f64().max(1e-12);
-                let solo = if self.last { ratio < 1.1 } else { ratio < 0.9 };
-                self.exploit = if solo == self.last {
+                let solo = match self.last {
+                    None => ratio < 1.0,
+                    Some(true) => ratio < 1.0 + MARGIN,
+                    Some(false) => ratio < 1.0 - MARGIN,
+                };
+                self.exploit = if Some(solo) == self.last {
                     (self.exploit * 2).min(EXPLOIT_MAX)
                 } else {
                     EXPLOIT_MIN
                 };
                 self.solo = solo;
-                self.last = solo;
+                self.last = Some(solo);
+                self.rival = if solo { hand_off } else { spent };
                 Phase::Exploit(self.exploit)
+            }
+            Phase::Exploit(_)
+                if spent.as_secs_f64() > self.rival.as_secs_f64() * (1.0 + MARGIN) =>
+            {
+                // The choice no longer holds: measure both again, as if for the first time.
+                self.last = None;
+                self.solo = false;
+                Phase::ProbeHandOff
             }
             Phase::Exploit(0) => {
                 self.solo = false;
@@ -474,7 +502,7 @@ mod tests {
     fn feed(
         a: &mut Adapt,
         go: impl Fn(u32, Duration) -> bool,
-        dt: impl Fn(bool, Duration) -> Duration,
+        mut dt: impl FnMut(bool, Duration) -> Duration,
     ) -> (u64, Duration) {
         let start = Instant::now();
         let (mut t, mut runs, mut solo_time) = (start, 0, Duration::ZERO);
@@ -535,6 +563,48 @@ mod tests {
             a.solo_runs <= 2 * WINDOW as u64 + 8 * PROBE_WINDOW as u64,
             "{}",
             a.solo_runs
+        );
+    }
+
+    /// A stay on handing off that turns slow (a worker that the scheduler starts to deschedule
+    /// after probes confirmed it for a second and a half) is cut short: back to solo within a
+    /// window, where waiting out the stay (up to 64 windows) would have cost seconds. And the
+    /// first choice has no hysteresis: 41.6 µs a run handing off against 38.0 solo goes solo.
+    #[test]
+    fn a_stay_that_turns_slow_is_cut_short() {
+        let us = Duration::from_micros;
+        let turn = Duration::from_millis(1500);
+        let mut a = Adapt::new();
+        let go = |_, now| now < turn + Duration::from_secs(3);
+        let mut slow_hand_off = Duration::ZERO;
+        let mut dt = |solo: bool, now: Duration| {
+            let d = match (solo, now >= turn) {
+                (true, _) => us(38),
+                (false, false) => us(30),
+                (false, true) => us(60),
+            };
+            if !solo && now >= turn {
+                slow_hand_off += d;
+            }
+            d
+        };
+        feed(&mut a, go, &mut dt);
+        assert!(
+            slow_hand_off < 2 * WINDOW_TIME + 2 * PROBE_TIME,
+            "handed off for {slow_hand_off:?} after the worker turned slow"
+        );
+        let mut a = Adapt::new();
+        let go = |_, now| now < Duration::from_millis(500);
+        let (_, solo_time) = feed(&mut a, go, |solo, _| {
+            if solo {
+                Duration::from_nanos(38_000)
+            } else {
+                Duration::from_nanos(41_600)
+            }
+        });
+        assert!(
+            solo_time > Duration::from_millis(400),
+            "solo for {solo_time:?} of 0.5 s"
         );
     }
 
