@@ -1,9 +1,12 @@
 //! MN-MD3+BC / TD3+BC training: learning on a toy problem, determinism, options, checkpoints.
 
 use visor_core::algo::{
-    Algo, BcWeight, TargetReduce, TrainConfig, Trainer, load_policy, policy_from_bytes, save_policy,
+    Algo, BcWeight, TargetReduce, TrainConfig, Trainer, load_policy, policy_from_bytes,
+    save_policy, step_traffic,
 };
-use visor_core::dataset::Transitions;
+use visor_core::dataset::{self, CollectConfig, RecombineConfig, Transitions};
+use visor_core::env::EnvConfig;
+use visor_core::study::{TrainJob, stacks, train_all, train_stack};
 use visor_core::tensor::{Cpu, Simd, rng};
 use visor_core::{Rig, RigSpec};
 
@@ -478,6 +481,70 @@ fn the_traffic_model_counts_parameters_per_use() {
     let want = 4.0 * (9.0 * pc + pa + (10.0 * pa + 4.0 * pc) / 2.0);
     assert_eq!(one.bytes_per_step(), want);
     assert!((want / 1e6 - 10.8).abs() < 0.05, "{want}");
-    let four = Trainer::new(&mut be, cfg, 4, &data, 0.05).unwrap();
+    assert_eq!(step_traffic(&cfg, 1, 9, 3), want);
+    let four = Trainer::new(&mut be, cfg.clone(), 4, &data, 0.05).unwrap();
     assert_eq!(four.bytes_per_step(), 4.0 * want);
+    assert_eq!(step_traffic(&cfg, 4, 9, 3), 4.0 * want);
+}
+
+/// `train_all` trains a job whose stack would outgrow the caches as smaller stacks (the
+/// paper's 256-256 networks: one agent each, consecutive seeds, outputs with them), keeps small
+/// networks stacked, and returns the policies the uncut stack trains.
+#[test]
+fn big_stacks_are_cut_and_train_the_same_policies() {
+    let rig = Rig::preset("puma560").unwrap();
+    let ds = dataset::build(
+        &rig,
+        &EnvConfig::default(),
+        &CollectConfig::walks(2, 40),
+        &RecombineConfig::default(),
+        |_, _| {},
+    )
+    .unwrap();
+    let job = |hidden: usize| TrainJob {
+        dataset: 0,
+        cfg: TrainConfig {
+            steps: 6,
+            batch: 8,
+            seed: 40,
+            hidden: vec![hidden, hidden],
+            ..TrainConfig::preset(Algo::Mnmd3bc)
+        },
+        agents: 3,
+        outs: (0..3)
+            .map(|k| tmp(&format!("stack{k}.safetensors")))
+            .collect(),
+    };
+    let big = job(256);
+    let cut = stacks(&big, &ds);
+    assert_eq!(cut.len(), 3, "10.8 MB an agent: one agent a stack");
+    for (k, s) in cut.iter().enumerate() {
+        assert_eq!((s.agents, s.cfg.seed), (1, 40 + k as u64));
+        assert_eq!(s.outs, vec![big.outs[k].clone()]);
+    }
+    let small = stacks(&job(16), &ds);
+    assert_eq!(
+        (small.len(), small[0].agents),
+        (1, 3),
+        "small networks stay stacked"
+    );
+
+    let uncut = train_stack(&mut Cpu::new(), &ds, &big, &|_| {}).unwrap();
+    let done = std::sync::atomic::AtomicU64::new(0);
+    let all = train_all(std::slice::from_ref(&ds), vec![big.clone()], 2, &|n| {
+        done.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
+    })
+    .unwrap();
+    assert_eq!(all.len(), 1);
+    let layers =
+        |ps: &[visor_core::algo::Policy]| ps.iter().map(|p| p.layers.clone()).collect::<Vec<_>>();
+    assert_eq!(
+        layers(&all[0]),
+        layers(&uncut),
+        "cut stacks train the uncut stack's policies"
+    );
+    assert_eq!(done.into_inner(), 3 * 6, "progress counts agent-steps");
+    for (k, path) in big.outs.iter().enumerate() {
+        assert_eq!(load_policy(path).unwrap().layers, uncut[k].layers);
+    }
 }

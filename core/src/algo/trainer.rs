@@ -477,8 +477,7 @@ impl<B: Backend> Trainer<B> {
     pub fn bytes_per_step(&self) -> f64 {
         let pc = self.critic.param_count() as f64;
         let pa = self.actor.param_count() as f64;
-        let d = self.cfg.policy_delay as f64;
-        4.0 * (9.0 * pc + pa + (10.0 * pa + 4.0 * pc) / d)
+        traffic(pc, pa, self.cfg.policy_delay as f64)
     }
 
     /// FLOPs of one step (GEMMs only, counted as the code runs them). See README for the formula.
@@ -500,4 +499,26 @@ impl<B: Backend> Trainer<B> {
         let actor_update = fwd_a + fwd_c + fwd_c + (2.0 * fwd_a - first_a);
         critic_update + actor_update / self.cfg.policy_delay as f64
     }
+}
+
+/// The traffic model of [`Trainer::bytes_per_step`] from the parameter counts of the critic and
+/// actor stacks and the policy delay.
+fn traffic(pc: f64, pa: f64, d: f64) -> f64 {
+    4.0 * (9.0 * pc + pa + (10.0 * pa + 4.0 * pc) / d)
+}
+
+/// [`Trainer::bytes_per_step`] of `agents` stacked agents of `cfg` on states of `state_dim`
+/// and actions of `action_dim`, before any trainer is built: how `study::train_all` sizes its
+/// stacks.
+pub fn step_traffic(cfg: &TrainConfig, agents: usize, state_dim: usize, action_dim: usize) -> f64 {
+    let params = |first: usize, last: usize| {
+        let mut sizes = vec![first];
+        sizes.extend(&cfg.hidden);
+        sizes.push(last);
+        sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum::<usize>() as f64
+    };
+    let k = agents as f64;
+    let pc = k * cfg.critics as f64 * params(state_dim + action_dim, 1);
+    let pa = k * params(state_dim, action_dim);
+    traffic(pc, pa, cfg.policy_delay as f64)
 }

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use crate::algo::run::{RunOptions, run as run_training};
-use crate::algo::{Policy, TrainConfig, Trainer, save_policy};
+use crate::algo::{Policy, TrainConfig, Trainer, save_policy, step_traffic};
 use crate::dataset::Dataset;
 use crate::error::{Error, Result};
 use crate::tensor::{Backend, Cpu};
@@ -22,9 +22,50 @@ pub struct TrainJob {
     pub outs: Vec<PathBuf>,
 }
 
+/// A stack of agents trains as one only while its modelled traffic per step
+/// ([`step_traffic`]) stays within this many bytes; [`train_all`] cuts a job with more agents
+/// into stacks that do (one agent at least) and runs them as jobs of their own. Stacking saves
+/// per-op overhead and nothing else: every agent has its own weights and moments. Past the
+/// caches a stack streams every agent's state on every op, where lone runs keep theirs close.
+/// Agent-steps/s of a stack against one agent, batch 8, M = 3, one core of a Zen 4 EPYC (1 MB
+/// L2, 32 MB L3; modelled traffic of the stack in brackets):
+///
+/// | hidden | 2 agents | 4 | 8 | 16 |
+/// |---|---|---|---|---|
+/// | 32-32 | 1.10 (0.5 MB) | 1.10 (0.9) | 1.12 (1.9) | 1.13 (3.7) |
+/// | 64-64 | 1.03 (1.6) | 1.01 (3.2) | 0.99 (6.3) | 1.00 (12.6) |
+/// | 128-128 | 1.00 (5.7) | 0.99 (11.4) | 0.83 (22.8) | 0.65 (45.6) |
+/// | 256-256 (the paper's) | 0.95 (21.6) | 0.68 (43.3) | 0.53 (86.5) | 0.40 (173) |
+pub const STACK_BYTES: f64 = 12e6;
+
+/// `job` cut into stacks of at most as many agents as keep a stack within [`STACK_BYTES`]
+/// (consecutive seeds, their output paths with them). A stacked agent trains bit for bit as a
+/// lone run of its seed, so the cut changes no policy.
+pub fn stacks(job: &TrainJob, ds: &Dataset) -> Vec<TrainJob> {
+    let t = &ds.transitions;
+    let one = step_traffic(&job.cfg, 1, t.state_dim, t.action_dim);
+    let per = ((STACK_BYTES / one).floor() as usize).clamp(1, job.agents.max(1));
+    (0..job.agents)
+        .step_by(per)
+        .map(|k0| {
+            let k1 = (k0 + per).min(job.agents);
+            TrainJob {
+                dataset: job.dataset,
+                cfg: TrainConfig {
+                    seed: job.cfg.seed + k0 as u64,
+                    ..job.cfg.clone()
+                },
+                agents: k1 - k0,
+                outs: job.outs.get(k0..k1).map(<[_]>::to_vec).unwrap_or_default(),
+            }
+        })
+        .collect()
+}
+
 /// Runs `jobs` on `threads` threads (at least 1); returns each job's policies, in job order.
-/// `progress` is called with the training steps each log point adds (summed over jobs, not
-/// agents). The first failure is returned once the other jobs have finished.
+/// Each job trains as the [`stacks`] it cuts into, spread over the threads like jobs.
+/// `progress` is called with the agent-steps each log point adds (training steps times the
+/// stack's agents). The first failure is returned once the other jobs have finished.
 pub fn train_all(
     datasets: &[Dataset],
     jobs: Vec<TrainJob>,
@@ -49,9 +90,22 @@ pub fn train_all(
             ));
         }
     }
-    parallel_map(jobs, threads, |job| {
+    let mut cut = Vec::new();
+    let mut owner = Vec::new();
+    for (i, j) in jobs.iter().enumerate() {
+        for s in stacks(j, &datasets[j.dataset]) {
+            cut.push(s);
+            owner.push(i);
+        }
+    }
+    let trained = parallel_map(cut, threads, |job| {
         train_stack(&mut Cpu::new(), &datasets[job.dataset], &job, progress)
-    })
+    })?;
+    let mut out: Vec<Vec<Policy>> = jobs.iter().map(|_| Vec::new()).collect();
+    for (i, pols) in owner.into_iter().zip(trained) {
+        out[i].extend(pols);
+    }
+    Ok(out)
 }
 
 /// Progress of a study, for the binary's bars: stages, each `total` units long.
@@ -88,7 +142,8 @@ pub fn parallel_map<T: Send, R: Send>(
     rs.into_iter().map(|(_, r)| r).collect()
 }
 
-/// Trains one job's stacked agents on `be` (any backend), writing each policy to its path.
+/// Trains one job's stacked agents on `be` (any backend), writing each policy to its path;
+/// `progress` gets agent-steps.
 pub fn train_stack<B: Backend>(
     be: &mut B,
     ds: &Dataset,
@@ -109,7 +164,7 @@ pub fn train_stack<B: Backend>(
     };
     let mut done = 0;
     run_training(be, &mut tr, &ds.meta.rig, &opts, |st| {
-        progress(st.step - done);
+        progress((st.step - done) * job.agents as u64);
         done = st.step;
     })
     .map_err(|e| {

@@ -184,7 +184,7 @@ pub fn run_reproduce(
     );
     push(2, Algo::Mnmd3bc, plan.wpr1_seeds, plan.steps, "wpr1");
     push(2, Algo::Td3bc, plan.wpr1_seeds, plan.steps, "wpr1");
-    let total: u64 = jobs.iter().map(|j| j.cfg.steps).sum();
+    let total: u64 = jobs.iter().map(|j| j.cfg.steps * j.agents as u64).sum();
     let n_jobs = jobs.len();
     let tags: Vec<usize> = jobs.iter().map(|j| j.dataset).collect();
     progress.stage("training", total);

@@ -237,7 +237,8 @@ pub fn ibvs_reference(plan: &SweepPlan) -> Result<BTreeMap<String, f64>> {
 }
 
 /// Runs the jobs that `out` does not hold yet on this machine's cores (`threads` trainings at
-/// once; a point's missing seeds train stacked), then assembles the report from every job's
+/// once; a point's missing seeds train stacked where the stack stays small enough to gain by it,
+/// see `jobs::STACK_BYTES`), then assembles the report from every job's
 /// result. Returns the report and how many jobs were already done.
 pub fn run_sweep(
     plan: &SweepPlan,
@@ -292,7 +293,13 @@ pub fn run_sweep(
         });
     }
     create_policy_dir(out)?;
-    progress.stage("training", train_jobs.iter().map(|j| j.cfg.steps).sum());
+    progress.stage(
+        "training",
+        train_jobs
+            .iter()
+            .map(|j| j.cfg.steps * j.agents as u64)
+            .sum(),
+    );
     let trained = train_all(&datasets, train_jobs, threads, &|n| progress.advance(n))?;
     let todo: Vec<(&SweepJob, Policy)> = runs
         .iter()
