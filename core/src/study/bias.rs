@@ -175,32 +175,46 @@ fn one_setting(
     progress: &dyn Progress,
 ) -> Result<BiasSetting> {
     let mut be = Cpu::new();
-    let (k, spec) = (cfg.seeds, rig.spec());
+    let spec = rig.spec();
     let bound = EnvConfig::default().action_bound as f32;
-    let mut tr = Trainer::new(&mut be, tc.clone(), k, data, bound)?;
+    // One trainer per seed, each run a whole evaluation window at a time: a stacked agent
+    // trains bit for bit as a lone run of its seed, and lone runs keep their weights and
+    // moments in cache where a stack of 256-256 agents streams them all on every op (see
+    // `jobs::STACK_BYTES`).
+    let mut trainers = (0..cfg.seeds)
+        .map(|a| {
+            let seed = TrainConfig {
+                seed: tc.seed + a as u64,
+                ..tc.clone()
+            };
+            Trainer::new(&mut be, seed, 1, data, bound)
+        })
+        .collect::<Result<Vec<_>>>()?;
     let gamma = tc.gamma as f64;
     let mut curve = Vec::new();
-    while tr.step < tc.steps {
-        let next = (tr.step + cfg.eval_every).min(tc.steps);
-        let from = tr.step;
-        while tr.step < next {
-            tr.step(&mut be);
+    let mut step = 0;
+    while step < tc.steps {
+        let next = (step + cfg.eval_every).min(tc.steps);
+        for tr in &mut trainers {
+            while tr.step < next {
+                tr.step(&mut be);
+            }
+            if !tr.stats(&mut be).critic_loss.is_finite() {
+                return Err(Error::config(
+                    "training",
+                    format!(
+                        "M = {} critic loss not finite at step {next} (seed {})",
+                        tc.critics, tr.cfg.seed
+                    ),
+                ));
+            }
         }
-        progress.advance(next - from);
-        let stats = tr.stats(&mut be);
-        if !stats.critic_loss.is_finite() {
-            return Err(Error::config(
-                "training",
-                format!(
-                    "M = {} critic loss not finite at step {}",
-                    tc.critics, tr.step
-                ),
-            ));
-        }
+        progress.advance(next - step);
+        step = next;
         let (mut est, mut ret, mut bias, mut rel) = (vec![], vec![], vec![], vec![]);
-        for a in 0..k {
-            let pol = tr.policy(&mut be, a, &spec);
-            let critics = tr.critics_of(&mut be, a);
+        for tr in &mut trainers {
+            let pol = tr.policy(&mut be, 0, &spec);
+            let critics = tr.critics_of(&mut be, 0);
             let mut ctrl = PolicyController::new(pol.clone());
             let (mut e_sum, mut g_sum, mut r_sum) = (0.0, 0.0, 0.0);
             for &(e, t) in starts {
@@ -217,7 +231,7 @@ fn one_setting(
             rel.push(r_sum / n);
         }
         curve.push(BiasPoint {
-            step: tr.step,
+            step,
             estimate: estimate(&est),
             true_return: estimate(&ret),
             bias: estimate(&bias),
@@ -225,8 +239,8 @@ fn one_setting(
         });
     }
     let mut errs = Vec::new();
-    for a in 0..k {
-        let ctrl = Box::new(PolicyController::new(tr.policy(&mut be, a, &spec)));
+    for tr in &mut trainers {
+        let ctrl = Box::new(PolicyController::new(tr.policy(&mut be, 0, &spec)));
         errs.push(evaluate_one(rig, exp, ctrl, 1, 0)?.mean_error.mean);
     }
     Ok(BiasSetting {
