@@ -253,6 +253,45 @@ fn python_loads_the_policy() {
 
 /// `--backend gpu` trains K stacked agents on wgpu (lavapipe here); without an adapter it fails
 /// with the driver hint. Under CI=true the adapter must exist.
+/// `visor train --agents K` on the CPU says when K agents of the network's size outgrow the
+/// caches (a stack then trains slower per agent than lone runs) and keeps quiet for small ones.
+#[test]
+fn cpu_stacks_that_outgrow_the_caches_are_noted() {
+    let d = scratch("stacknote");
+    let ds = dataset(&d);
+    let small = d.join("small.toml");
+    std::fs::write(&small, "hidden = [16, 16]\n").unwrap();
+    let run = |config: Option<&Path>, name: &str| {
+        let out = d.join(name);
+        let mut args = vec![
+            "train",
+            "--dataset",
+            &ds,
+            "--agents",
+            "2",
+            "--steps",
+            "20",
+            "--batch",
+            "8",
+            "--log-every",
+            "10",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if let Some(c) = config {
+            args.extend(["--config", c.to_str().unwrap()]);
+        }
+        stderr(&visor_ok(&args))
+    };
+    let big = run(None, "big.safetensors");
+    assert!(
+        big.contains("note: on the CPU a stack of more than 1 such agents"),
+        "{big}"
+    );
+    let small = run(Some(&small), "small.safetensors");
+    assert!(!small.contains("note: on the CPU a stack"), "{small}");
+}
+
 #[test]
 fn gpu_backend_trains_stacked_agents_or_explains() {
     let d = scratch("gpu");

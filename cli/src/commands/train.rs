@@ -65,6 +65,14 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     match choose(a.backend)? {
         Chosen::Cpu => {
             let threads = crate::backend::cpu_threads(a.threads)?;
+            let limit = visor_core::study::stack_limit(&cfg, &ds);
+            if a.agents > limit {
+                eprintln!(
+                    "note: on the CPU a stack of more than {limit} such agents trains slower per \
+                     agent than lone runs (their weights and moments outgrow the caches); \
+                     separate runs, or `visor sweep`, give the same policies faster"
+                );
+            }
             train_on(&mut Cpu::with_threads(threads), &a, cfg, &ds)
         }
         Chosen::Gpu(mut g) => train_on(&mut g, &a, cfg, &ds),

@@ -42,9 +42,7 @@ pub const STACK_BYTES: f64 = 12e6;
 /// (consecutive seeds, their output paths with them). A stacked agent trains bit for bit as a
 /// lone run of its seed, so the cut changes no policy.
 pub fn stacks(job: &TrainJob, ds: &Dataset) -> Vec<TrainJob> {
-    let t = &ds.transitions;
-    let one = step_traffic(&job.cfg, 1, t.state_dim, t.action_dim);
-    let per = ((STACK_BYTES / one).floor() as usize).clamp(1, job.agents.max(1));
+    let per = stack_limit(&job.cfg, ds).min(job.agents.max(1));
     (0..job.agents)
         .step_by(per)
         .map(|k0| {
@@ -60,6 +58,14 @@ pub fn stacks(job: &TrainJob, ds: &Dataset) -> Vec<TrainJob> {
             }
         })
         .collect()
+}
+
+/// The most agents of `cfg` on `ds` that one CPU stack holds within [`STACK_BYTES`] (at least
+/// one).
+pub fn stack_limit(cfg: &TrainConfig, ds: &Dataset) -> usize {
+    let t = &ds.transitions;
+    let one = step_traffic(cfg, 1, t.state_dim, t.action_dim);
+    ((STACK_BYTES / one).floor() as usize).max(1)
 }
 
 /// Runs `jobs` on `threads` threads (at least 1); returns each job's policies, in job order.

@@ -9,7 +9,9 @@ pub mod sweep;
 pub mod sweep_run;
 
 pub use bias::{BiasConfig, BiasReport, run_bias};
-pub use jobs::{Progress, STACK_BYTES, TrainJob, parallel_map, stacks, train_all, train_stack};
+pub use jobs::{
+    Progress, STACK_BYTES, TrainJob, parallel_map, stack_limit, stacks, train_all, train_stack,
+};
 pub use reproduce::{ReproducePlan, Reproduction, figure_stem, report, run_reproduce};
 pub use sweep::{DatasetSpec, PointResult, SweepFile, SweepPlan, SweepPoint, SweepReport};
 pub use sweep_run::{
