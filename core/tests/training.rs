@@ -173,40 +173,59 @@ fn mean_and_min_targets_follow_the_config() {
 
 /// K stacked agents: agent k starts from, and trains to, the weights a lone run with seed
 /// `seed + k` has, bit for bit, so a sweep may stack its seeds or run each alone (on another
-/// machine) and get the same policies.
+/// machine) and get the same policies. Every agent is compared, actor and critics, including
+/// stacks whose flat buffers (the output layers' biases: K·M and K·A values) are longer than
+/// one 16-lane block while a lone run's are not.
 #[test]
 fn stacked_agents_train_like_lone_runs() {
     let data = toy(300);
     let rig = RigSpec::preset("puma560").unwrap();
-    for (algo, threads) in [(Algo::Td3bc, 1), (Algo::Mnmd3bc, 1), (Algo::Mnmd3bc, 2)] {
-        let cfg = small_cfg(algo, 60);
+    let cases = [
+        (Algo::Td3bc, 1, 2, 3),
+        (Algo::Mnmd3bc, 1, 3, 3),
+        (Algo::Mnmd3bc, 2, 3, 3),
+        (Algo::Mnmd3bc, 1, 10, 3),
+        (Algo::Mnmd3bc, 2, 3, 6),
+    ];
+    for (algo, threads, critics, k) in cases {
+        let cfg = TrainConfig {
+            critics,
+            ..small_cfg(algo, 40)
+        };
         let mut be = Cpu::with_threads(threads);
-        let mut stacked = Trainer::new(&mut be, cfg.clone(), 3, &data, 0.05).unwrap();
-        let mut lone = Trainer::new(
-            &mut be,
-            TrainConfig {
-                seed: cfg.seed + 2,
-                ..cfg
-            },
-            1,
-            &data,
-            0.05,
-        )
-        .unwrap();
-        assert_eq!(
-            stacked.policy(&mut be, 2, &rig).layers,
-            lone.policy(&mut be, 0, &rig).layers,
-            "{algo:?}: initial weights"
-        );
-        for _ in 0..60 {
-            stacked.step(&mut be);
-            lone.step(&mut be);
+        let mut stacked = Trainer::new(&mut be, cfg.clone(), k, &data, 0.05).unwrap();
+        let mut lone: Vec<_> = (0..k)
+            .map(|a| {
+                let seed = TrainConfig {
+                    seed: cfg.seed + a as u64,
+                    ..cfg.clone()
+                };
+                Trainer::new(&mut be, seed, 1, &data, 0.05).unwrap()
+            })
+            .collect();
+        for step in [0, 40] {
+            while stacked.step < step {
+                stacked.step(&mut be);
+            }
+            for (a, l) in lone.iter_mut().enumerate() {
+                while l.step < step {
+                    l.step(&mut be);
+                }
+                let what = format!(
+                    "{algo:?}, M = {critics}, K = {k}, {threads} threads, agent {a}, step {step}"
+                );
+                assert_eq!(
+                    stacked.policy(&mut be, a, &rig).layers,
+                    l.policy(&mut be, 0, &rig).layers,
+                    "{what}: actor"
+                );
+                assert_eq!(
+                    stacked.critics_of(&mut be, a),
+                    l.critics_of(&mut be, 0),
+                    "{what}: critics"
+                );
+            }
         }
-        assert_eq!(
-            stacked.policy(&mut be, 2, &rig).layers,
-            lone.policy(&mut be, 0, &rig).layers,
-            "{algo:?}, {threads} threads: trained weights"
-        );
     }
 }
 

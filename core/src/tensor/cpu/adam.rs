@@ -33,6 +33,11 @@ fn constants(st: &AdamStep) -> (f32, f32, f32, f32, f32) {
     (st.beta1, st.beta2, st.eps, st.lr / bc1, 1.0 / bc2_sqrt)
 }
 
+/// Adam over flat buffers. With SIMD, a tail shorter than one vector goes through the same
+/// vector code in a zero-padded block rather than through the exact scalar path: an element's
+/// update then does not depend on where it sits in the buffer, so the last layers' biases
+/// (`K · M` and `K · A` values in a stack of K agents) train in a stack as in a lone run. The
+/// scalar path runs alone at `Simd::Scalar`.
 pub fn adam(simd: Simd, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &AdamStep) {
     let n = p.len().min(g.len()).min(m.len()).min(v.len());
     #[cfg(not(target_arch = "x86_64"))]
@@ -42,13 +47,33 @@ pub fn adam(simd: Simd, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], 
     };
     #[cfg(target_arch = "x86_64")]
     let done = {
-        // SAFETY: `simd` is capped at the detected level; slices of length n.
-        unsafe {
-            match simd {
-                Simd::Avx512 => adam_avx512(&mut p[..n], &g[..n], &mut m[..n], &mut v[..n], st),
-                Simd::Avx2 => adam_avx2(&mut p[..n], &g[..n], &mut m[..n], &mut v[..n], st),
-                Simd::Scalar => 0,
+        let run = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]| {
+            // SAFETY: `simd` is capped at the detected level; four slices of one length.
+            unsafe {
+                match simd {
+                    Simd::Avx512 => adam_avx512(p, g, m, v, st),
+                    Simd::Avx2 => adam_avx2(p, g, m, v, st),
+                    Simd::Scalar => 0,
+                }
             }
+        };
+        let done = run(&mut p[..n], &g[..n], &mut m[..n], &mut v[..n]);
+        let rest = n - done;
+        if rest > 0 && simd != Simd::Scalar {
+            // Zero lanes stay zero (g = m = v = 0 gives no update), whatever p holds.
+            let mut blk = [[0f32; 16]; 4];
+            blk[0][..rest].copy_from_slice(&p[done..n]);
+            blk[1][..rest].copy_from_slice(&g[done..n]);
+            blk[2][..rest].copy_from_slice(&m[done..n]);
+            blk[3][..rest].copy_from_slice(&v[done..n]);
+            let [bp, bg, bm, bv] = &mut blk;
+            run(bp, bg, bm, bv);
+            p[done..n].copy_from_slice(&blk[0][..rest]);
+            m[done..n].copy_from_slice(&blk[2][..rest]);
+            v[done..n].copy_from_slice(&blk[3][..rest]);
+            n
+        } else {
+            done
         }
     };
     adam_scalar(
@@ -60,7 +85,7 @@ pub fn adam(simd: Simd, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], 
     );
 }
 
-/// The exact path (torch's operation order); also the tail of the SIMD paths.
+/// The exact path (torch's operation order), for `Simd::Scalar` and targets without SIMD.
 fn adam_scalar(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &AdamStep) {
     let (b1, b2, eps, step, inv_bc2) = constants(st);
     for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
