@@ -57,10 +57,13 @@ impl BiasConfig {
             eval_every: if quick { 300 } else { 5_000 },
             states: if quick { 8 } else { 48 },
             horizon: if quick { 60 } else { 500 },
+            // The roll-outs follow a recorded path for `horizon` steps, so the walks must be
+            // longer than that: the paper's budget as 16 walks of 2,000 steps (the collection
+            // default's 256 walks of 125 are too short to measure a 500-step return on).
             collect: if quick {
                 CollectConfig::walks(4, 400)
             } else {
-                CollectConfig::default()
+                CollectConfig::walks(16, 2000)
             },
             experiment: "spiral".into(),
         }
@@ -341,5 +344,21 @@ impl BiasReport {
             }
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The full study's collection records walks longer than its roll-out horizon, so it has
+    /// all its states to measure (with the collection default's walks it had none and failed).
+    #[test]
+    fn the_full_study_has_its_states_to_measure() {
+        let cfg = BiasConfig::new(false);
+        let rig = Rig::resolve(&cfg.arm).unwrap();
+        let col = dataset::collect(&rig, &cfg.collect, |_, _| {}).unwrap();
+        let starts = pick_states(&col.episodes, cfg.states, cfg.horizon).unwrap();
+        assert_eq!(starts.len(), cfg.states);
     }
 }
