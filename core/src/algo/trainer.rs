@@ -197,12 +197,8 @@ impl<B: Backend> Trainer<B> {
             term: be.upload(&term),
             n,
         };
-        let mut actor_sizes = vec![s_dim];
-        actor_sizes.extend(&cfg.hidden);
-        actor_sizes.push(a_dim);
-        let mut critic_sizes = vec![s_dim + a_dim];
-        critic_sizes.extend(&cfg.hidden);
-        critic_sizes.push(1);
+        let actor_sizes = layer_sizes(s_dim, &cfg.hidden, a_dim);
+        let critic_sizes = layer_sizes(s_dim + a_dim, &cfg.hidden, 1);
         let actor_streams: Vec<_> = (0..k)
             .map(|j| (cfg.seed + j as u64, STREAM_ACTOR))
             .collect();
@@ -501,6 +497,14 @@ impl<B: Backend> Trainer<B> {
     }
 }
 
+/// A network's layer widths: its input, the hidden layers, its output.
+fn layer_sizes(first: usize, hidden: &[usize], last: usize) -> Vec<usize> {
+    let mut sizes = vec![first];
+    sizes.extend(hidden);
+    sizes.push(last);
+    sizes
+}
+
 /// The traffic model of [`Trainer::bytes_per_step`] from the parameter counts of the critic and
 /// actor stacks and the policy delay.
 fn traffic(pc: f64, pa: f64, d: f64) -> f64 {
@@ -512,9 +516,7 @@ fn traffic(pc: f64, pa: f64, d: f64) -> f64 {
 /// stacks.
 pub fn step_traffic(cfg: &TrainConfig, agents: usize, state_dim: usize, action_dim: usize) -> f64 {
     let params = |first: usize, last: usize| {
-        let mut sizes = vec![first];
-        sizes.extend(&cfg.hidden);
-        sizes.push(last);
+        let sizes = layer_sizes(first, &cfg.hidden, last);
         sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum::<usize>() as f64
     };
     let k = agents as f64;
