@@ -15,6 +15,7 @@ pub mod fsutil;
 pub mod geometry;
 pub mod http;
 pub mod kinematics;
+pub mod memory;
 pub mod nn;
 #[cfg(feature = "onnx")]
 pub mod onnx;

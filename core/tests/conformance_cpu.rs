@@ -34,3 +34,9 @@ fn cpu_fast_paths_train_like_the_reference() {
         }
     }
 }
+
+#[test]
+fn cpu_refuses_runs_past_its_memory() {
+    let mut be = Cpu::new();
+    conformance::limits(&mut be).unwrap();
+}

@@ -2,12 +2,12 @@
 
 use visor_core::algo::{
     Algo, BcWeight, TargetReduce, TrainConfig, Trainer, load_policy, policy_from_bytes,
-    save_policy, step_traffic,
+    save_policy, step_traffic, train_memory,
 };
 use visor_core::dataset::{self, CollectConfig, RecombineConfig, Transitions};
 use visor_core::env::EnvConfig;
 use visor_core::study::{TrainJob, stacks, train_all, train_stack};
-use visor_core::tensor::{Cpu, Simd, rng};
+use visor_core::tensor::{Backend, Cpu, Simd, rng};
 use visor_core::{Rig, RigSpec};
 
 /// States of the puma560 layout; the data's action is a fixed linear function of the state, and
@@ -504,6 +504,66 @@ fn the_traffic_model_counts_parameters_per_use() {
     let four = Trainer::new(&mut be, cfg.clone(), 4, &data, 0.05).unwrap();
     assert_eq!(four.bytes_per_step(), 4.0 * want);
     assert_eq!(step_traffic(&cfg, 4, 9, 3), 4.0 * want);
+}
+
+/// The memory model counts what `Trainer::new` allocates, and a run whose networks do not fit
+/// the machine is an error that names them, returned before anything is allocated (the process
+/// would otherwise abort, or be killed by the OOM killer).
+#[test]
+fn networks_too_big_for_the_machine_are_refused_before_they_are_allocated() {
+    let data = toy(100);
+    let mut be = Cpu::new();
+    let cfg = TrainConfig::preset(Algo::Mnmd3bc);
+    let tr = Trainer::new(&mut be, cfg.clone(), 2, &data, 0.05).unwrap();
+    let mut floats = 0;
+    for net in [&tr.actor, &tr.actor_target, &tr.critic, &tr.critic_target] {
+        floats += net.h.iter().chain(&net.d).map(Vec::len).sum::<usize>() + net.dx.len();
+        for l in &net.layers {
+            floats += l.w.len() + l.b.len();
+            if let Some(g) = &l.grads {
+                floats += [&g.gw, &g.gb, &g.mw, &g.vw, &g.mb, &g.vb]
+                    .iter()
+                    .map(|b| b.len())
+                    .sum::<usize>();
+            }
+        }
+    }
+    let nets = 4 * floats as u64;
+    let est = train_memory(&cfg, 2, 9, 3, 100).unwrap();
+    // Besides the networks: one layer's host copy at upload, the data and the minibatch.
+    assert!(
+        est.bytes > nets && est.bytes < nets + nets / 5,
+        "{est:?} against {nets} bytes of networks"
+    );
+    assert_eq!(est.largest, 2 * 3 * 256 * 256, "the critics' hidden layer");
+
+    let overflow = TrainConfig {
+        hidden: vec![usize::MAX],
+        ..cfg.clone()
+    };
+    assert_eq!(train_memory(&overflow, 1, 9, 3, 100), None);
+    let err = Trainer::new(&mut be, overflow, 1, &data, 0.05)
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("more than 2^64 bytes"), "{err}");
+
+    let huge = TrainConfig {
+        hidden: vec![1 << 20, 1 << 20],
+        ..cfg
+    };
+    let need = train_memory(&huge, 1, 9, 3, 100).unwrap().bytes;
+    match be.memory_available() {
+        Some(have) if have < need => {
+            let err = Trainer::new(&mut be, huge, 1, &data, 0.05)
+                .err()
+                .unwrap()
+                .to_string();
+            for want in ["hidden", "[1048576, 1048576]", "GiB", "available"] {
+                assert!(err.contains(want), "{want} in {err}");
+            }
+        }
+        other => eprintln!("skipped the refusal: {other:?} bytes available, {need} needed"),
+    }
 }
 
 /// `train_all` trains a job whose stack would outgrow the caches as smaller stacks (the

@@ -151,6 +151,14 @@ impl Backend for GpuBackend {
         format!("wgpu: {}", self.ctx.adapter_name)
     }
 
+    fn max_buffer_len(&self) -> Option<u64> {
+        let limits = self.ctx.device.limits();
+        let bytes = limits
+            .max_buffer_size
+            .min(limits.max_storage_buffer_binding_size);
+        Some(bytes / 4)
+    }
+
     fn zeros(&mut self, len: usize) -> GpuBuf {
         self.zeroed(len)
     }

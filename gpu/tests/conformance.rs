@@ -2,7 +2,7 @@
 //! pass, except under `CI=true`, where a missing adapter is a failure.
 
 use visor_core::algo::Algo;
-use visor_core::tensor::conformance;
+use visor_core::tensor::{Backend, conformance};
 use visor_gpu::GpuBackend;
 
 fn backend() -> Option<GpuBackend> {
@@ -34,5 +34,16 @@ fn gpu_training_steps_stay_close_to_the_cpu() {
     if let Some(mut be) = backend() {
         conformance::training(&mut be, Algo::Mnmd3bc, 1, 10, 2e-3).unwrap();
         conformance::training(&mut be, Algo::Td3bc, 2, 10, 2e-3).unwrap();
+    }
+}
+
+#[test]
+fn gpu_refuses_runs_past_its_buffer_limit() {
+    if let Some(mut be) = backend() {
+        assert!(
+            be.max_buffer_len().is_some(),
+            "wgpu reports its buffer limits"
+        );
+        conformance::limits(&mut be).unwrap();
     }
 }

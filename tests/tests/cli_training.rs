@@ -210,6 +210,25 @@ fn bad_training_input_is_explained() {
         ],
         &["--resume"],
     );
+    // Networks far beyond the machine's memory: an error naming them, not an allocation abort
+    // (where the OS tells what is available, as Linux does).
+    if cfg!(target_os = "linux") {
+        let cfg = d.join("huge.json");
+        std::fs::write(&cfg, r#"{"hidden": [1000000, 1000000]}"#).unwrap();
+        visor_err(
+            &[
+                "train",
+                "--dataset",
+                &ds,
+                "--config",
+                cfg.to_str().unwrap(),
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            &["hidden", "[1000000, 1000000]", "GiB", "available"],
+        );
+        assert!(!out.exists(), "nothing written");
+    }
 }
 
 /// The README's Python recipe: a policy file loads with the `safetensors` package and gives

@@ -11,4 +11,4 @@ pub use checkpoint::{load_policy, policy_from_bytes, policy_to_bytes, save_polic
 pub use config::{ActorQ, Algo, BcWeight, TargetReduce, TrainConfig};
 pub use encoding::{InputMap, StateEncoding};
 pub use policy::{DenseLayer, FastActor, Policy, mlp_forward};
-pub use trainer::{Normalizer, StepStats, Trainer, step_traffic};
+pub use trainer::{Normalizer, StepStats, TrainMemory, Trainer, step_traffic, train_memory};

@@ -155,6 +155,7 @@ impl<B: Backend> Trainer<B> {
             return Err(Error::config("action_bound", "must be positive"));
         }
         let (s_dim, a_dim, n) = (data.state_dim, data.action_dim, data.len());
+        check_memory(be, &cfg, agents, s_dim, a_dim, n)?;
         let (k, m, bsz) = (agents, cfg.critics, cfg.batch);
         let input = InputMap {
             encoding: cfg.encoding,
@@ -523,4 +524,134 @@ pub fn step_traffic(cfg: &TrainConfig, agents: usize, state_dim: usize, action_d
     let pc = k * cfg.critics as f64 * params(state_dim + action_dim, 1);
     let pa = k * params(state_dim, action_dim);
     traffic(pc, pa, cfg.policy_delay as f64)
+}
+
+/// Refuses a run whose buffers the backend cannot hold, before any is allocated.
+fn check_memory<B: Backend>(
+    be: &B,
+    cfg: &TrainConfig,
+    agents: usize,
+    state_dim: usize,
+    action_dim: usize,
+    transitions: usize,
+) -> Result<()> {
+    const FIELD: &str = "hidden/batch/critics/agents";
+    let what = format!(
+        "{agents} agent(s) with {} critics, hidden layers {:?} and batch {} on {transitions} \
+         transitions",
+        cfg.critics, cfg.hidden, cfg.batch
+    );
+    let Some(need) = train_memory(cfg, agents, state_dim, action_dim, transitions) else {
+        return Err(Error::config(
+            FIELD,
+            format!("{what} need more than 2^64 bytes"),
+        ));
+    };
+    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+    if let Some(have) = be.memory_available()
+        && need.bytes > have
+    {
+        return Err(Error::config(
+            FIELD,
+            format!(
+                "{what} need {:.2} GiB for weights, Adam moments and buffers; {} has {:.2} GiB \
+                 available",
+                gib(need.bytes),
+                be.name(),
+                gib(have)
+            ),
+        ));
+    }
+    if let Some(max) = be.max_buffer_len()
+        && need.largest > max
+    {
+        return Err(Error::config(
+            FIELD,
+            format!(
+                "{what} need a buffer of {} values; {} allows at most {max}",
+                need.largest,
+                be.name()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// What [`Trainer::new`] allocates, counted from the configuration alone.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TrainMemory {
+    /// Bytes of every buffer, with the host-side copies that live while the trainer is built.
+    pub bytes: u64,
+    /// Elements of the longest single buffer.
+    pub largest: u64,
+}
+
+/// [`TrainMemory`] of `agents` stacked agents of `cfg` on `transitions` transitions with states
+/// of `state_dim` and actions of `action_dim`; `None` when the count overflows 64 bits.
+pub fn train_memory(
+    cfg: &TrainConfig,
+    agents: usize,
+    state_dim: usize,
+    action_dim: usize,
+    transitions: usize,
+) -> Option<TrainMemory> {
+    let u = |x: usize| x as u64;
+    let (k, m, bsz, n) = (u(agents), u(cfg.critics), u(cfg.batch), u(transitions));
+    let (sd, ad) = (u(state_dim), u(action_dim));
+    let mut floats = 0u64;
+    let mut largest = 0u64;
+    let mut add = |len: Option<u64>| -> Option<()> {
+        let len = len?;
+        floats = floats.checked_add(len)?;
+        largest = largest.max(len);
+        Some(())
+    };
+    // The host copy of one layer's initial weights, alive while it is uploaded: the largest
+    // of them counts once (the bias's is small).
+    let mut init = 0u64;
+    // A stack of `groups` networks: weights and biases (×4 with gradients and both Adam
+    // moments), every layer's output and its gradient, and the input gradient.
+    let mut stack = |sizes: &[usize], groups: u64, trainable: bool| -> Option<()> {
+        let copies = if trainable { 4 } else { 1 };
+        for w in sizes.windows(2) {
+            let (i, o) = (u(w[0]), u(w[1]));
+            let wl = groups.checked_mul(i)?.checked_mul(o)?;
+            let bl = groups.checked_mul(o)?;
+            for _ in 0..copies {
+                add(Some(wl))?;
+                add(Some(bl))?;
+            }
+            let act = groups.checked_mul(bsz)?.checked_mul(o);
+            add(act)?;
+            add(act)?;
+            init = init.max(wl);
+        }
+        if trainable {
+            add(groups.checked_mul(bsz)?.checked_mul(u(sizes[0])))?;
+        }
+        Some(())
+    };
+    let actor = layer_sizes(state_dim, &cfg.hidden, action_dim);
+    let critic = layer_sizes(state_dim + action_dim, &cfg.hidden, 1);
+    let km = k.checked_mul(m)?;
+    stack(&actor, k, true)?;
+    stack(&actor, k, false)?;
+    stack(&critic, km, true)?;
+    stack(&critic, km, false)?;
+    let rows = k.checked_mul(bsz)?;
+    let per_row = (sd.checked_mul(4)?)
+        .checked_add(ad.checked_mul(4)?)?
+        .checked_add(5)?;
+    // The dataset on the backend and its encoded host copy.
+    add(n.checked_mul(sd.checked_mul(2)?.checked_add(ad)?.checked_add(2)?))?;
+    add(n.checked_mul(sd.checked_mul(2)?.checked_add(ad)?.checked_add(1)?))?;
+    // The minibatch: indices, s, s', a, noise, r, d, y, Q and the two concatenations.
+    add(rows.checked_mul(per_row))?;
+    add(km.checked_mul(bsz)?.checked_mul(ad.checked_add(2)?))?;
+    add(rows.checked_mul(ad))?;
+    add(k.checked_mul(3)?.checked_add(1))?;
+    Some(TrainMemory {
+        bytes: floats.checked_add(init)?.checked_mul(4)?,
+        largest,
+    })
 }

@@ -85,6 +85,19 @@ pub trait Backend {
     /// Human-readable name (e.g. "cpu", "wgpu: NVIDIA H100").
     fn name(&self) -> String;
 
+    /// Bytes the backend can still allocate, where it can tell (the CPU: the memory the OS and
+    /// any cgroup limit leave). A trainer checks its buffers against it before it allocates, so
+    /// that networks too big for the machine are an error that names them, not an allocation
+    /// abort or the OOM killer's `kill -9` halfway through.
+    fn memory_available(&self) -> Option<u64> {
+        None
+    }
+    /// The longest buffer, in elements, the backend can allocate (a GPU's buffer and binding
+    /// limits), where it has one.
+    fn max_buffer_len(&self) -> Option<u64> {
+        None
+    }
+
     fn zeros(&mut self, len: usize) -> Self::Buf;
     fn upload(&mut self, data: &[f32]) -> Self::Buf;
     fn idx_zeros(&mut self, len: usize) -> Self::Idx;

@@ -447,3 +447,48 @@ pub fn training<B: Backend>(
     )?;
     Ok(())
 }
+
+/// A run past the backend's limits (its memory, its longest buffer) is refused by
+/// `Trainer::new` with an error that names the settings, before anything is allocated; the
+/// limits a backend does not report are not checked.
+pub fn limits<B: Backend>(be: &mut B) -> Result<(), String> {
+    let data = toy_transitions(64);
+    let base = TrainConfig {
+        hidden: vec![32, 32],
+        ..TrainConfig::preset(Algo::Mnmd3bc)
+    };
+    let refused = |be: &mut B, cfg: TrainConfig, want: &[&str]| -> Result<(), String> {
+        match Trainer::new(be, cfg, 1, &data, 0.05) {
+            Ok(_) => Err("a run past the backend's limits was accepted".into()),
+            Err(e) => {
+                let e = e.to_string();
+                match want.iter().find(|w| !e.contains(*w)) {
+                    Some(w) => Err(format!("the refusal does not say `{w}`: {e}")),
+                    None => Ok(()),
+                }
+            }
+        }
+    };
+    if let Some(have) = be.memory_available() {
+        // Hidden layers whose critics alone (3 × width², five copies) need 60 times what is
+        // available.
+        let width = ((have as f64).sqrt() as usize).max(1 << 12);
+        let cfg = TrainConfig {
+            hidden: vec![width, width],
+            ..base.clone()
+        };
+        refused(be, cfg, &["hidden", "GiB", "available"])?;
+    }
+    if let Some(max) = be.max_buffer_len() {
+        // The critics' activations, 3 × batch × 32 values, one past the longest buffer.
+        let cfg = TrainConfig {
+            batch: (max / (3 * 32)) as usize + 1,
+            ..base.clone()
+        };
+        refused(be, cfg, &["batch", "allows at most"])?;
+    }
+    Trainer::new(be, base, 1, &data, 0.05)
+        .map(|_| ())
+        .map_err(|e| format!("a small run was refused: {e}"))?;
+    be.error().map_or(Ok(()), Err)
+}

@@ -103,6 +103,10 @@ impl Backend for Cpu {
         }
     }
 
+    fn memory_available(&self) -> Option<u64> {
+        crate::memory::available()
+    }
+
     fn zeros(&mut self, len: usize) -> Vec<f32> {
         vec![0.0; len]
     }
