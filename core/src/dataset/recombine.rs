@@ -173,63 +173,203 @@ pub fn recombine(
         ));
     }
     let n = episodes
-        .first()
-        .map_or(0, |e| e.q.first().map_or(0, Vec::len));
+        .iter()
+        .find_map(|e| e.q.first())
+        .map_or(0, Vec::len);
     let s_dim = 6 + n;
     let mut out = Transitions {
         state_dim: s_dim,
         action_dim: n,
         ..Default::default()
     };
+    let count = episodes
+        .iter()
+        .try_fold(0usize, |acc, ep| acc.checked_add(count(ep, cfg, bound)?));
+    let row_bytes = (8 * s_dim + 4 * n + 7) as u64;
+    let need = count.and_then(|c| (c as u64).checked_mul(row_bytes));
+    let have = crate::memory::available();
+    if need.is_none() || have.is_some_and(|h| need.is_some_and(|b| b > h)) {
+        let gib = |b: u64| format!("{:.2} GiB", b as f64 / (1u64 << 30) as f64);
+        return Err(Error::config(
+            "episodes/offsets/exact_window",
+            format!(
+                "{} recorded steps recombined with K = {} and J = {} make {} transitions of \
+                 {row_bytes} bytes, {}{}: use fewer or shorter episodes, or a smaller K or J",
+                episodes.iter().map(|e| e.f.len()).sum::<usize>(),
+                cfg.offsets,
+                cfg.exact_window,
+                count.map_or("more than 2^64".into(), |c| c.to_string()),
+                need.map_or("more than 2^64 bytes".into(), gib),
+                have.map_or(String::new(), |h| format!(
+                    ", and the machine has {} available",
+                    gib(h)
+                )),
+            ),
+        ));
+    }
+    // Sized once from the count: no growth by doubling, whose slack would be up to half again
+    // the dataset's memory at the moment it is largest.
+    let count = count.unwrap_or(0);
+    out.observations.reserve_exact(count * s_dim);
+    out.next_observations.reserve_exact(count * s_dim);
+    out.actions.reserve_exact(count * n);
+    out.rewards.reserve_exact(count);
+    out.terminals.reserve_exact(count);
+    out.offsets.reserve_exact(count);
     let push_state = |dst: &mut Vec<f32>, f: &[f64; 3], target: &[f64; 3], q: &[f64]| {
         dst.extend(f.iter().chain(target).chain(q).map(|&x| x as f32));
     };
     for ep in episodes {
-        let len = ep.f.len();
-        // One transition: the move from recorded step `from` to `to`, aimed at `target`, with
-        // `next_target` the target in s'; `k` is the offset recorded for it.
-        let mut push =
-            |from: usize, to: usize, target: &[f64; 3], next_target: &[f64; 3], k: usize| {
-                let a: Vec<f64> = ep.q[to]
-                    .iter()
-                    .zip(&ep.q[from])
-                    .map(|(a, b)| a - b)
-                    .collect();
-                push_state(&mut out.observations, &ep.f[from], target, &ep.q[from]);
-                out.actions.extend(a.iter().map(|&x| x as f32));
-                out.rewards
-                    .push(reward(alpha, beta, &ep.f[to], target, &a) as f32);
-                push_state(
-                    &mut out.next_observations,
-                    &ep.f[to],
-                    next_target,
-                    &ep.q[to],
-                );
-                out.terminals.push(0);
-                out.offsets.push(k as u16);
-            };
-        for k in 1..=cfg.offsets {
-            // s' needs f_{t+1+k}, so t + 1 + k <= len - 1.
-            for t in 0..len.saturating_sub(k + 1) {
-                push(t, t + 1, &ep.f[t + k], &ep.f[t + 1 + k], k);
+        // One transition: the move from recorded step `from` to `to`, aimed at the feature of
+        // step `target`, with that of `next_target` in s'; `k` is the offset recorded for it.
+        walk(ep, cfg, bound, |from, to, target, next_target, k| {
+            let a: Vec<f64> = ep.q[to]
+                .iter()
+                .zip(&ep.q[from])
+                .map(|(a, b)| a - b)
+                .collect();
+            push_state(
+                &mut out.observations,
+                &ep.f[from],
+                &ep.f[target],
+                &ep.q[from],
+            );
+            out.actions.extend(a.iter().map(|&x| x as f32));
+            out.rewards
+                .push(reward(alpha, beta, &ep.f[to], &ep.f[target], &a) as f32);
+            push_state(
+                &mut out.next_observations,
+                &ep.f[to],
+                &ep.f[next_target],
+                &ep.q[to],
+            );
+            out.terminals.push(0);
+            out.offsets.push(k as u16);
+        });
+    }
+    Ok(out)
+}
+
+/// Every transition of one episode, in the order they are stored, as recorded-step indices
+/// `(from, to, target, next_target, k)`: offsets k = 1..=K, then per step the exact pairs both
+/// ways within the action bound and the hold.
+fn walk(
+    ep: &Episode,
+    cfg: &RecombineConfig,
+    bound: f64,
+    mut push: impl FnMut(usize, usize, usize, usize, usize),
+) {
+    let len = ep.f.len();
+    for k in 1..=cfg.offsets {
+        // s' needs f_{t+1+k}, so t + 1 + k <= len - 1.
+        for t in 0..len.saturating_sub(k + 1) {
+            push(t, t + 1, t + k, t + 1 + k, k);
+        }
+    }
+    // Exact pairs both ways, and holds: the target is the feature reached, and stays.
+    for t in 0..len {
+        for j in 2..=cfg.exact_window.min(len - 1 - t) {
+            if within(ep, t, j, bound) {
+                push(t, t + j, t + j, t + j, j);
+                push(t + j, t, t, t, j);
             }
         }
-        // Exact pairs both ways, and holds: the target is the feature reached, and stays.
-        for t in 0..len {
-            for j in 2..=cfg.exact_window.min(len - 1 - t) {
-                let within = ep.q[t + j]
-                    .iter()
-                    .zip(&ep.q[t])
-                    .all(|(a, b)| (a - b).abs() <= bound);
-                if within {
-                    push(t, t + j, &ep.f[t + j], &ep.f[t + j], j);
-                    push(t + j, t, &ep.f[t], &ep.f[t], j);
-                }
-            }
-            if cfg.hold {
-                push(t, t, &ep.f[t], &ep.f[t], 0);
+        if cfg.hold {
+            push(t, t, t, t, 0);
+        }
+    }
+}
+
+/// How many transitions [`walk`] makes of `ep`, without making them (`None` past `usize`):
+/// the offsets and holds counted in closed form, so that a K far too large for the machine is
+/// refused at once.
+fn count(ep: &Episode, cfg: &RecombineConfig, bound: f64) -> Option<usize> {
+    let len = ep.f.len();
+    // Σ_{k=1..K} (len − k − 1)⁺ = Σ_{i=1..m} (len − 1 − i)⁺ with the top term len − 2.
+    let top = len.saturating_sub(2);
+    let ks = cfg.offsets.min(top);
+    // (top + top − ks + 1) · ks / 2
+    let offsets = (2 * top + 1 - ks).checked_mul(ks)? / 2;
+    let mut pairs = 0usize;
+    for t in 0..len {
+        for j in 2..=cfg.exact_window.min(len - 1 - t) {
+            if within(ep, t, j, bound) {
+                pairs += 2;
             }
         }
     }
-    Ok(out)
+    let holds = if cfg.hold { len } else { 0 };
+    offsets.checked_add(pairs)?.checked_add(holds)
+}
+
+/// Whether recorded steps t and t + j are within the action bound of each other on every joint.
+fn within(ep: &Episode, t: usize, j: usize, bound: f64) -> bool {
+    ep.q[t + j]
+        .iter()
+        .zip(&ep.q[t])
+        .all(|(a, b)| (a - b).abs() <= bound)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A walk of `len` steps whose joints drift at different speeds, so that only some exact
+    /// pairs fall within the bound.
+    fn episode(len: usize) -> Episode {
+        Episode {
+            q: (0..len)
+                .map(|t| {
+                    let t = t as f64;
+                    vec![0.01 * t, 0.02 * (0.3 * t).sin(), -0.015 * t]
+                })
+                .collect(),
+            f: (0..len)
+                .map(|t| [500.0 + t as f64, 400.0 - t as f64, 1000.0])
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn the_count_is_the_number_of_transitions_made() {
+        let eps: Vec<Episode> = [0, 1, 2, 3, 4, 10, 57].map(episode).into();
+        for offsets in [1, 2, 3, 9, 60, 65535] {
+            for exact_window in [0, 1, 2, 7, 100] {
+                for hold in [false, true] {
+                    let cfg = RecombineConfig {
+                        offsets,
+                        exact_window,
+                        hold,
+                    };
+                    let t = recombine(&eps, &cfg, 0.01, 0.005, 0.05).expect("recombines");
+                    let counted: usize = eps.iter().map(|e| count(e, &cfg, 0.05).unwrap()).sum();
+                    assert_eq!(counted, t.len(), "{cfg:?}");
+                    assert_eq!(t.observations.capacity(), t.observations.len(), "{cfg:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_recombination_too_big_for_the_machine_is_refused_before_it_is_built() {
+        // 300,000 steps with K = 65535: 1.75e10 transitions, about 1.5 TiB.
+        let eps = vec![episode(300_000)];
+        let cfg = RecombineConfig {
+            offsets: 65535,
+            exact_window: 0,
+            hold: false,
+        };
+        let need = count(&eps[0], &cfg, 0.05).unwrap() as u64 * (8 * 9 + 4 * 3 + 7);
+        match crate::memory::available() {
+            Some(have) if have < need => {
+                let err = recombine(&eps, &cfg, 0.01, 0.005, 0.05)
+                    .err()
+                    .expect("refused")
+                    .to_string();
+                assert!(err.contains("offsets") && err.contains("GiB"), "{err}");
+                assert!(err.contains("17512983585"), "names the transitions: {err}");
+            }
+            other => eprintln!("skipped: {other:?} bytes available, {need} needed"),
+        }
+    }
 }
