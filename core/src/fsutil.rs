@@ -10,6 +10,15 @@ use crate::error::{Error, Result};
 /// A crash or a full disk mid-write leaves the previous file intact, which is what lets training
 /// keep "the last good checkpoint".
 pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
+    atomic_write_with(path, |f| f.write_all(bytes))
+}
+
+/// [`atomic_write`] of what `write` writes into the temporary file: a large file streams to
+/// disk instead of first being built whole in memory.
+pub fn atomic_write_with(
+    path: &Path,
+    write: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
+) -> Result<()> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
@@ -26,7 +35,7 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
         // Users name files in folders that do not exist yet (`--out data/puma560.visor`).
         std::fs::create_dir_all(dir)?;
         let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
+        write(&mut f)?;
         f.sync_all()?;
         std::fs::rename(&tmp, path)?;
         if let Ok(d) = std::fs::File::open(dir) {

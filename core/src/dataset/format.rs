@@ -10,6 +10,7 @@
 //! crc32  u32                  CRC-32 (IEEE) of every byte before it
 //! ```
 
+use std::io::Write;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -17,7 +18,7 @@ use serde::{Deserialize, Serialize};
 use super::recombine::Transitions;
 use super::{Dataset, DatasetMeta};
 use crate::error::{Error, Result};
-use crate::fsutil::atomic_write;
+use crate::fsutil::atomic_write_with;
 
 pub const MAGIC: &[u8; 8] = b"VISORDS\0";
 pub const VERSION: u32 = 1;
@@ -65,14 +66,8 @@ struct Header {
     fields: Vec<FieldInfo>,
 }
 
-fn f32_bytes(v: &[f32], out: &mut Vec<u8>) {
-    for x in v {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
-}
-
-/// Serialises a dataset to bytes.
-pub fn to_bytes(ds: &Dataset) -> Result<Vec<u8>> {
+/// The bytes before the payload (magic, version, header), after checking the shapes.
+fn preamble(ds: &Dataset) -> Result<Vec<u8>> {
     let t = &ds.transitions;
     t.check_shapes()?;
     let header = Header {
@@ -81,29 +76,72 @@ pub fn to_bytes(ds: &Dataset) -> Result<Vec<u8>> {
     };
     let json = serde_json::to_vec(&header)
         .map_err(|e| Error::config("dataset metadata", e.to_string()))?;
-    let mut out = Vec::with_capacity(
-        16 + json.len() + t.len() * (8 * t.state_dim + 4 * t.action_dim + 7) + 4,
-    );
+    let mut out = Vec::with_capacity(16 + json.len());
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&VERSION.to_le_bytes());
     out.extend_from_slice(&(json.len() as u32).to_le_bytes());
     out.extend_from_slice(&json);
-    f32_bytes(&t.observations, &mut out);
-    f32_bytes(&t.actions, &mut out);
-    f32_bytes(&t.rewards, &mut out);
-    f32_bytes(&t.next_observations, &mut out);
-    out.extend_from_slice(&t.terminals);
-    for k in &t.offsets {
-        out.extend_from_slice(&k.to_le_bytes());
-    }
-    let crc = crc32fast::hash(&out);
-    out.extend_from_slice(&crc.to_le_bytes());
     Ok(out)
 }
 
-/// Writes a `.visor` file atomically.
+/// Writes the preamble, the payload and the CRC through `w`, in blocks, so that saving never
+/// holds a second copy of the dataset.
+fn write_file(preamble: &[u8], t: &Transitions, w: &mut impl Write) -> std::io::Result<()> {
+    let mut crc = crc32fast::Hasher::new();
+    let mut put = |bytes: &[u8]| -> std::io::Result<()> {
+        crc.update(bytes);
+        w.write_all(bytes)
+    };
+    put(preamble)?;
+    for field in [
+        &t.observations,
+        &t.actions,
+        &t.rewards,
+        &t.next_observations,
+    ] {
+        write_le(field, f32::to_le_bytes, &mut put)?;
+    }
+    put(&t.terminals)?;
+    write_le(&t.offsets, u16::to_le_bytes, &mut put)?;
+    let sum = crc.finalize();
+    w.write_all(&sum.to_le_bytes())
+}
+
+/// Hands `values` to `put` as little-endian bytes, 16,384 values at a time, so that a writer
+/// never holds a byte copy of a whole array.
+pub(super) fn write_le<T: Copy, const N: usize>(
+    values: &[T],
+    le: fn(T) -> [u8; N],
+    put: &mut impl FnMut(&[u8]) -> std::io::Result<()>,
+) -> std::io::Result<()> {
+    const BLOCK: usize = 1 << 14;
+    let mut block = Vec::with_capacity(BLOCK * N);
+    for chunk in values.chunks(BLOCK) {
+        block.clear();
+        block.extend(chunk.iter().flat_map(|&x| le(x)));
+        put(&block)?;
+    }
+    Ok(())
+}
+
+/// Serialises a dataset to bytes.
+pub fn to_bytes(ds: &Dataset) -> Result<Vec<u8>> {
+    let pre = preamble(ds)?;
+    let t = &ds.transitions;
+    let mut out =
+        Vec::with_capacity(pre.len() + t.len() * (8 * t.state_dim + 4 * t.action_dim + 7) + 4);
+    write_file(&pre, t, &mut out).expect("writing into a Vec<u8> does not fail");
+    Ok(out)
+}
+
+/// Writes a `.visor` file atomically, streamed to disk.
 pub fn save(ds: &Dataset, path: &Path) -> Result<()> {
-    atomic_write(path, &to_bytes(ds)?)
+    let pre = preamble(ds)?;
+    atomic_write_with(path, |f| {
+        let mut w = std::io::BufWriter::with_capacity(1 << 20, f);
+        write_file(&pre, &ds.transitions, &mut w)?;
+        w.flush()
+    })
 }
 
 /// Parses and fully validates `.visor` bytes; `path` only names the file in errors.

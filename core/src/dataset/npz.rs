@@ -5,16 +5,17 @@
 //! `terminals`) the archive holds `offsets` (uint16, the target offset k) and `visor_meta`, the
 //! JSON metadata as a uint8 array (`json.loads(bytes(z["visor_meta"]))`).
 
-use std::io::{Cursor, Read, Write};
+use std::io::{Cursor, Read, Seek, Write};
 use std::path::Path;
 
+use super::format::write_le;
 use super::recombine::Transitions;
 use super::{Dataset, DatasetMeta};
 use crate::error::{Error, Result};
-use crate::fsutil::atomic_write;
+use crate::fsutil::atomic_write_with;
 
-/// Encodes one `.npy` (format 1.0) array.
-fn npy(dtype: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
+/// The header of one `.npy` (format 1.0) array; the raw data follows it.
+fn npy_header(dtype: &str, shape: &[usize]) -> Vec<u8> {
     let shape_str = match shape {
         [n] => format!("({n},)"),
         _ => format!(
@@ -33,66 +34,97 @@ fn npy(dtype: &str, shape: &[usize], data: &[u8]) -> Vec<u8> {
         dict.push(' ');
     }
     dict.push('\n');
-    let mut out = Vec::with_capacity(10 + dict.len() + data.len());
+    let mut out = Vec::with_capacity(10 + dict.len());
     out.extend_from_slice(b"\x93NUMPY\x01\x00");
     out.extend_from_slice(&(dict.len() as u16).to_le_bytes());
     out.extend_from_slice(dict.as_bytes());
-    out.extend_from_slice(data);
     out
 }
 
-fn le_f32(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+/// One array's data, as stored.
+enum Data<'a> {
+    F32(&'a [f32]),
+    U16(&'a [u16]),
+    Bytes(&'a [u8]),
+}
+
+impl Data<'_> {
+    fn bytes(&self) -> usize {
+        match self {
+            Data::F32(v) => 4 * v.len(),
+            Data::U16(v) => 2 * v.len(),
+            Data::Bytes(v) => v.len(),
+        }
+    }
+
+    /// Writes the little-endian data in blocks, so that no copy of a whole array is made.
+    fn write(&self, w: &mut impl Write) -> std::io::Result<()> {
+        let mut put = |b: &[u8]| w.write_all(b);
+        match self {
+            Data::F32(v) => write_le(v, f32::to_le_bytes, &mut put),
+            Data::U16(v) => write_le(v, u16::to_le_bytes, &mut put),
+            Data::Bytes(v) => put(v),
+        }
+    }
+}
+
+/// Writes a dataset as an uncompressed `.npz` archive through `w`, array by array.
+fn write_npz<W: Write + Seek>(ds: &Dataset, meta: &[u8], w: W) -> zip::result::ZipResult<W> {
+    let t = &ds.transitions;
+    let (n, s, a) = (t.len(), t.state_dim, t.action_dim);
+    let arrays = [
+        (
+            "observations",
+            "<f4",
+            vec![n, s],
+            Data::F32(&t.observations),
+        ),
+        ("actions", "<f4", vec![n, a], Data::F32(&t.actions)),
+        ("rewards", "<f4", vec![n], Data::F32(&t.rewards)),
+        (
+            "next_observations",
+            "<f4",
+            vec![n, s],
+            Data::F32(&t.next_observations),
+        ),
+        ("terminals", "|b1", vec![n], Data::Bytes(&t.terminals)),
+        ("offsets", "<u2", vec![n], Data::U16(&t.offsets)),
+        ("visor_meta", "|u1", vec![meta.len()], Data::Bytes(meta)),
+    ];
+    let mut zip = zip::ZipWriter::new(w);
+    let opts = zip::write::SimpleFileOptions::default()
+        .compression_method(zip::CompressionMethod::Stored)
+        .large_file(arrays.iter().map(|x| x.3.bytes()).sum::<usize>() > (1 << 31));
+    for (name, dtype, shape, data) in &arrays {
+        zip.start_file(format!("{name}.npy"), opts)?;
+        zip.write_all(&npy_header(dtype, shape))?;
+        data.write(&mut zip)?;
+    }
+    zip.finish()
+}
+
+/// The dataset's metadata as JSON bytes, after checking its shapes.
+fn checked_meta(ds: &Dataset) -> Result<Vec<u8>> {
+    ds.transitions.check_shapes()?;
+    serde_json::to_vec(&ds.meta).map_err(|e| Error::config("dataset metadata", e.to_string()))
 }
 
 /// Serialises a dataset as an uncompressed `.npz` archive.
 pub fn to_npz_bytes(ds: &Dataset) -> Result<Vec<u8>> {
-    let t = &ds.transitions;
-    t.check_shapes()?;
-    let (n, s, a) = (t.len(), t.state_dim, t.action_dim);
-    let meta = serde_json::to_vec(&ds.meta)
-        .map_err(|e| Error::config("dataset metadata", e.to_string()))?;
-    let arrays: Vec<(&str, Vec<u8>)> = vec![
-        (
-            "observations",
-            npy("<f4", &[n, s], &le_f32(&t.observations)),
-        ),
-        ("actions", npy("<f4", &[n, a], &le_f32(&t.actions))),
-        ("rewards", npy("<f4", &[n], &le_f32(&t.rewards))),
-        (
-            "next_observations",
-            npy("<f4", &[n, s], &le_f32(&t.next_observations)),
-        ),
-        ("terminals", npy("|b1", &[n], &t.terminals)),
-        (
-            "offsets",
-            npy(
-                "<u2",
-                &[n],
-                &t.offsets
-                    .iter()
-                    .flat_map(|k| k.to_le_bytes())
-                    .collect::<Vec<_>>(),
-            ),
-        ),
-        ("visor_meta", npy("|u1", &[meta.len()], &meta)),
-    ];
-    let mut zip = zip::ZipWriter::new(Cursor::new(Vec::new()));
-    let opts = zip::write::SimpleFileOptions::default()
-        .compression_method(zip::CompressionMethod::Stored)
-        .large_file(arrays.iter().map(|(_, b)| b.len()).sum::<usize>() > (1 << 31));
-    let zerr = |e: zip::result::ZipError| Error::config("npz", e.to_string());
-    for (name, bytes) in &arrays {
-        zip.start_file(format!("{name}.npy"), opts).map_err(zerr)?;
-        zip.write_all(bytes)
-            .map_err(|e| Error::config("npz", e.to_string()))?;
-    }
-    Ok(zip.finish().map_err(zerr)?.into_inner())
+    let meta = checked_meta(ds)?;
+    let out = write_npz(ds, &meta, Cursor::new(Vec::new()))
+        .map_err(|e| Error::config("npz", e.to_string()))?;
+    Ok(out.into_inner())
 }
 
-/// Writes an `.npz` file atomically.
+/// Writes an `.npz` file atomically, streamed to disk.
 pub fn save_npz(ds: &Dataset, path: &Path) -> Result<()> {
-    atomic_write(path, &to_npz_bytes(ds)?)
+    let meta = checked_meta(ds)?;
+    atomic_write_with(path, |f| {
+        let w = std::io::BufWriter::with_capacity(1 << 20, f);
+        let mut w = write_npz(ds, &meta, w).map_err(std::io::Error::other)?;
+        w.flush()
+    })
 }
 
 /// A parsed `.npy` array: dtype, shape and raw little-endian data.
