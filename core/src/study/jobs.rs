@@ -156,13 +156,15 @@ pub fn train_stack<B: Backend>(
     job: &TrainJob,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<Vec<Policy>> {
+    let job_name = || format!("{:?} seed {}", job.cfg.algo, job.cfg.seed);
     let mut tr = Trainer::new(
         be,
         job.cfg.clone(),
         job.agents,
         &ds.transitions,
         ds.meta.env.action_bound as f32,
-    )?;
+    )
+    .map_err(|e| Error::config("training", format!("{}: {e}", job_name())))?;
     // The same loop as `visor train` (NaN/Inf guard at every log point).
     let opts = RunOptions {
         log_every: 1000,
@@ -173,12 +175,7 @@ pub fn train_stack<B: Backend>(
         progress((st.step - done) * job.agents as u64);
         done = st.step;
     })
-    .map_err(|e| {
-        Error::config(
-            "training",
-            format!("{:?} seed {}: {e}", job.cfg.algo, job.cfg.seed),
-        )
-    })?;
+    .map_err(|e| Error::config("training", format!("{}: {e}", job_name())))?;
     let mut out = Vec::new();
     for k in 0..job.agents {
         let p = tr.policy(be, k, &ds.meta.rig);

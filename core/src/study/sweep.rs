@@ -254,17 +254,21 @@ impl SweepFile {
                 }
                 params.insert((*k).clone(), v);
             }
-            let what =
-                |e: serde_json::Error| Error::bad_file(path, format!("point {params:?}: {e}"));
+            let label = params
+                .iter()
+                .map(|(k, v)| format!("{k} = {v}"))
+                .collect::<Vec<_>>()
+                .join(", ");
+            let what = |e: serde_json::Error| Error::bad_file(path, format!("point {label}: {e}"));
             let dataset: DatasetSpec = serde_json::from_value(ds).map_err(what)?;
             let train: TrainConfig = serde_json::from_value(tr).map_err(what)?;
             train
                 .validate()
-                .map_err(|e| Error::bad_file(path, format!("point {params:?}: {e}")))?;
+                .map_err(|e| Error::bad_file(path, format!("point {label}: {e}")))?;
             dataset
                 .env
                 .validate()
-                .map_err(|e| Error::bad_file(path, format!("point {params:?}: {e}")))?;
+                .map_err(|e| Error::bad_file(path, format!("point {label}: {e}")))?;
             points.push(SweepPoint {
                 params,
                 dataset,
