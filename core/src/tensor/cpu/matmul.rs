@@ -443,7 +443,7 @@ pub fn batched_adam(
                 );
             }
             #[cfg(not(target_arch = "x86_64"))]
-            let _ = (ap, bp, pp, mp, vp, tp, tau, k, i1);
+            let _ = (ap, bp, pp, mp, vp, tp, tau, k, i1, st, a_sz, b_sz);
         }
     });
 }
