@@ -169,7 +169,22 @@ pub fn print_summary(s: &Summary) {
     }
     println!("max |action|       {:.4} rad", s.max_abs_action);
     println!(
-        "reward             min {:.3}, mean {:.3}, max {:.3}",
-        s.reward_min, s.reward_mean, s.reward_max
+        "reward             min {}, mean {}, max {}",
+        sig(s.reward_min.into()),
+        sig(s.reward_mean.into()),
+        sig(s.reward_max.into())
     );
+}
+
+/// Four significant digits whatever the scale: eq. 14's rewards are often of order 1e-4, which
+/// fixed decimals print as -0.000.
+fn sig(x: f64) -> String {
+    if x == 0.0 {
+        // Hold transitions' −α·0 − β·0 is −0.
+        "0".into()
+    } else if (1e-2..1e5).contains(&x.abs()) {
+        format!("{x:.4}")
+    } else {
+        format!("{x:.3e}")
+    }
 }
