@@ -506,7 +506,7 @@ fn the_traffic_model_counts_parameters_per_use() {
     assert_eq!(step_traffic(&cfg, 4, 9, 3), 4.0 * want);
 }
 
-/// The memory model counts what `Trainer::new` allocates, and a run whose networks do not fit
+/// The memory model counts exactly what `Trainer::new` allocates, and a run whose networks do not fit
 /// the machine is an error that names them, returned before anything is allocated (the process
 /// would otherwise abort, or be killed by the OOM killer).
 #[test]
@@ -514,27 +514,24 @@ fn networks_too_big_for_the_machine_are_refused_before_they_are_allocated() {
     let data = toy(100);
     let mut be = Cpu::new();
     let cfg = TrainConfig::preset(Algo::Mnmd3bc);
-    let tr = Trainer::new(&mut be, cfg.clone(), 2, &data, 0.05).unwrap();
-    let mut floats = 0;
-    for net in [&tr.actor, &tr.actor_target, &tr.critic, &tr.critic_target] {
-        floats += net.h.iter().chain(&net.d).map(Vec::len).sum::<usize>() + net.dx.len();
-        for l in &net.layers {
-            floats += l.w.len() + l.b.len();
-            if let Some(g) = &l.grads {
-                floats += [&g.gw, &g.gb, &g.mw, &g.vw, &g.mb, &g.vb]
-                    .iter()
-                    .map(|b| b.len())
-                    .sum::<usize>();
-            }
-        }
+    for (agents, batch, algo) in [
+        (1, 8, Algo::Mnmd3bc),
+        (2, 256, Algo::Mnmd3bc),
+        (3, 5, Algo::Td3bc),
+    ] {
+        let c = TrainConfig {
+            batch,
+            ..TrainConfig::preset(algo)
+        };
+        let tr = Trainer::new(&mut be, c.clone(), agents, &data, 0.05).unwrap();
+        let est = train_memory(&c, agents, 9, 3, 100).unwrap();
+        assert_eq!(
+            est.bytes,
+            tr.buffer_bytes(&be),
+            "{agents} agents, batch {batch}"
+        );
     }
-    let nets = 4 * floats as u64;
     let est = train_memory(&cfg, 2, 9, 3, 100).unwrap();
-    // Besides the networks: one layer's host copy at upload, the data and the minibatch.
-    assert!(
-        est.bytes > nets && est.bytes < nets + nets / 5,
-        "{est:?} against {nets} bytes of networks"
-    );
     assert_eq!(est.largest, 2 * 3 * 256 * 256, "the critics' hidden layer");
 
     let overflow = TrainConfig {

@@ -191,11 +191,11 @@ impl<B: Backend> Trainer<B> {
             .collect();
         let term: Vec<f32> = data.terminals.iter().map(|&t| t as f32).collect();
         let dev = DeviceData {
-            obs: be.upload(&obs),
-            next_obs: be.upload(&next_obs),
-            act: be.upload(&act),
+            obs: be.upload_vec(obs),
+            next_obs: be.upload_vec(next_obs),
+            act: be.upload_vec(act),
             rew: be.upload(&data.rewards),
-            term: be.upload(&term),
+            term: be.upload_vec(term),
             n,
         };
         let actor_sizes = layer_sizes(s_dim, &cfg.hidden, a_dim);
@@ -262,7 +262,7 @@ impl<B: Backend> Trainer<B> {
             y: be.zeros(k * bsz),
             q_sel: be.zeros(k * bsz),
             q_abs: be.zeros(k),
-            dq_base: be.upload(&dq),
+            dq_base: be.upload_vec(dq),
             da_all: be.zeros(k * m * bsz * a_dim),
             bc_grad: be.zeros(k * bsz * a_dim),
             critic_loss: be.zeros(k),
@@ -458,6 +458,58 @@ impl<B: Backend> Trainer<B> {
         }
     }
 
+    /// Bytes of every buffer this trainer holds on `be`, which [`train_memory`] predicts from
+    /// the configuration before anything is allocated.
+    pub fn buffer_bytes(&self, be: &B) -> u64 {
+        // The minibatch indices are u32s, as many as its rows.
+        let mut floats = (self.agents * self.cfg.batch) as u64;
+        let mut add = |b: &B::Buf| floats += be.len(b) as u64;
+        for net in [
+            &self.actor,
+            &self.actor_target,
+            &self.critic,
+            &self.critic_target,
+        ] {
+            net.h.iter().chain(&net.d).for_each(&mut add);
+            add(&net.dx);
+            for l in &net.layers {
+                add(&l.w);
+                add(&l.b);
+                if let Some(g) = &l.grads {
+                    [&g.gw, &g.gb, &g.mw, &g.vw, &g.mb, &g.vb]
+                        .into_iter()
+                        .for_each(&mut add);
+                }
+            }
+        }
+        let d = &self.data;
+        [&d.obs, &d.next_obs, &d.act, &d.rew, &d.term]
+            .into_iter()
+            .for_each(&mut add);
+        [
+            &self.s,
+            &self.a,
+            &self.r,
+            &self.d,
+            &self.s2,
+            &self.noise,
+            &self.x,
+            &self.x2,
+            &self.y,
+            &self.q_sel,
+            &self.q_abs,
+            &self.dq_base,
+            &self.da_all,
+            &self.bc_grad,
+            &self.critic_loss,
+            &self.bc_loss,
+            &self.q_sum,
+        ]
+        .into_iter()
+        .for_each(&mut add);
+        4 * floats
+    }
+
     /// Bytes of parameter-sized traffic in one step if no parameter-sized buffer stayed in cache
     /// between its uses: the memory-bound model of a stacked step (README, Benchmarks). With P_c
     /// and P_a the critics' and actor's parameters (whole stacks) and d the policy delay, every
@@ -580,7 +632,7 @@ fn check_memory<B: Backend>(
 /// What [`Trainer::new`] allocates, counted from the configuration alone.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct TrainMemory {
-    /// Bytes of every buffer, with the host-side copies that live while the trainer is built.
+    /// Bytes of every buffer the trainer holds.
     pub bytes: u64,
     /// Elements of the longest single buffer.
     pub largest: u64,
@@ -606,9 +658,6 @@ pub fn train_memory(
         largest = largest.max(len);
         Some(())
     };
-    // The host copy of one layer's initial weights, alive while it is uploaded: the largest
-    // of them counts once (the bias's is small).
-    let mut init = 0u64;
     // A stack of `groups` networks: weights and biases (×4 with gradients and both Adam
     // moments), every layer's output and its gradient, and the input gradient.
     let mut stack = |sizes: &[usize], groups: u64, trainable: bool| -> Option<()> {
@@ -624,7 +673,6 @@ pub fn train_memory(
             let act = groups.checked_mul(bsz)?.checked_mul(o);
             add(act)?;
             add(act)?;
-            init = init.max(wl);
         }
         if trainable {
             add(groups.checked_mul(bsz)?.checked_mul(u(sizes[0])))?;
@@ -642,16 +690,15 @@ pub fn train_memory(
     let per_row = (sd.checked_mul(4)?)
         .checked_add(ad.checked_mul(4)?)?
         .checked_add(5)?;
-    // The dataset on the backend and its encoded host copy.
+    // The dataset on the backend (host vectors are handed over, not copied: `upload_vec`).
     add(n.checked_mul(sd.checked_mul(2)?.checked_add(ad)?.checked_add(2)?))?;
-    add(n.checked_mul(sd.checked_mul(2)?.checked_add(ad)?.checked_add(1)?))?;
     // The minibatch: indices, s, s', a, noise, r, d, y, Q and the two concatenations.
     add(rows.checked_mul(per_row))?;
-    add(km.checked_mul(bsz)?.checked_mul(ad.checked_add(2)?))?;
+    add(km.checked_mul(bsz)?.checked_mul(ad.checked_add(1)?))?;
     add(rows.checked_mul(ad))?;
     add(k.checked_mul(3)?.checked_add(1))?;
     Some(TrainMemory {
-        bytes: floats.checked_add(init)?.checked_mul(4)?,
+        bytes: floats.checked_mul(4)?,
         largest,
     })
 }

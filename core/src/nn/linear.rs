@@ -57,8 +57,8 @@ impl<B: Backend> StackedLinear<B> {
                 bh[g * out + o] = u(inp * out + o);
             }
         }
-        let w = be.upload(&wh);
-        let b = be.upload(&bh);
+        let w = be.upload_vec(wh);
+        let b = be.upload_vec(bh);
         let grads = trainable.then(|| Grads {
             gw: be.zeros(groups * inp * out),
             gb: be.zeros(groups * out),

@@ -100,6 +100,12 @@ pub trait Backend {
 
     fn zeros(&mut self, len: usize) -> Self::Buf;
     fn upload(&mut self, data: &[f32]) -> Self::Buf;
+    /// [`upload`](Self::upload) of a host vector the caller is done with: a backend whose
+    /// buffers live in host memory takes it as it is, so building a trainer never holds the
+    /// data twice.
+    fn upload_vec(&mut self, data: Vec<f32>) -> Self::Buf {
+        self.upload(&data)
+    }
     fn idx_zeros(&mut self, len: usize) -> Self::Idx;
     fn write(&mut self, dst: &mut Self::Buf, data: &[f32]);
     /// Copies a buffer back to the host: the only readback, used for logging and saving.

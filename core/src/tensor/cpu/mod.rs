@@ -115,6 +115,10 @@ impl Backend for Cpu {
         data.to_vec()
     }
 
+    fn upload_vec(&mut self, data: Vec<f32>) -> Vec<f32> {
+        data
+    }
+
     fn idx_zeros(&mut self, len: usize) -> Vec<u32> {
         vec![0; len]
     }
