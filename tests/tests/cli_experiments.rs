@@ -258,7 +258,11 @@ fn sweep_ranks_a_tiny_grid_and_rejects_bad_keys() {
             "--out",
             out2.to_str().unwrap(),
         ],
-        &["bad.toml", "point train.bc.lambda = 1.5", "λ must lie in [0, 1]"],
+        &[
+            "bad.toml",
+            "point train.bc.lambda = 1.5",
+            "λ must lie in [0, 1]",
+        ],
     );
 }
 
