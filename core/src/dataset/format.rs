@@ -10,7 +10,7 @@
 //! crc32  u32                  CRC-32 (IEEE) of every byte before it
 //! ```
 
-use std::io::Write;
+use std::io::{Read, Write};
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -33,13 +33,16 @@ pub struct FieldInfo {
 }
 
 impl FieldInfo {
-    fn bytes(&self) -> usize {
+    /// `None` where the shape's size overflows (a damaged or hostile header).
+    fn bytes(&self) -> Option<u64> {
         let item = match self.dtype.as_str() {
             "<f4" => 4,
             "<u2" => 2,
             _ => 1,
         };
-        self.shape.iter().product::<usize>() * item
+        self.shape
+            .iter()
+            .try_fold(item, |acc: u64, &d| acc.checked_mul(d as u64))
     }
 }
 
@@ -146,33 +149,58 @@ pub fn save(ds: &Dataset, path: &Path) -> Result<()> {
 
 /// Parses and fully validates `.visor` bytes; `path` only names the file in errors.
 pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Dataset> {
+    parse(&mut std::io::Cursor::new(bytes), bytes.len() as u64, path)
+}
+
+/// Reads and validates a `.visor` file, streamed: the arrays are filled as the file is read,
+/// so loading never holds the file's bytes beside the dataset.
+pub fn load(path: &Path) -> Result<Dataset> {
+    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let len = f.metadata().map_err(|e| Error::io(path, e))?.len();
+    parse(
+        &mut std::io::BufReader::with_capacity(1 << 20, f),
+        len,
+        path,
+    )
+}
+
+/// The one reader behind [`from_bytes`] and [`load`]: `r` holds `total` bytes. Every length is
+/// checked against `total` before anything of that length is allocated.
+fn parse(r: &mut impl Read, total: u64, path: &Path) -> Result<Dataset> {
     let bad = |r: String| Error::bad_file(path, r);
-    if bytes.len() < 20 {
+    let io = |e: std::io::Error| Error::io(path, e);
+    if total < 20 {
         return Err(bad(format!(
-            "truncated: {} bytes is shorter than any visor dataset",
-            bytes.len()
+            "truncated: {total} bytes is shorter than any visor dataset"
         )));
     }
-    if &bytes[..8] != MAGIC {
+    let mut crc = crc32fast::Hasher::new();
+    let mut read = |buf: &mut [u8]| -> Result<()> {
+        r.read_exact(buf).map_err(io)?;
+        crc.update(buf);
+        Ok(())
+    };
+    let mut pre = [0u8; 16];
+    read(&mut pre)?;
+    if &pre[..8] != MAGIC {
         return Err(bad("not a visor dataset (bad magic bytes)".into()));
     }
-    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
+    let version = u32::from_le_bytes(pre[8..12].try_into().expect("4 bytes"));
     if version != VERSION {
         return Err(bad(format!(
             "unsupported dataset format version {version} (this build reads {VERSION})"
         )));
     }
-    let hlen = u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes")) as usize;
-    if 16 + hlen + 4 > bytes.len() {
+    let hlen = u32::from_le_bytes(pre[12..16].try_into().expect("4 bytes")) as u64;
+    if 16 + hlen + 4 > total {
         return Err(bad(format!(
-            "truncated: header of {hlen} bytes does not fit in {} bytes",
-            bytes.len()
+            "truncated: header of {hlen} bytes does not fit in {total} bytes"
         )));
     }
-    let body_end = bytes.len() - 4;
-    let stored_crc = u32::from_le_bytes(bytes[body_end..].try_into().expect("4 bytes"));
-    let header: Header = serde_json::from_slice(&bytes[16..16 + hlen])
-        .map_err(|e| bad(format!("corrupt header: {e}")))?;
+    let mut json = vec![0u8; hlen as usize];
+    read(&mut json)?;
+    let header: Header =
+        serde_json::from_slice(&json).map_err(|e| bad(format!("corrupt header: {e}")))?;
     let m = &header.meta;
     let n = m.count;
     let expected = expected_fields(n, m.state_dim, m.action_dim);
@@ -181,40 +209,60 @@ pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Dataset> {
             "field list does not match the format (names, dtypes or shapes)".into(),
         ));
     }
-    let payload: usize = expected.iter().map(FieldInfo::bytes).sum();
-    let have = body_end - (16 + hlen);
-    if have != payload {
+    let payload = expected
+        .iter()
+        .try_fold(0u64, |acc, f| acc.checked_add(f.bytes()?));
+    let have = total - (16 + hlen) - 4;
+    if payload != Some(have) {
         return Err(bad(format!(
-            "truncated or padded: payload is {have} bytes, the header says {payload}"
+            "truncated or padded: payload is {have} bytes, the header says {}",
+            payload.map_or("more than 2^64".into(), |p| p.to_string())
         )));
     }
-    let crc = crc32fast::hash(&bytes[..body_end]);
-    if crc != stored_crc {
-        return Err(bad(format!(
-            "checksum mismatch (stored {stored_crc:08x}, computed {crc:08x}): the file is corrupt"
-        )));
-    }
-    let mut off = 16 + hlen;
-    let mut take = |len: usize| {
-        let s = &bytes[off..off + len];
-        off += len;
-        s
-    };
-    let f32s = |b: &[u8]| {
-        b.chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().expect("4")))
-            .collect::<Vec<_>>()
-    };
     let (s, a) = (m.state_dim, m.action_dim);
-    let observations = f32s(take(n * s * 4));
-    let actions = f32s(take(n * a * 4));
-    let rewards = f32s(take(n * 4));
-    let next_observations = f32s(take(n * s * 4));
-    let terminals = take(n).to_vec();
-    let offsets = take(n * 2)
-        .chunks_exact(2)
-        .map(|c| u16::from_le_bytes([c[0], c[1]]))
-        .collect();
+    // 64 KiB blocks, or the whole payload when smaller (no 64 KiB memset for a tiny file).
+    let mut block = vec![0u8; have.clamp(8, 1 << 16) as usize];
+    // `len` values of `N` bytes each, decoded block by block.
+    let mut values = |len: usize, n_bytes: usize, put: &mut dyn FnMut(&[u8])| -> Result<()> {
+        let mut left = len * n_bytes;
+        let step = block.len() / n_bytes * n_bytes;
+        while left > 0 {
+            let b = &mut block[..left.min(step)];
+            read(b)?;
+            put(b);
+            left -= b.len();
+        }
+        Ok(())
+    };
+    let mut f32s = |len: usize| -> Result<Vec<f32>> {
+        let mut out = Vec::with_capacity(len);
+        values(len, 4, &mut |b| {
+            out.extend(
+                b.chunks_exact(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().expect("4"))),
+            )
+        })?;
+        Ok(out)
+    };
+    let observations = f32s(n * s)?;
+    let actions = f32s(n * a)?;
+    let rewards = f32s(n)?;
+    let next_observations = f32s(n * s)?;
+    let mut terminals = Vec::with_capacity(n);
+    values(n, 1, &mut |b| terminals.extend_from_slice(b))?;
+    let mut offsets = Vec::with_capacity(n);
+    values(n, 2, &mut |b| {
+        offsets.extend(b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])))
+    })?;
+    let computed = crc.finalize();
+    let mut stored = [0u8; 4];
+    r.read_exact(&mut stored).map_err(io)?;
+    let stored = u32::from_le_bytes(stored);
+    if computed != stored {
+        return Err(bad(format!(
+            "checksum mismatch (stored {stored:08x}, computed {computed:08x}): the file is corrupt"
+        )));
+    }
     let transitions = Transitions {
         state_dim: s,
         action_dim: a,
@@ -231,10 +279,4 @@ pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Dataset> {
     };
     ds.validate().map_err(|e| bad(e.to_string()))?;
     Ok(ds)
-}
-
-/// Reads and validates a `.visor` file.
-pub fn load(path: &Path) -> Result<Dataset> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    from_bytes(&bytes, path)
 }
