@@ -134,7 +134,9 @@ struct Npy {
     data: Vec<u8>,
 }
 
-fn parse_npy(bytes: &[u8]) -> std::result::Result<Npy, String> {
+/// Takes the entry's bytes and keeps them as the array's data (the header drained off the
+/// front), so an array is never held twice.
+fn parse_npy(mut bytes: Vec<u8>) -> std::result::Result<Npy, String> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err("not a .npy array".into());
     }
@@ -183,10 +185,11 @@ fn parse_npy(bytes: &[u8]) -> std::result::Result<Npy, String> {
                 .map_err(|_| format!("bad shape entry `{s}`"))
         })
         .collect::<std::result::Result<Vec<_>, _>>()?;
+    bytes.drain(..start + hlen);
     Ok(Npy {
         dtype,
         shape,
-        data: bytes[start + hlen..].to_vec(),
+        data: bytes,
     })
 }
 
@@ -233,29 +236,47 @@ impl Npy {
     /// As f32, converting from f64 where a Python user saved doubles (a float32 array passes
     /// through f64 unchanged).
     fn to_f32(&self) -> std::result::Result<Vec<f32>, String> {
+        if self.dtype == "<f4" {
+            self.check_len(4)?;
+            return Ok(self
+                .data
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4")))
+                .collect());
+        }
         Ok(self.to_f64()?.into_iter().map(|v| v as f32).collect())
     }
 }
 
-type Archive = zip::ZipArchive<Cursor<Vec<u8>>>;
+/// An archive read from its file as arrays are asked for, not loaded whole first, with the
+/// file's length, which bounds what any entry can hold.
+struct Archive {
+    zip: zip::ZipArchive<std::io::BufReader<std::fs::File>>,
+    len: u64,
+}
 
 fn open_archive(path: &Path) -> Result<Archive> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    zip::ZipArchive::new(Cursor::new(bytes))
-        .map_err(|e| Error::bad_file(path, format!("not a readable .npz archive: {e}")))
+    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let len = f.metadata().map_err(|e| Error::io(path, e))?.len();
+    let zip = zip::ZipArchive::new(std::io::BufReader::with_capacity(1 << 16, f))
+        .map_err(|e| Error::bad_file(path, format!("not a readable .npz archive: {e}")))?;
+    Ok(Archive { zip, len })
 }
 
 /// The array `name` of an archive; errors name the file and the array.
 fn read_array(zip: &mut Archive, name: &str, path: &Path) -> Result<Npy> {
     let bad = |r: String| Error::bad_file(path, r);
     let mut entry = zip
+        .zip
         .by_name(&format!("{name}.npy"))
         .map_err(|_| bad(format!("archive has no `{name}` array")))?;
-    let mut buf = Vec::new();
+    // Stored entries only (no decompression is built in): an entry holds at most the file,
+    // whatever size its header declares.
+    let mut buf = Vec::with_capacity(entry.size().min(zip.len) as usize);
     entry
         .read_to_end(&mut buf)
         .map_err(|e| bad(format!("`{name}`: {e}")))?;
-    parse_npy(&buf).map_err(|e| bad(format!("`{name}`: {e}")))
+    parse_npy(buf).map_err(|e| bad(format!("`{name}`: {e}")))
 }
 
 /// Reads a visor `.npz` (one written by [`save_npz`], or built in Python with the same arrays).
