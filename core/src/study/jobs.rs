@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use crate::algo::run::{RunOptions, run as run_training};
-use crate::algo::{Policy, TrainConfig, Trainer, save_policy, step_traffic};
+use crate::algo::{Policy, TrainConfig, Trainer, save_policy, step_traffic, train_memory};
 use crate::dataset::Dataset;
 use crate::error::{Error, Result};
 use crate::tensor::{Backend, Cpu};
@@ -104,6 +104,15 @@ pub fn train_all(
             owner.push(i);
         }
     }
+    let need: Vec<u64> = cut
+        .iter()
+        .map(|j| {
+            let t = &datasets[j.dataset].transitions;
+            train_memory(&j.cfg, j.agents, t.state_dim, t.action_dim, t.len())
+                .map_or(u64::MAX, |m| m.bytes)
+        })
+        .collect();
+    let threads = threads_that_fit(threads, &need, crate::memory::available());
     let trained = parallel_map(cut, threads, |job| {
         train_stack(&mut Cpu::new(), &datasets[job.dataset], &job, progress)
     })?;
@@ -112,6 +121,27 @@ pub fn train_all(
         out[i].extend(pols);
     }
     Ok(out)
+}
+
+/// How many of `threads` trainings can run at once when each needs `need[i]` bytes and
+/// `available` are free: each trainer checks its own needs when it starts, so this keeps a set
+/// that fits one at a time from running out of memory together. Assumes the largest run side
+/// by side; at least one (a job too big alone is refused by its trainer, by name).
+pub fn threads_that_fit(threads: usize, need: &[u64], available: Option<u64>) -> usize {
+    let Some(have) = available else {
+        return threads.max(1);
+    };
+    let mut big = need.to_vec();
+    big.sort_unstable_by(|a, b| b.cmp(a));
+    let mut sum = 0u64;
+    let fit = big
+        .iter()
+        .take_while(|&&n| {
+            sum = sum.saturating_add(n);
+            sum <= have
+        })
+        .count();
+    fit.clamp(1, threads.max(1))
 }
 
 /// Progress of a study, for the binary's bars: stages, each `total` units long.
@@ -185,4 +215,28 @@ pub fn train_stack<B: Backend>(
         out.push(p);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::threads_that_fit;
+
+    #[test]
+    fn concurrent_trainings_are_capped_to_what_fits_together() {
+        let gib = 1u64 << 30;
+        // Two 6 GiB runs and a 1 GiB one on 10 GiB: only one of the big ones at a time.
+        assert_eq!(
+            threads_that_fit(2, &[gib, 6 * gib, 6 * gib], Some(10 * gib)),
+            1
+        );
+        assert_eq!(
+            threads_that_fit(2, &[gib, 6 * gib, 6 * gib], Some(13 * gib)),
+            2
+        );
+        // Never more than asked, never fewer than one, unlimited where the OS does not say.
+        assert_eq!(threads_that_fit(2, &[gib; 8], Some(100 * gib)), 2);
+        assert_eq!(threads_that_fit(4, &[20 * gib], Some(gib)), 1);
+        assert_eq!(threads_that_fit(2, &[], Some(gib)), 1);
+        assert_eq!(threads_that_fit(3, &[u64::MAX; 4], None), 3);
+    }
 }
