@@ -173,7 +173,7 @@ pub struct ReproduceArgs {
     /// Training seeds per algorithm (default: 5 full, 2 quick).
     #[arg(long)]
     pub seeds: Option<usize>,
-    /// Gradient steps per policy (default: 1e5 full, 3,000 quick).
+    /// Gradient steps per policy (default: 1e5 full, 12,000 quick).
     #[arg(long)]
     pub steps: Option<u64>,
 }

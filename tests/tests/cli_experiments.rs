@@ -189,6 +189,26 @@ fn reproduce_quick_runs_end_to_end() {
     assert!(out.join("data/wpr1_exact.visor").exists());
     assert!(out.join("data/puma560_literal.visor").exists());
     assert!(out.join("mfac_tuning.json").exists());
+
+    // Zero seeds or steps are refused before anything is collected, naming the flag.
+    let bad = d.join("bad");
+    for (flag, needle) in [
+        ("--seeds", "--seeds must be at least 1"),
+        ("--steps", "--steps must be at least 1"),
+    ] {
+        visor_err(
+            &[
+                "reproduce",
+                "--quick",
+                flag,
+                "0",
+                "--out",
+                bad.to_str().unwrap(),
+            ],
+            &[needle],
+        );
+    }
+    assert!(!bad.exists(), "nothing written");
 }
 
 /// `visor sweep` trains every point of a grid over its seeds (stacked), evaluates each seed's

@@ -12,6 +12,13 @@ use crate::args::ReproduceArgs;
 use crate::progress::StageBars;
 
 pub fn run(a: ReproduceArgs) -> anyhow::Result<()> {
+    // Checked before the datasets are collected, so a bad flag costs nothing and says so.
+    if a.seeds == Some(0) {
+        anyhow::bail!("--seeds must be at least 1");
+    }
+    if a.steps == Some(0) {
+        anyhow::bail!("--steps must be at least 1");
+    }
     let plan = ReproducePlan::new(a.quick, a.seeds, a.steps);
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
