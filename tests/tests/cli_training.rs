@@ -270,8 +270,6 @@ fn python_loads_the_policy() {
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
 }
 
-/// `--backend gpu` trains K stacked agents on wgpu (lavapipe here); without an adapter it fails
-/// with the driver hint. Under CI=true the adapter must exist.
 /// `visor train --agents K` on the CPU says when K agents of the network's size outgrow the
 /// caches (a stack then trains slower per agent than lone runs) and keeps quiet for small ones.
 #[test]
@@ -311,6 +309,8 @@ fn cpu_stacks_that_outgrow_the_caches_are_noted() {
     assert!(!small.contains("note: on the CPU a stack"), "{small}");
 }
 
+/// `--backend gpu` trains K stacked agents on wgpu (lavapipe here); without an adapter it fails
+/// with the driver hint. Under CI=true the adapter must exist.
 #[test]
 fn gpu_backend_trains_stacked_agents_or_explains() {
     let d = scratch("gpu");
