@@ -599,15 +599,14 @@ fn check_memory<B: Backend>(
             format!("{what} need more than 2^64 bytes"),
         ));
     };
-    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+    use crate::memory::gib;
     if let Some(have) = be.memory_available()
         && need.bytes > have
     {
         return Err(Error::config(
             FIELD,
             format!(
-                "{what} need {:.2} GiB for weights, Adam moments and buffers; {} has {:.2} GiB \
-                 available",
+                "{what} need {} for weights, Adam moments and buffers; {} has {} available",
                 gib(need.bytes),
                 be.name(),
                 gib(have)

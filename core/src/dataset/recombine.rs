@@ -188,8 +188,13 @@ pub fn recombine(
     let row_bytes = (8 * s_dim + 4 * n + 7) as u64;
     let need = count.and_then(|c| (c as u64).checked_mul(row_bytes));
     let have = crate::memory::available();
-    if need.is_none() || have.is_some_and(|h| need.is_some_and(|b| b > h)) {
-        let gib = |b: u64| format!("{:.2} GiB", b as f64 / (1u64 << 30) as f64);
+    let fits = match (need, have) {
+        (None, _) => false,
+        (Some(b), Some(h)) => b <= h,
+        (Some(_), None) => true,
+    };
+    if !fits {
+        use crate::memory::gib;
         return Err(Error::config(
             "episodes/offsets/exact_window",
             format!(
