@@ -127,12 +127,24 @@ pub(super) fn write_le<T: Copy, const N: usize>(
     Ok(())
 }
 
+/// The f32s of little-endian bytes (a length that is not a multiple of 4 drops the rest).
+pub(super) fn le_f32s(b: &[u8]) -> impl Iterator<Item = f32> + '_ {
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+}
+
+/// The u16s of little-endian bytes.
+pub(super) fn le_u16s(b: &[u8]) -> impl Iterator<Item = u16> + '_ {
+    b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]]))
+}
+
 /// Serialises a dataset to bytes.
 pub fn to_bytes(ds: &Dataset) -> Result<Vec<u8>> {
     let pre = preamble(ds)?;
     let t = &ds.transitions;
-    let mut out =
-        Vec::with_capacity(pre.len() + t.len() * (8 * t.state_dim + 4 * t.action_dim + 7) + 4);
+    let mut out = Vec::with_capacity(
+        pre.len() + t.len() * Transitions::row_bytes(t.state_dim, t.action_dim) + 4,
+    );
     write_file(&pre, t, &mut out).expect("writing into a Vec<u8> does not fail");
     Ok(out)
 }
@@ -236,12 +248,7 @@ fn parse(r: &mut impl Read, total: u64, path: &Path) -> Result<Dataset> {
     };
     let mut f32s = |len: usize| -> Result<Vec<f32>> {
         let mut out = Vec::with_capacity(len);
-        values(len, 4, &mut |b| {
-            out.extend(
-                b.chunks_exact(4)
-                    .map(|c| f32::from_le_bytes(c.try_into().expect("4"))),
-            )
-        })?;
+        values(len, 4, &mut |b| out.extend(le_f32s(b)))?;
         Ok(out)
     };
     let observations = f32s(n * s)?;
@@ -251,9 +258,7 @@ fn parse(r: &mut impl Read, total: u64, path: &Path) -> Result<Dataset> {
     let mut terminals = Vec::with_capacity(n);
     values(n, 1, &mut |b| terminals.extend_from_slice(b))?;
     let mut offsets = Vec::with_capacity(n);
-    values(n, 2, &mut |b| {
-        offsets.extend(b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]])))
-    })?;
+    values(n, 2, &mut |b| offsets.extend(le_u16s(b)))?;
     let computed = crc.finalize();
     let mut stored = [0u8; 4];
     r.read_exact(&mut stored).map_err(io)?;

@@ -8,7 +8,7 @@
 use std::io::{Cursor, Read, Seek, Write};
 use std::path::Path;
 
-use super::format::write_le;
+use super::format::{le_f32s, le_u16s, write_le};
 use super::recombine::Transitions;
 use super::{Dataset, DatasetMeta};
 use crate::error::{Error, Result};
@@ -223,26 +223,18 @@ impl Npy {
             }
             "<f4" => {
                 self.check_len(4)?;
-                Ok(self
-                    .data
-                    .chunks_exact(4)
-                    .map(|c| f64::from(f32::from_le_bytes(c.try_into().expect("4"))))
-                    .collect())
+                Ok(le_f32s(&self.data).map(f64::from).collect())
             }
             d => Err(format!("dtype {d} where float32 or float64 was expected")),
         }
     }
 
-    /// As f32, converting from f64 where a Python user saved doubles (a float32 array passes
-    /// through f64 unchanged).
+    /// As f32, converting from f64 where a Python user saved doubles (a float32 array decodes
+    /// directly, without an f64 copy).
     fn to_f32(&self) -> std::result::Result<Vec<f32>, String> {
         if self.dtype == "<f4" {
             self.check_len(4)?;
-            return Ok(self
-                .data
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes(c.try_into().expect("4")))
-                .collect());
+            return Ok(le_f32s(&self.data).collect());
         }
         Ok(self.to_f64()?.into_iter().map(|v| v as f32).collect())
     }
@@ -297,11 +289,7 @@ pub fn load_npz(path: &Path) -> Result<Dataset> {
         return Err(bad("`terminals`: expected bool or uint8".into()));
     }
     let offsets = match array("offsets") {
-        Ok(o) if o.dtype == "<u2" && o.data.len() == 2 * o.count() => o
-            .data
-            .chunks_exact(2)
-            .map(|c| u16::from_le_bytes([c[0], c[1]]))
-            .collect(),
+        Ok(o) if o.dtype == "<u2" && o.data.len() == 2 * o.count() => le_u16s(&o.data).collect(),
         Ok(_) => return Err(bad("`offsets`: expected uint16".into())),
         Err(_) => vec![1; rewards.len()],
     };

@@ -83,6 +83,12 @@ pub struct Transitions {
 }
 
 impl Transitions {
+    /// Bytes one transition takes, in memory and in a `.visor` file: s and s' (f32 each), the
+    /// action and the reward (f32), the terminal (u8) and the offset (u16).
+    pub fn row_bytes(state_dim: usize, action_dim: usize) -> usize {
+        8 * state_dim + 4 * action_dim + 7
+    }
+
     pub fn len(&self) -> usize {
         self.rewards.len()
     }
@@ -185,7 +191,7 @@ pub fn recombine(
     let count = episodes
         .iter()
         .try_fold(0usize, |acc, ep| acc.checked_add(count(ep, cfg, bound)?));
-    let row_bytes = (8 * s_dim + 4 * n + 7) as u64;
+    let row_bytes = Transitions::row_bytes(s_dim, n) as u64;
     let need = count.and_then(|c| (c as u64).checked_mul(row_bytes));
     let have = crate::memory::available();
     let fits = match (need, have) {
