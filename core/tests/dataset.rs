@@ -118,6 +118,59 @@ fn default_collection_keeps_about_the_papers_thirty_thousand_steps() {
     }
 }
 
+#[test]
+fn a_dataset_too_big_for_the_machine_is_refused_while_collecting() {
+    // Every kept 100,000-step episode recombined with K = 65535 makes about 5e9 transitions
+    // (450 GB): the first one kept is already too many, so collection stops there instead of
+    // recording all 1,000 (100 million steps) first.
+    let rig = Rig::preset("puma560").unwrap();
+    let collect = CollectConfig {
+        episodes: 1000,
+        steps: 100_000,
+        ..Default::default()
+    };
+    let recombine = RecombineConfig {
+        offsets: 65535,
+        ..RecombineConfig::literal()
+    };
+    let mut progress = 0;
+    let r = dataset::build(
+        &rig,
+        &EnvConfig::default(),
+        &collect,
+        &recombine,
+        |done, _| progress = done,
+    );
+    match visor_core::memory::available() {
+        Some(have) if have < 400_000_000_000 => {
+            let err = r.err().expect("refused").to_string();
+            assert!(
+                err.contains("kept episode (of 1000 asked for)") && err.contains("GiB"),
+                "{err}"
+            );
+            assert!(progress < 1000, "stopped after {progress} episodes");
+        }
+        other => eprintln!("skipped: {other:?} bytes available"),
+    }
+    // A bad K is refused before anything is collected.
+    let mut collected = 0;
+    let err = dataset::build(
+        &rig,
+        &EnvConfig::default(),
+        &collect,
+        &RecombineConfig {
+            offsets: 0,
+            ..RecombineConfig::literal()
+        },
+        |done, _| collected = done,
+    )
+    .err()
+    .expect("K = 0 refused")
+    .to_string();
+    assert!(err.contains("offsets") && err.contains("got 0"), "{err}");
+    assert_eq!(collected, 0);
+}
+
 fn tmp(name: &str) -> std::path::PathBuf {
     let dir = std::env::temp_dir().join(format!("visor-ds-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

@@ -120,7 +120,18 @@ pub struct Collection {
 pub fn collect(
     rig: &Rig,
     cfg: &CollectConfig,
+    progress: impl FnMut(usize, usize),
+) -> Result<Collection> {
+    collect_with(rig, cfg, progress, |_| Ok(()))
+}
+
+/// [`collect`], handing each kept episode to `kept` as it is recorded: an error there (the
+/// dataset will not fit, see `recombine::Budget`) ends the collection with that error.
+pub(crate) fn collect_with(
+    rig: &Rig,
+    cfg: &CollectConfig,
     mut progress: impl FnMut(usize, usize),
+    mut kept: impl FnMut(&Episode) -> Result<()>,
 ) -> Result<Collection> {
     cfg.validate()?;
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(cfg.seed);
@@ -131,7 +142,10 @@ pub fn collect(
     };
     for e in 0..cfg.episodes {
         match run_episode(rig, cfg, &mut rng)? {
-            Ok(ep) => out.episodes.push(ep),
+            Ok(ep) => {
+                kept(&ep)?;
+                out.episodes.push(ep);
+            }
             Err(steps) => {
                 out.discarded += 1;
                 out.discarded_steps += steps;

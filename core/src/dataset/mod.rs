@@ -10,6 +10,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use collect::collect_with;
 pub use collect::{CollectConfig, Collection, Episode, collect, random_visible_joints};
 pub use format::{
     FieldInfo, MAGIC, VERSION, expected_fields, from_bytes, load as load_visor, save as save_visor,
@@ -62,7 +63,14 @@ pub fn build(
     progress: impl FnMut(usize, usize),
 ) -> Result<Dataset> {
     env.validate()?;
-    let col = collect(rig, collect_cfg, progress)?;
+    recombine_cfg.validate()?;
+    // Kept episodes are counted as they come: a dataset too big for the machine is refused
+    // once those kept so far are already too many, not after the whole collection.
+    let mut budget = recombine::Budget::new(recombine_cfg, env.action_bound, rig.arm.n());
+    let col = collect_with(rig, collect_cfg, progress, |ep| {
+        budget.add(ep);
+        budget.check(Some(collect_cfg.episodes))
+    })?;
     from_episodes(
         rig,
         env,

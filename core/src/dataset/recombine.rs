@@ -65,6 +65,24 @@ impl RecombineConfig {
             hold: true,
         }
     }
+
+    /// K and J within what a transition's `u16` offset records; checked before collection
+    /// starts, so a bad flag costs no collecting.
+    pub fn validate(&self) -> Result<()> {
+        if self.exact_window > u16::MAX as usize {
+            return Err(Error::config(
+                "exact_window",
+                format!("J must be at most 65535, got {}", self.exact_window),
+            ));
+        }
+        if self.offsets == 0 || self.offsets > u16::MAX as usize {
+            return Err(Error::config(
+                "offsets",
+                format!("K must be in 1..=65535, got {}", self.offsets),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Transitions in flat row-major f32 arrays, D4RL-style.
@@ -166,18 +184,7 @@ pub fn recombine(
     beta: f64,
     bound: f64,
 ) -> Result<Transitions> {
-    if cfg.exact_window > u16::MAX as usize {
-        return Err(Error::config(
-            "exact_window",
-            format!("J must be at most 65535, got {}", cfg.exact_window),
-        ));
-    }
-    if cfg.offsets == 0 || cfg.offsets > u16::MAX as usize {
-        return Err(Error::config(
-            "offsets",
-            format!("K must be in 1..=65535, got {}", cfg.offsets),
-        ));
-    }
+    cfg.validate()?;
     let n = episodes
         .iter()
         .find_map(|e| e.q.first())
@@ -188,39 +195,12 @@ pub fn recombine(
         action_dim: n,
         ..Default::default()
     };
-    let count = episodes
-        .iter()
-        .try_fold(0usize, |acc, ep| acc.checked_add(count(ep, cfg, bound)?));
-    let row_bytes = Transitions::row_bytes(s_dim, n) as u64;
-    let need = count.and_then(|c| (c as u64).checked_mul(row_bytes));
-    let have = crate::memory::available();
-    let fits = match (need, have) {
-        (None, _) => false,
-        (Some(b), Some(h)) => b <= h,
-        (Some(_), None) => true,
-    };
-    if !fits {
-        use crate::memory::gib;
-        return Err(Error::config(
-            "episodes/offsets/exact_window",
-            format!(
-                "{} recorded steps recombined with K = {} and J = {} make {} transitions of \
-                 {row_bytes} bytes, {}{}: use fewer or shorter episodes, or a smaller K or J",
-                episodes.iter().map(|e| e.f.len()).sum::<usize>(),
-                cfg.offsets,
-                cfg.exact_window,
-                count.map_or("more than 2^64".into(), |c| c.to_string()),
-                need.map_or("more than 2^64 bytes".into(), gib),
-                have.map_or(String::new(), |h| format!(
-                    ", and the machine has {} available",
-                    gib(h)
-                )),
-            ),
-        ));
-    }
+    let mut budget = Budget::new(cfg, bound, n);
+    episodes.iter().for_each(|ep| budget.add(ep));
+    budget.check(None)?;
     // Sized once from the count: no growth by doubling, whose slack would be up to half again
     // the dataset's memory at the moment it is largest.
-    let count = count.unwrap_or(0);
+    let count = budget.count.unwrap_or(0);
     out.observations.reserve_exact(count * s_dim);
     out.next_observations.reserve_exact(count * s_dim);
     out.actions.reserve_exact(count * n);
@@ -259,6 +239,91 @@ pub fn recombine(
         });
     }
     Ok(out)
+}
+
+/// The transitions a recombination of some episodes makes and the bytes they take, added up
+/// episode by episode without making them: [`recombine`] refuses a dataset that will not fit
+/// before reserving it, and collection ([`super::build`]) refuses one as soon as the episodes
+/// kept so far already make too many, instead of after collecting them all.
+pub(crate) struct Budget {
+    cfg: RecombineConfig,
+    bound: f64,
+    row_bytes: u64,
+    /// Bytes the machine has, read once when the budget is made.
+    have: Option<u64>,
+    episodes: usize,
+    steps: usize,
+    /// `None` past `usize`.
+    count: Option<usize>,
+}
+
+impl Budget {
+    /// A budget for episodes of `joints` joints recombined by `cfg` within the action `bound`.
+    pub(crate) fn new(cfg: &RecombineConfig, bound: f64, joints: usize) -> Self {
+        Budget {
+            cfg: cfg.clone(),
+            bound,
+            row_bytes: Transitions::row_bytes(6 + joints, joints) as u64,
+            have: crate::memory::available(),
+            episodes: 0,
+            steps: 0,
+            count: Some(0),
+        }
+    }
+
+    pub(crate) fn add(&mut self, ep: &Episode) {
+        self.episodes += 1;
+        self.steps += ep.f.len();
+        self.count = self
+            .count
+            .and_then(|c| c.checked_add(count(ep, &self.cfg, self.bound)?));
+    }
+
+    /// Refuses what has been added if it does not fit in the memory the machine has. `of` is
+    /// the number of episodes asked for, while only some have been added.
+    pub(crate) fn check(&self, of: Option<usize>) -> Result<()> {
+        let need = self
+            .count
+            .and_then(|c| (c as u64).checked_mul(self.row_bytes));
+        let fits = match (need, self.have) {
+            (None, _) => false,
+            (Some(b), Some(h)) => b <= h,
+            (Some(_), None) => true,
+        };
+        if fits {
+            return Ok(());
+        }
+        use crate::memory::gib;
+        let (whose, make) = match of {
+            Some(of) => (
+                format!(
+                    "{} recorded steps of the first {} kept episode{} (of {of} asked for)",
+                    self.steps,
+                    self.episodes,
+                    if self.episodes == 1 { "" } else { "s" }
+                ),
+                "already make",
+            ),
+            None => (format!("{} recorded steps", self.steps), "make"),
+        };
+        Err(Error::config(
+            "episodes/offsets/exact_window",
+            format!(
+                "{whose} recombined with K = {} and J = {} {make} {} transitions of {} bytes, \
+                 {}{}: use fewer or shorter episodes, or a smaller K or J",
+                self.cfg.offsets,
+                self.cfg.exact_window,
+                self.count
+                    .map_or("more than 2^64".into(), |c| c.to_string()),
+                self.row_bytes,
+                need.map_or("more than 2^64 bytes".into(), gib),
+                self.have.map_or(String::new(), |h| format!(
+                    ", and the machine has {} available",
+                    gib(h)
+                )),
+            ),
+        ))
+    }
 }
 
 /// Every transition of one episode, in the order they are stored, as recorded-step indices
