@@ -223,3 +223,131 @@ fn damaged_files_are_rejected_with_a_reason() {
         .to_string();
     assert!(err.contains("missing.visor"), "{err}");
 }
+
+/// An `.npy` array (format 1.0) of `dtype` and `shape` around `data`, as numpy writes one.
+fn npy(dtype: &str, shape: &str, data: &[u8]) -> Vec<u8> {
+    let header = format!("{{'descr': '{dtype}', 'fortran_order': False, 'shape': {shape}, }}");
+    let pad = 64 - (10 + header.len() + 1) % 64;
+    let h = format!("{header}{}\n", " ".repeat(pad));
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(h.len() as u16).to_le_bytes());
+    out.extend_from_slice(h.as_bytes());
+    out.extend_from_slice(data);
+    out
+}
+
+/// The data of an `.npy` array, after its header.
+fn npy_data(npy: &[u8]) -> &[u8] {
+    &npy[10 + u16::from_le_bytes([npy[8], npy[9]]) as usize..]
+}
+
+/// The `.npz` archive `bytes` with each entry's `.npy` bytes passed through `edit` (`None`
+/// leaves the entry out), stored as np.savez does.
+fn rewrite_npz(bytes: &[u8], edit: impl Fn(&str, Vec<u8>) -> Option<Vec<u8>>) -> Vec<u8> {
+    rewrite_npz_as(bytes, zip::CompressionMethod::Stored, edit)
+}
+
+/// [`rewrite_npz`] with each entry compressed by `method` (`Deflated`: np.savez_compressed).
+fn rewrite_npz_as(
+    bytes: &[u8],
+    method: zip::CompressionMethod,
+    edit: impl Fn(&str, Vec<u8>) -> Option<Vec<u8>>,
+) -> Vec<u8> {
+    use std::io::{Cursor, Read, Write};
+    let mut zin = zip::ZipArchive::new(Cursor::new(bytes)).unwrap();
+    let mut out = zip::ZipWriter::new(Cursor::new(Vec::new()));
+    for i in 0..zin.len() {
+        let mut e = zin.by_index(i).unwrap();
+        let name = e.name().unwrap().to_string();
+        let mut data = Vec::new();
+        e.read_to_end(&mut data).unwrap();
+        if let Some(data) = edit(&name, data) {
+            let opts = zip::write::SimpleFileOptions::default().compression_method(method);
+            out.start_file(name.as_str(), opts).unwrap();
+            out.write_all(&data).unwrap();
+        }
+    }
+    out.finish().unwrap().into_inner()
+}
+
+#[test]
+fn npz_arrays_of_doubles_load_and_damaged_ones_are_named() {
+    let ds = small("puma560", 2);
+    let bytes = dataset::to_npz_bytes(&ds).unwrap();
+    let n = ds.transitions.len();
+    let s = ds.transitions.state_dim;
+    // numpy's default dtype is float64: observations and rewards saved as doubles load as the
+    // same f32 values.
+    let doubles =
+        |v: &[f32]| -> Vec<u8> { v.iter().flat_map(|&x| f64::from(x).to_le_bytes()).collect() };
+    let as_f64 = rewrite_npz(&bytes, |name, data| {
+        Some(match name {
+            "observations.npy" => npy(
+                "<f8",
+                &format!("({n}, {s})"),
+                &doubles(&ds.transitions.observations),
+            ),
+            "rewards.npy" => npy("<f8", &format!("({n},)"), &doubles(&ds.transitions.rewards)),
+            _ => data,
+        })
+    });
+    let p = tmp("doubles.npz");
+    std::fs::write(&p, &as_f64).unwrap();
+    assert_eq!(dataset::load(&p).unwrap(), ds);
+
+    // np.savez_compressed: every entry deflated.
+    let deflated = rewrite_npz_as(&as_f64, zip::CompressionMethod::Deflated, |_, data| {
+        Some(data)
+    });
+    assert!(deflated.len() < as_f64.len() / 2, "compressed");
+    std::fs::write(&p, &deflated).unwrap();
+    assert_eq!(dataset::load(&p).unwrap(), ds);
+
+    // Without `offsets` (a D4RL file) every transition reads as k = 1.
+    let d4rl = rewrite_npz(&bytes, |name, data| (name != "offsets.npy").then_some(data));
+    std::fs::write(&p, &d4rl).unwrap();
+    let loaded = dataset::load(&p).unwrap();
+    assert!(loaded.transitions.offsets.iter().all(|&k| k == 1));
+    assert_eq!(loaded.transitions.observations, ds.transitions.observations);
+
+    // A shape that does not match the data, a wrong dtype: each named by array.
+    let short = rewrite_npz(&bytes, |name, data| {
+        Some(match name {
+            "rewards.npy" => npy("<f4", &format!("({},)", n + 1), npy_data(&data)),
+            _ => data,
+        })
+    });
+    expect_bad(&tmp("short.npz"), &short, "`rewards`: data is");
+    let ints = rewrite_npz(&bytes, |name, data| {
+        Some(match name {
+            "actions.npy" => npy("<i4", "(1,)", &[0; 4]),
+            _ => data,
+        })
+    });
+    expect_bad(&tmp("ints.npz"), &ints, "`actions`: dtype <i4");
+    let offsets = rewrite_npz(&bytes, |name, data| {
+        Some(match name {
+            "offsets.npy" => npy("<f4", &format!("({n},)"), &vec![0; 4 * n]),
+            _ => data,
+        })
+    });
+    expect_bad(&tmp("offsets.npz"), &offsets, "`offsets`: expected uint16");
+    // One flipped bit inside an array's data fails the entry's CRC, named by array.
+    let name = bytes
+        .windows(16)
+        .position(|w| w == b"observations.npy")
+        .unwrap();
+    let start = name
+        + bytes[name..]
+            .windows(6)
+            .position(|w| w == b"\x93NUMPY")
+            .unwrap();
+    let data_at = bytes.len() - npy_data(&bytes[start..]).len();
+    let mut flipped = bytes.clone();
+    flipped[data_at + 40] ^= 0x08;
+    expect_bad(
+        &tmp("flipped.npz"),
+        &flipped,
+        "`observations`: checksum mismatch",
+    );
+}

@@ -127,33 +127,43 @@ pub fn save_npz(ds: &Dataset, path: &Path) -> Result<()> {
     })
 }
 
-/// A parsed `.npy` array: dtype, shape and raw little-endian data.
-struct Npy {
+/// The header of a `.npy` array: dtype and shape; the data follow it.
+struct NpyHeader {
     dtype: String,
     shape: Vec<usize>,
-    data: Vec<u8>,
 }
 
-/// Takes the entry's bytes and keeps them as the array's data (the header drained off the
-/// front), so an array is never held twice.
-fn parse_npy(mut bytes: Vec<u8>) -> std::result::Result<Npy, String> {
-    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+impl NpyHeader {
+    /// The values the shape holds (`None` past `usize`).
+    fn count(&self) -> Option<usize> {
+        self.shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d))
+    }
+}
+
+/// Reads the magic, version and header dict of an array of `size` bytes from `r`; returns the
+/// header and the bytes of data that follow it.
+fn read_npy_header(r: &mut impl Read, size: u64) -> std::result::Result<(NpyHeader, u64), String> {
+    let mut pre = [0u8; 10];
+    if size < 10 || r.read_exact(&mut pre).is_err() || &pre[..6] != b"\x93NUMPY" {
         return Err("not a .npy array".into());
     }
-    let (hlen, start) = match bytes[6] {
-        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => (
-            u32::from_le_bytes(bytes[8..12].try_into().expect("4")) as usize,
-            12,
-        ),
+    let (hlen, start) = match pre[6] {
+        1 => (u16::from_le_bytes([pre[8], pre[9]]) as u64, 10),
+        2 | 3 => {
+            let mut hi = [0u8; 2];
+            r.read_exact(&mut hi).map_err(|_| "truncated .npy header")?;
+            let len = u32::from_le_bytes([pre[8], pre[9], hi[0], hi[1]]) as u64;
+            (len, 12)
+        }
         v => return Err(format!("unsupported .npy version {v}")),
     };
-    let dict = std::str::from_utf8(
-        bytes
-            .get(start..start + hlen)
-            .ok_or("truncated .npy header")?,
-    )
-    .map_err(|_| "non-UTF-8 .npy header")?;
+    if start + hlen > size {
+        return Err("truncated .npy header".into());
+    }
+    let mut dict = vec![0u8; hlen as usize];
+    r.read_exact(&mut dict)
+        .map_err(|_| "truncated .npy header")?;
+    let dict = std::str::from_utf8(&dict).map_err(|_| "non-UTF-8 .npy header")?;
     let field = |key: &str| -> std::result::Result<&str, String> {
         let i = dict
             .find(&format!("'{key}':"))
@@ -185,58 +195,155 @@ fn parse_npy(mut bytes: Vec<u8>) -> std::result::Result<Npy, String> {
                 .map_err(|_| format!("bad shape entry `{s}`"))
         })
         .collect::<std::result::Result<Vec<_>, _>>()?;
-    bytes.drain(..start + hlen);
-    Ok(Npy {
-        dtype,
-        shape,
-        data: bytes,
-    })
+    Ok((NpyHeader { dtype, shape }, size - start - hlen))
 }
 
-impl Npy {
-    fn count(&self) -> usize {
-        self.shape.iter().product()
-    }
+/// An array's data as it is read: its header, the reader positioned at the data, and how many
+/// bytes of data there are. The decoders below read it in blocks, so an array's bytes are never
+/// held beside the values decoded from them.
+struct NpyData<'a> {
+    header: NpyHeader,
+    r: &'a mut dyn Read,
+    bytes: u64,
+}
 
-    fn check_len(&self, item: usize) -> std::result::Result<(), String> {
-        if self.data.len() != self.count() * item {
+impl NpyData<'_> {
+    /// Checks that the data are exactly the shape's values of `item` bytes each; returns the
+    /// value count.
+    fn check_len(&self, item: usize) -> std::result::Result<usize, String> {
+        let need = self.header.count().and_then(|c| c.checked_mul(item));
+        if need.map(|n| n as u64) != Some(self.bytes) {
             return Err(format!(
                 "data is {} bytes, shape {:?} needs {}",
-                self.data.len(),
-                self.shape,
-                self.count() * item
+                self.bytes,
+                self.header.shape,
+                need.map_or("more than 2^64".into(), |n| n.to_string())
             ));
         }
-        Ok(())
+        Ok(self.bytes as usize / item)
+    }
+
+    /// All `item`-byte values, each block handed to `put`, then the end of the entry read (the
+    /// archive checks its CRC there).
+    fn values(
+        &mut self,
+        item: usize,
+        put: &mut dyn FnMut(&[u8]),
+    ) -> std::result::Result<usize, String> {
+        let n = self.check_len(item)?;
+        self.blocks(item, put)?;
+        Ok(n)
+    }
+
+    /// The data in blocks of whole `item`-byte values, whatever the shape says, then the end.
+    fn blocks(
+        &mut self,
+        item: usize,
+        put: &mut dyn FnMut(&[u8]),
+    ) -> std::result::Result<(), String> {
+        let mut left = self.bytes as usize;
+        let mut block = vec![0u8; left.clamp(8, 1 << 16) / item * item];
+        while left > 0 {
+            let take = left.min(block.len());
+            let b = &mut block[..take];
+            self.r.read_exact(b).map_err(entry_error)?;
+            put(b);
+            left -= b.len();
+        }
+        let mut end = [0u8; 1];
+        match self.r.read(&mut end) {
+            Ok(0) => Ok(()),
+            Ok(_) => Err("more data than the header says".into()),
+            Err(e) => Err(entry_error(e)),
+        }
     }
 
     /// As f64 (recorded joint angles keep their precision), from float64 or float32.
-    fn to_f64(&self) -> std::result::Result<Vec<f64>, String> {
-        match self.dtype.as_str() {
+    fn f64s(mut self) -> std::result::Result<Vec<f64>, String> {
+        let mut out = Vec::new();
+        match self.header.dtype.as_str() {
             "<f8" => {
-                self.check_len(8)?;
-                Ok(self
-                    .data
-                    .chunks_exact(8)
-                    .map(|c| f64::from_le_bytes(c.try_into().expect("8")))
-                    .collect())
+                out.reserve_exact(self.check_len(8)?);
+                self.values(8, &mut |b| {
+                    out.extend(
+                        b.chunks_exact(8)
+                            .map(|c| f64::from_le_bytes(c.try_into().expect("8"))),
+                    )
+                })?;
             }
             "<f4" => {
-                self.check_len(4)?;
-                Ok(le_f32s(&self.data).map(f64::from).collect())
+                out.reserve_exact(self.check_len(4)?);
+                self.values(4, &mut |b| out.extend(le_f32s(b).map(f64::from)))?;
             }
-            d => Err(format!("dtype {d} where float32 or float64 was expected")),
+            d => return Err(format!("dtype {d} where float32 or float64 was expected")),
         }
+        Ok(out)
     }
 
-    /// As f32, converting from f64 where a Python user saved doubles (a float32 array decodes
-    /// directly, without an f64 copy).
-    fn to_f32(&self) -> std::result::Result<Vec<f32>, String> {
-        if self.dtype == "<f4" {
-            self.check_len(4)?;
-            return Ok(le_f32s(&self.data).collect());
+    /// As f32, converting from f64 where a Python user saved doubles (block by block: no f64
+    /// copy of the array either).
+    fn f32s(mut self) -> std::result::Result<Vec<f32>, String> {
+        let mut out = Vec::new();
+        match self.header.dtype.as_str() {
+            "<f4" => {
+                out.reserve_exact(self.check_len(4)?);
+                self.values(4, &mut |b| out.extend(le_f32s(b)))?;
+            }
+            "<f8" => {
+                out.reserve_exact(self.check_len(8)?);
+                self.values(8, &mut |b| {
+                    out.extend(
+                        b.chunks_exact(8)
+                            .map(|c| f64::from_le_bytes(c.try_into().expect("8")) as f32),
+                    )
+                })?;
+            }
+            d => return Err(format!("dtype {d} where float32 or float64 was expected")),
         }
-        Ok(self.to_f64()?.into_iter().map(|v| v as f32).collect())
+        Ok(out)
+    }
+
+    /// The raw bytes of a one-byte dtype among `dtypes`.
+    fn bytes(mut self, dtypes: &[&str]) -> std::result::Result<Vec<u8>, String> {
+        if !dtypes.contains(&self.header.dtype.as_str()) {
+            return Err(format!(
+                "dtype {} where {} was expected",
+                self.header.dtype,
+                dtypes.join(" or ")
+            ));
+        }
+        let mut out = Vec::with_capacity(self.check_len(1)?);
+        self.values(1, &mut |b| out.extend_from_slice(b))?;
+        Ok(out)
+    }
+
+    /// The data's bytes as they are, whatever the dtype and shape (the JSON metadata).
+    fn raw(mut self) -> std::result::Result<Vec<u8>, String> {
+        let mut out = Vec::with_capacity(self.bytes as usize);
+        self.blocks(1, &mut |b| out.extend_from_slice(b))?;
+        Ok(out)
+    }
+
+    fn u16s(mut self) -> std::result::Result<Vec<u16>, String> {
+        if self.header.dtype != "<u2" {
+            return Err(format!(
+                "dtype {} where uint16 was expected",
+                self.header.dtype
+            ));
+        }
+        let mut out = Vec::with_capacity(self.check_len(2)?);
+        self.values(2, &mut |b| out.extend(le_u16s(b)))?;
+        Ok(out)
+    }
+}
+
+/// A read error of an archive entry, worded for the user: the zip reader reports a CRC
+/// mismatch as "Invalid checksum".
+fn entry_error(e: std::io::Error) -> String {
+    if e.kind() == std::io::ErrorKind::InvalidData && e.to_string().contains("checksum") {
+        "checksum mismatch (the entry's CRC-32): the file is corrupt".into()
+    } else {
+        e.to_string()
     }
 }
 
@@ -255,43 +362,78 @@ fn open_archive(path: &Path) -> Result<Archive> {
     Ok(Archive { zip, len })
 }
 
-/// The array `name` of an archive; errors name the file and the array.
-fn read_array(zip: &mut Archive, name: &str, path: &Path) -> Result<Npy> {
-    let bad = |r: String| Error::bad_file(path, r);
-    let mut entry = zip
-        .zip
-        .by_name(&format!("{name}.npy"))
-        .map_err(|_| bad(format!("archive has no `{name}` array")))?;
-    // Stored entries only (no decompression is built in): an entry holds at most the file,
-    // whatever size its header declares.
-    let mut buf = Vec::with_capacity(entry.size().min(zip.len) as usize);
-    entry
-        .read_to_end(&mut buf)
-        .map_err(|e| bad(format!("`{name}`: {e}")))?;
-    parse_npy(buf).map_err(|e| bad(format!("`{name}`: {e}")))
+impl Archive {
+    /// Whether the archive holds the array `name`.
+    fn has(&self, name: &str) -> bool {
+        self.zip.index_for_name(&format!("{name}.npy")).is_some()
+    }
+
+    /// Decodes the array `name` with `decode` as its entry is read; errors name the file and
+    /// the array.
+    fn array<T>(
+        &mut self,
+        name: &str,
+        path: &Path,
+        decode: impl FnOnce(NpyData) -> std::result::Result<T, String>,
+    ) -> Result<T> {
+        let bad = |r: String| Error::bad_file(path, format!("`{name}`: {r}"));
+        let file = format!("{name}.npy");
+        if self.zip.index_for_name(&file).is_none() {
+            return Err(Error::bad_file(
+                path,
+                format!("archive has no `{name}` array"),
+            ));
+        }
+        // Stored (np.savez) or deflated (np.savez_compressed). What an entry declares is
+        // bounded by the file before anything is sized by it: a stored entry holds at most the
+        // file, a deflated one at most deflate's largest ratio (1032:1) of its compressed bytes.
+        let mut entry = self.zip.by_name(&file).map_err(|e| bad(e.to_string()))?;
+        let size = entry.size();
+        let packed = entry.compressed_size();
+        let most = match entry.compression() {
+            zip::CompressionMethod::Stored => self.len,
+            _ => packed
+                .min(self.len)
+                .saturating_mul(1032)
+                .saturating_add(1024),
+        };
+        if size > most {
+            return Err(bad(format!(
+                "declares {size} bytes, more than its {packed} bytes in a file of {} can hold",
+                self.len
+            )));
+        }
+        let (header, bytes) = read_npy_header(&mut entry, size).map_err(bad)?;
+        decode(NpyData {
+            header,
+            r: &mut entry,
+            bytes,
+        })
+        .map_err(bad)
+    }
 }
 
 /// Reads a visor `.npz` (one written by [`save_npz`], or built in Python with the same arrays).
 pub fn load_npz(path: &Path) -> Result<Dataset> {
     let bad = |r: String| Error::bad_file(path, r);
     let mut zip = open_archive(path)?;
-    let mut array = |name: &str| read_array(&mut zip, name, path);
-    let meta_arr = array("visor_meta")?;
+    let meta_bytes = zip.array("visor_meta", path, |a| a.raw())?;
     let meta: DatasetMeta =
-        serde_json::from_slice(&meta_arr.data).map_err(|e| bad(format!("`visor_meta`: {e}")))?;
-    let floats = |a: Npy, name: &str| a.to_f32().map_err(|e| bad(format!("`{name}`: {e}")));
-    let observations = floats(array("observations")?, "observations")?;
-    let actions = floats(array("actions")?, "actions")?;
-    let rewards = floats(array("rewards")?, "rewards")?;
-    let next_observations = floats(array("next_observations")?, "next_observations")?;
-    let term = array("terminals")?;
-    if !matches!(term.dtype.as_str(), "|b1" | "|u1") || term.data.len() != term.count() {
-        return Err(bad("`terminals`: expected bool or uint8".into()));
-    }
-    let offsets = match array("offsets") {
-        Ok(o) if o.dtype == "<u2" && o.data.len() == 2 * o.count() => le_u16s(&o.data).collect(),
-        Ok(_) => return Err(bad("`offsets`: expected uint16".into())),
-        Err(_) => vec![1; rewards.len()],
+        serde_json::from_slice(&meta_bytes).map_err(|e| bad(format!("`visor_meta`: {e}")))?;
+    let observations = zip.array("observations", path, |a| a.f32s())?;
+    let actions = zip.array("actions", path, |a| a.f32s())?;
+    let rewards = zip.array("rewards", path, |a| a.f32s())?;
+    let next_observations = zip.array("next_observations", path, |a| a.f32s())?;
+    let terminals = zip.array("terminals", path, |a| {
+        a.bytes(&["|b1", "|u1"])
+            .map_err(|_| "expected bool or uint8".to_string())
+    })?;
+    let offsets = if zip.has("offsets") {
+        zip.array("offsets", path, |a| {
+            a.u16s().map_err(|_| "expected uint16".to_string())
+        })?
+    } else {
+        vec![1; rewards.len()]
     };
     let transitions = Transitions {
         state_dim: meta.state_dim,
@@ -300,7 +442,7 @@ pub fn load_npz(path: &Path) -> Result<Dataset> {
         actions,
         rewards,
         next_observations,
-        terminals: term.data,
+        terminals,
         offsets,
     };
     let ds = Dataset { meta, transitions };
@@ -311,14 +453,14 @@ pub fn load_npz(path: &Path) -> Result<Dataset> {
 /// The 2-D float array `name` of an `.npz` archive, row-major, with its column count: how
 /// recorded robot data arrive from Python (`np.savez(path, rows=table)`).
 pub fn load_npz_table(path: &Path, name: &str) -> Result<(Vec<f64>, usize)> {
-    let bad = |r: String| Error::bad_file(path, r);
-    let npy = read_array(&mut open_archive(path)?, name, path)?;
-    let [_, cols] = npy.shape[..] else {
-        return Err(bad(format!(
-            "`{name}` must be 2-D (rows x columns), its shape is {:?}",
-            npy.shape
-        )));
-    };
-    let data = npy.to_f64().map_err(|e| bad(format!("`{name}`: {e}")))?;
-    Ok((data, cols))
+    let mut zip = open_archive(path)?;
+    zip.array(name, path, |a| {
+        let [_, cols] = a.header.shape[..] else {
+            return Err(format!(
+                "must be 2-D (rows x columns), its shape is {:?}",
+                a.header.shape
+            ));
+        };
+        Ok((a.f64s()?, cols))
+    })
 }
