@@ -143,3 +143,19 @@ pub fn spawn_visor(args: &[&std::ffi::OsStr]) -> Running {
         .expect("first line");
     Running { child, first_line }
 }
+
+/// Python with the named modules, or a skip outside CI (tests/run.sh installs them).
+pub fn python_with(modules: &str) -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must have python3 with {modules} (tests/run.sh installs them)"
+        );
+        eprintln!("skipping: python3 lacks {modules}");
+    }
+    ok
+}

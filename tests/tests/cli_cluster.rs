@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use visor_tests::{processes, scratch, stderr, stdout, tiny_grid, visor_bin, visor_err, visor_ok};
+use visor_tests::{
+    processes, python_with, scratch, stderr, stdout, tiny_grid, visor_bin, visor_err, visor_ok,
+};
 
 /// 2 points × 2 seeds; `steps` training steps each.
 fn grid(d: &Path, steps: u64) -> PathBuf {
@@ -310,16 +312,7 @@ fn task_workers() -> Vec<i32> {
 
 #[test]
 fn a_ray_sweep_with_a_killed_worker_matches_the_local_sweep_bit_for_bit() {
-    let has_ray = Command::new("python3")
-        .args(["-c", "import ray"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !has_ray {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI must have python3 with ray (tests/run.sh installs it)"
-        );
-        eprintln!("skipping: python3 lacks ray");
+    if !python_with("ray") {
         return;
     }
     let d = scratch("sweep-ray");

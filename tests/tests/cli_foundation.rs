@@ -148,3 +148,23 @@ fn outputs_go_into_new_folders() {
     ]);
     assert!(pol.exists() && d.join("policies/mn0.losses.csv").exists());
 }
+
+/// README's `.npz` recipe both ways with numpy (`tests/python/check_npz.py`): a visor file reads
+/// as D4RL arrays, and the same data saved from Python as float64, compressed, with bool
+/// terminals or without `offsets` read back as the same dataset. Runs where python3 has numpy
+/// (tests/run.sh installs it; under CI=true its absence is a failure, not a skip).
+#[test]
+fn python_made_npz_files_load() {
+    if !visor_tests::python_with("numpy") {
+        return;
+    }
+    let d = scratch("pynpz");
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("python/check_npz.py");
+    let o = std::process::Command::new("python3")
+        .arg(script)
+        .arg(visor_tests::visor_bin())
+        .arg(&d)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+}

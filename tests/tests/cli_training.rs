@@ -236,16 +236,7 @@ fn bad_training_input_is_explained() {
 /// them; under CI=true their absence is a failure, not a skip).
 #[test]
 fn python_loads_the_policy() {
-    let has = std::process::Command::new("python3")
-        .args(["-c", "import numpy, safetensors"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !has {
-        assert!(
-            std::env::var("CI").is_err(),
-            "CI must have numpy and safetensors for python3"
-        );
-        eprintln!("skipping: python3 lacks numpy/safetensors");
+    if !visor_tests::python_with("numpy, safetensors") {
         return;
     }
     let d = scratch("py");

@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use visor_tests::{Running, scratch, spawn_visor, stderr, stdout, visor_bin, visor_err, visor_ok};
+use visor_tests::{
+    Running, python_with, scratch, spawn_visor, stderr, stdout, visor_bin, visor_err, visor_ok,
+};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -55,22 +57,6 @@ fn tiny_policy(d: &Path, encoding: &str) -> PathBuf {
         p.to_str().unwrap(),
     ]);
     p
-}
-
-/// Python with the named modules, or a skip outside CI (tests/run.sh installs them).
-fn python_with(modules: &str) -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", &format!("import {modules}")])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ok {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI must have python3 with {modules} (tests/run.sh installs them)"
-        );
-        eprintln!("skipping: python3 lacks {modules}");
-    }
-    ok
 }
 
 #[test]

@@ -141,7 +141,7 @@ impl Dataset {
         let t = &self.transitions;
         if t.state_dim != m.state_dim || t.action_dim != m.action_dim || t.len() != m.count {
             return Err(Error::ShapeMismatch {
-                what: "transition count".into(),
+                what: "rewards (one per transition of the metadata's count)".into(),
                 expected: m.count,
                 got: t.len(),
             });
