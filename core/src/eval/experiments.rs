@@ -166,8 +166,19 @@ fn tracking_episode(rig: &Rig, label: &str, pts: Vec<Vector3<f64>>) -> Result<Ep
         Some(q) => q,
         None => reach(rig, &first, label)?,
     };
+    // Consecutive points of a path lie close together, so the joints found for one start the
+    // search for the next (a few iterations); the spread starts of `joints_for_point` (eight
+    // searches of up to 200 iterations) run only where that fails. A 5,000-point CSV path was
+    // checked in 8 s before, most of `visor eval`'s time on it.
+    let mut last: Option<Vec<f64>> = None;
     for (i, p) in pts.iter().enumerate() {
-        if rig.joints_for_point(p, 1e-3).is_none() {
+        let warm = last
+            .as_ref()
+            .map(|q| rig.arm.ik_position(p, q, 200))
+            .filter(|(q, err)| *err < 1e-3 && rig.observe(q).visible())
+            .map(|(q, _)| q);
+        last = warm.or_else(|| rig.joints_for_point(p, 1e-3));
+        if last.is_none() {
             return Err(Error::config(
                 label,
                 format!(
