@@ -160,6 +160,8 @@ fn project_all(rig: &Rig, pts: &[Vector3<f64>], what: &str) -> Result<Vec<Featur
 }
 
 fn tracking_episode(rig: &Rig, label: &str, pts: Vec<Vector3<f64>>) -> Result<Episode> {
+    // Visibility first: a projection per point, where reach takes inverse kinematics.
+    let targets = project_all(rig, &pts, label)?;
     let first = pts[0];
     let start_pt = first + Vector3::from(START_OFFSET);
     let start_q = match rig.joints_for_point(&start_pt, 1e-4) {
@@ -167,10 +169,11 @@ fn tracking_episode(rig: &Rig, label: &str, pts: Vec<Vector3<f64>>) -> Result<Ep
         None => reach(rig, &first, label)?,
     };
     // Consecutive points of a path lie close together, so the joints found for one start the
-    // search for the next (a few iterations); the spread starts of `joints_for_point` (eight
-    // searches of up to 200 iterations) run only where that fails. A 5,000-point CSV path was
-    // checked in 8 s before, most of `visor eval`'s time on it.
-    let mut last: Option<Vec<f64>> = None;
+    // search for the next (a few iterations; the first from the start pose, 3 cm away); the
+    // spread starts of `joints_for_point` (eight searches of up to 200 iterations) run only
+    // where that fails. A 5,000-point CSV path was checked in 8 s before, most of `visor
+    // eval`'s time on it.
+    let mut last = Some(start_q.clone());
     for (i, p) in pts.iter().enumerate() {
         let warm = last
             .as_ref()
@@ -188,7 +191,6 @@ fn tracking_episode(rig: &Rig, label: &str, pts: Vec<Vector3<f64>>) -> Result<Ep
             ));
         }
     }
-    let targets = project_all(rig, &pts, label)?;
     Ok(Episode {
         label: label.into(),
         start_q,
