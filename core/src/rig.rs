@@ -281,8 +281,10 @@ impl Rig {
         self.joints_for_point(&p, tol)
     }
 
-    /// Joints reaching a world point, from the home pose and a fixed set of spread starts.
-    pub fn joints_for_point(&self, p: &Vector3<f64>, tol: f64) -> Option<Vec<f64>> {
+    /// Every pose, with its error (m), that inverse kinematics from the home pose and a fixed set
+    /// of spread starts finds for a world point within `tol` metres, inside the limits and with
+    /// the point in view, in the order of the starts (several starts may find the same pose).
+    pub fn joint_solutions(&self, p: &Vector3<f64>, tol: f64) -> Vec<(Vec<f64>, f64)> {
         let home = self.arm.home_controlled();
         let lims = self.arm.controlled_limits();
         let mut starts = vec![home.clone()];
@@ -303,7 +305,23 @@ impl Rig {
             .into_iter()
             .map(|s| self.arm.ik_position(p, &s, 200))
             .filter(|(q, err)| *err < tol && self.observe(q).visible())
+            .collect()
+    }
+
+    /// Joints reaching a world point, from the home pose and a fixed set of spread starts: of
+    /// [`Rig::joint_solutions`], the one of least error.
+    pub fn joints_for_point(&self, p: &Vector3<f64>, tol: f64) -> Option<Vec<f64>> {
+        self.joint_solutions(p, tol)
+            .into_iter()
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(q, _)| q)
+    }
+
+    /// Room left to the nearest joint limit, rad (negative outside them).
+    pub fn limit_margin(&self, q: &[f64]) -> f64 {
+        q.iter()
+            .zip(self.arm.controlled_limits())
+            .map(|(v, (lo, hi))| (v - lo).min(hi - v))
+            .fold(f64::INFINITY, f64::min)
     }
 }

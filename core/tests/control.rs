@@ -231,6 +231,41 @@ fn bad_experiments_and_csv_files_are_explained() {
     assert_eq!(eps[0].targets.len(), 3);
 }
 
+/// A tracking run does not start pressed against a joint limit when the start point can be
+/// reached with room: a 0.1 m circle through (0.6, −0.1, −0.025) m on the puma560 used to start
+/// at q2 = −44.1° (limit −45°), and the calibrated IBVS stayed 112 px off the whole path.
+#[test]
+fn a_csv_path_starts_clear_of_the_joint_limits_and_is_tracked() {
+    let rig = Rig::preset("puma560").unwrap();
+    let dir = std::env::temp_dir().join(format!("visor-csv-start-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("circle.csv");
+    let rows: String = (0..200)
+        .map(|i| {
+            let a = std::f64::consts::TAU * i as f64 / 200.0;
+            format!(
+                "{},{},{},-0.025\n",
+                0.05 * i as f64,
+                0.5 + 0.1 * a.cos(),
+                -0.1 + 0.1 * a.sin()
+            )
+        })
+        .collect();
+    std::fs::write(&p, format!("time,x,y,z\n{rows}")).unwrap();
+    let eps = experiments::episodes(
+        &rig,
+        &Experiment::parse(&format!("csv:{}", p.display())).unwrap(),
+        0,
+    )
+    .unwrap();
+    let margin = rig.limit_margin(&eps[0].start_q).to_degrees();
+    assert!(margin >= 3.0, "start {margin:.2}° from a limit");
+    let mut ibvs = Ibvs::new(rig.clone(), IbvsConfig::default());
+    let tr = run_episode(&rig, &EnvConfig::default(), &mut ibvs, &eps[0], 0).unwrap();
+    let m = run_metrics(&tr.features, &tr.targets, &tr.lost, 10.0);
+    assert!(m.mean_error < 5.0, "IBVS mean error {:.1} px", m.mean_error);
+}
+
 #[test]
 fn evaluation_aggregates_over_runs() {
     let rig = Rig::preset("wpr1").unwrap();

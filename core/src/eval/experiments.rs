@@ -132,6 +132,32 @@ pub const TABLE5_TARGETS: [Features; 10] = [
 /// has to converge onto the path first, as in the paper's figures.
 pub const START_OFFSET: [f64; 3] = [0.03, 0.03, 0.03];
 
+/// A tracking run's start pose is not taken within this much (rad, 3°, about one step of the
+/// action bound) of a joint limit while another pose reaches the same point with more room.
+const START_MARGIN: f64 = 3.0 * std::f64::consts::PI / 180.0;
+
+/// The start pose for the point `p`: [`Rig::joints_for_point`]'s pose, unless it has a joint
+/// within [`START_MARGIN`] of a limit; then the pose found with the most room. Any pose within
+/// tolerance reaches `p`, so the least error picks among them arbitrarily, and one pressed
+/// against a limit can leave no controller a way onto the path: a 0.1 m circle through
+/// (0.6, −0.1, −0.025) m on the puma560 started at q2 = −44.1° (limit −45°) and every
+/// controller stayed 100 px off it. No built-in experiment's start is that close (the nearest,
+/// wpr1 tracking-complex, has 4.2°), so their starts are unchanged.
+fn start_joints(rig: &Rig, p: &Vector3<f64>) -> Option<Vec<f64>> {
+    let found = rig.joint_solutions(p, 1e-4);
+    let best = found
+        .iter()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map(|(q, _)| q.clone())?;
+    if rig.limit_margin(&best) >= START_MARGIN {
+        return Some(best);
+    }
+    found
+        .into_iter()
+        .map(|(q, _)| q)
+        .max_by(|a, b| rig.limit_margin(a).total_cmp(&rig.limit_margin(b)))
+}
+
 fn reach(rig: &Rig, p: &Vector3<f64>, what: &str) -> Result<Vec<f64>> {
     rig.joints_for_point(p, 1e-4).ok_or_else(|| Error::NoConvergence {
         what: what.into(),
@@ -164,7 +190,7 @@ fn tracking_episode(rig: &Rig, label: &str, pts: Vec<Vector3<f64>>) -> Result<Ep
     let targets = project_all(rig, &pts, label)?;
     let first = pts[0];
     let start_pt = first + Vector3::from(START_OFFSET);
-    let start_q = match rig.joints_for_point(&start_pt, 1e-4) {
+    let start_q = match start_joints(rig, &start_pt) {
         Some(q) => q,
         None => reach(rig, &first, label)?,
     };
@@ -268,7 +294,7 @@ pub fn episodes(rig: &Rig, exp: &Experiment, seed: u64) -> Result<Vec<Episode>> 
             // Start from the offset of the path's point at t = 0, not of step 1's target.
             let mut ep = tracking_episode(rig, &exp.name(), pts)?;
             let p0 = rig.workspace.to_world(&path.at(0.0)) + Vector3::from(START_OFFSET);
-            if let Some(q) = rig.joints_for_point(&p0, 1e-4) {
+            if let Some(q) = start_joints(rig, &p0) {
                 ep.start_q = q;
             }
             Ok(vec![ep])
