@@ -120,6 +120,28 @@ fn training_is_deterministic_and_seeds_differ() {
     assert_ne!(run(3), run(4));
 }
 
+/// A trainer built from a dataset it owns (`visor train`: the arrays encoded in place and
+/// handed to the backend, held once) trains exactly as one built from a borrowed dataset, and
+/// its buffers are the same.
+#[test]
+fn a_trainer_on_an_owned_dataset_trains_the_same_bits() {
+    let data = toy(500);
+    let cfg = TrainConfig {
+        steps: 30,
+        ..small_cfg(Algo::Mnmd3bc, 30)
+    };
+    let mut be = Cpu::new();
+    let mut borrowed = Trainer::new(&mut be, cfg.clone(), 2, &data, 0.05).unwrap();
+    let mut owned = Trainer::from_transitions(&mut be, cfg, 2, data.clone(), 0.05).unwrap();
+    assert_eq!(borrowed.buffer_bytes(&be), owned.buffer_bytes(&be));
+    for _ in 0..30 {
+        borrowed.step(&mut be);
+        owned.step(&mut be);
+    }
+    assert_eq!(weights(&borrowed), weights(&owned));
+    assert_eq!(borrowed.stats(&mut be), owned.stats(&mut be));
+}
+
 /// The two-thread CPU backend splits every op into the same two parts the one-thread backend runs
 /// in turn, so a training run is bit-identical on one core or two, at every SIMD level; at the
 /// paper's sizes (batch 8, 256-256, 3 critics) so that the products really run split.

@@ -73,17 +73,18 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
                      separate runs, or `visor sweep`, give the same policies faster"
                 );
             }
-            train_on(&mut Cpu::with_threads(threads), &a, cfg, &ds)
+            train_on(&mut Cpu::with_threads(threads), &a, cfg, ds)
         }
-        Chosen::Gpu(mut g) => train_on(&mut g, &a, cfg, &ds),
+        Chosen::Gpu(mut g) => train_on(&mut g, &a, cfg, ds),
     }
 }
 
+/// Trains on `ds`, which it consumes: the trainer takes the dataset's arrays as its own.
 fn train_on<B: Backend>(
     be: &mut B,
     a: &TrainArgs,
     cfg: TrainConfig,
-    ds: &Dataset,
+    ds: Dataset,
 ) -> anyhow::Result<()> {
     let rig = ds.meta.rig.clone();
     let bound = ds.meta.env.action_bound as f32;
@@ -96,7 +97,7 @@ fn train_on<B: Backend>(
         a.agents,
         be.name()
     );
-    let mut trainer = Trainer::new(be, cfg.clone(), a.agents, &ds.transitions, bound)?;
+    let mut trainer = Trainer::from_transitions(be, cfg.clone(), a.agents, ds.transitions, bound)?;
     if let Some(ck) = &a.resume {
         trainer.load_checkpoint(be, &rig, ck).context("--resume")?;
         eprintln!("resumed at step {} from {}", trainer.step, ck.display());

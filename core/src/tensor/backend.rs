@@ -106,6 +106,11 @@ pub trait Backend {
     fn upload_vec(&mut self, data: Vec<f32>) -> Self::Buf {
         self.upload(&data)
     }
+    /// Whether [`upload_vec`](Self::upload_vec) keeps the host vector as the buffer (no new
+    /// memory): a trainer built from a dataset it owns then needs no room for the data.
+    fn upload_vec_moves(&self) -> bool {
+        false
+    }
     fn idx_zeros(&mut self, len: usize) -> Self::Idx;
     fn write(&mut self, dst: &mut Self::Buf, data: &[f32]);
     /// Copies a buffer back to the host: the only readback, used for logging and saving.

@@ -119,6 +119,10 @@ impl Backend for Cpu {
         data
     }
 
+    fn upload_vec_moves(&self) -> bool {
+        true
+    }
+
     fn idx_zeros(&mut self, len: usize) -> Vec<u32> {
         vec![0; len]
     }
