@@ -346,11 +346,13 @@ pub fn import(
         episodes.iter().map(|e| e.q.len() - 1).max().unwrap_or(0),
     );
     let discarded = (report.episodes_discarded, report.rows_discarded);
+    let counted =
+        super::recombine::Budget::of(recombine_cfg, env.action_bound, rig.arm.n(), &episodes);
     let ds = super::from_episodes(
         rig,
         env,
         collect,
-        recombine_cfg,
+        counted,
         &episodes,
         discarded,
         Some(report.clone()),

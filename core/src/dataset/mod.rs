@@ -75,38 +75,34 @@ pub fn build(
         rig,
         env,
         collect_cfg.clone(),
-        recombine_cfg,
+        budget,
         &col.episodes,
         (col.discarded, col.discarded_steps),
         None,
     )
 }
 
-/// Recombines kept episodes into a dataset with its metadata: what collection and an import
-/// share. `discarded` is (episodes, their steps) dropped before; `import` says where recorded
-/// episodes came from.
+/// Recombines kept episodes, whose transitions `counted` has counted (with the recombination
+/// config), into a dataset with its metadata: what collection and an import share.
+/// `discarded` is (episodes, their steps) dropped before; `import` says where recorded episodes
+/// came from.
 pub(crate) fn from_episodes(
     rig: &Rig,
     env: &EnvConfig,
     collect: CollectConfig,
-    recombine_cfg: &RecombineConfig,
+    counted: recombine::Budget,
     episodes: &[Episode],
     discarded: (usize, usize),
     import: Option<ImportReport>,
 ) -> Result<Dataset> {
-    let transitions = recombine(
-        episodes,
-        recombine_cfg,
-        env.alpha,
-        env.beta,
-        env.action_bound,
-    )?;
+    let recombine_cfg = counted.cfg().clone();
+    let transitions = recombine::recombine_counted(episodes, env.alpha, env.beta, counted)?;
     let meta = DatasetMeta {
         producer: format!("visor {}", env!("CARGO_PKG_VERSION")),
         rig: rig.spec(),
         env: env.clone(),
         collect,
-        recombine: recombine_cfg.clone(),
+        recombine: recombine_cfg,
         state_dim: rig.state_dim(),
         action_dim: rig.arm.n(),
         count: transitions.len(),

@@ -184,20 +184,30 @@ pub fn recombine(
     beta: f64,
     bound: f64,
 ) -> Result<Transitions> {
-    cfg.validate()?;
-    let n = episodes
-        .iter()
-        .find_map(|e| e.q.first())
-        .map_or(0, Vec::len);
+    let n = joints(episodes);
+    recombine_counted(episodes, alpha, beta, Budget::of(cfg, bound, n, episodes))
+}
+
+/// [`recombine`] of `episodes` whose transitions `budget` has counted already (collection
+/// counts them as they are recorded), with its configuration and action bound.
+pub(crate) fn recombine_counted(
+    episodes: &[Episode],
+    alpha: f64,
+    beta: f64,
+    mut budget: Budget,
+) -> Result<Transitions> {
+    budget.cfg.validate()?;
+    let n = joints(episodes);
     let s_dim = 6 + n;
     let mut out = Transitions {
         state_dim: s_dim,
         action_dim: n,
         ..Default::default()
     };
-    let mut budget = Budget::new(cfg, bound, n);
-    episodes.iter().for_each(|ep| budget.add(ep));
+    // What collection left of the memory, not what there was when it began.
+    budget.have = crate::memory::available();
     budget.check(None)?;
+    let (cfg, bound) = (&budget.cfg, budget.bound);
     // Sized once from the count: no growth by doubling, whose slack would be up to half again
     // the dataset's memory at the moment it is largest.
     let count = budget.count.unwrap_or(0);
@@ -271,6 +281,22 @@ impl Budget {
         }
     }
 
+    /// A budget with `episodes` added.
+    pub(crate) fn of(
+        cfg: &RecombineConfig,
+        bound: f64,
+        joints: usize,
+        episodes: &[Episode],
+    ) -> Self {
+        let mut b = Budget::new(cfg, bound, joints);
+        episodes.iter().for_each(|ep| b.add(ep));
+        b
+    }
+
+    pub(crate) fn cfg(&self) -> &RecombineConfig {
+        &self.cfg
+    }
+
     pub(crate) fn add(&mut self, ep: &Episode) {
         self.episodes += 1;
         self.steps += ep.f.len();
@@ -324,6 +350,14 @@ impl Budget {
             ),
         ))
     }
+}
+
+/// The joint count of recorded episodes (0 when none has a step).
+fn joints(episodes: &[Episode]) -> usize {
+    episodes
+        .iter()
+        .find_map(|e| e.q.first())
+        .map_or(0, Vec::len)
 }
 
 /// Every transition of one episode, in the order they are stored, as recorded-step indices
