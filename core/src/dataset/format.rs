@@ -133,6 +133,33 @@ pub(super) fn le_f32s(b: &[u8]) -> impl Iterator<Item = f32> + '_ {
         .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
 }
 
+/// The f64s of little-endian bytes (a length that is not a multiple of 8 drops the rest).
+pub(super) fn le_f64s(b: &[u8]) -> impl Iterator<Item = f64> + '_ {
+    b.chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+}
+
+/// Reads `bytes` bytes through `read` in blocks of whole `item`-byte values (64 KiB, or all of
+/// them when fewer) and hands each block to `put`: how both dataset readers decode an array as
+/// it arrives instead of holding its bytes first.
+pub(super) fn read_blocks<E>(
+    bytes: usize,
+    item: usize,
+    read: &mut dyn FnMut(&mut [u8]) -> std::result::Result<(), E>,
+    put: &mut dyn FnMut(&[u8]),
+) -> std::result::Result<(), E> {
+    let mut block = vec![0u8; bytes.clamp(8, 1 << 16) / item * item];
+    let step = block.len();
+    let mut left = bytes;
+    while left > 0 {
+        let b = &mut block[..left.min(step)];
+        read(b)?;
+        put(b);
+        left -= b.len();
+    }
+    Ok(())
+}
+
 /// The u16s of little-endian bytes.
 pub(super) fn le_u16s(b: &[u8]) -> impl Iterator<Item = u16> + '_ {
     b.chunks_exact(2).map(|c| u16::from_le_bytes([c[0], c[1]]))
@@ -232,19 +259,9 @@ fn parse(r: &mut impl Read, total: u64, path: &Path) -> Result<Dataset> {
         )));
     }
     let (s, a) = (m.state_dim, m.action_dim);
-    // 64 KiB blocks, or the whole payload when smaller (no 64 KiB memset for a tiny file).
-    let mut block = vec![0u8; have.clamp(8, 1 << 16) as usize];
-    // `len` values of `N` bytes each, decoded block by block.
+    // `len` values of `n_bytes` bytes each, decoded block by block.
     let mut values = |len: usize, n_bytes: usize, put: &mut dyn FnMut(&[u8])| -> Result<()> {
-        let mut left = len * n_bytes;
-        let step = block.len() / n_bytes * n_bytes;
-        while left > 0 {
-            let b = &mut block[..left.min(step)];
-            read(b)?;
-            put(b);
-            left -= b.len();
-        }
-        Ok(())
+        read_blocks(len * n_bytes, n_bytes, &mut read, put)
     };
     let mut f32s = |len: usize| -> Result<Vec<f32>> {
         let mut out = Vec::with_capacity(len);

@@ -8,7 +8,7 @@
 use std::io::{Cursor, Read, Seek, Write};
 use std::path::Path;
 
-use super::format::{le_f32s, le_u16s, write_le};
+use super::format::{le_f32s, le_f64s, le_u16s, read_blocks, write_le};
 use super::recombine::Transitions;
 use super::{Dataset, DatasetMeta};
 use crate::error::{Error, Result};
@@ -223,16 +223,16 @@ impl NpyData<'_> {
         Ok(self.bytes as usize / item)
     }
 
-    /// All `item`-byte values, each block handed to `put`, then the end of the entry read (the
-    /// archive checks its CRC there).
-    fn values(
+    /// The shape's values of `item` bytes each, decoded block by block by `decode` into a
+    /// vector sized once, then the end of the entry read (the archive checks its CRC there).
+    fn values<T>(
         &mut self,
         item: usize,
-        put: &mut dyn FnMut(&[u8]),
-    ) -> std::result::Result<usize, String> {
-        let n = self.check_len(item)?;
-        self.blocks(item, put)?;
-        Ok(n)
+        decode: impl Fn(&[u8], &mut Vec<T>),
+    ) -> std::result::Result<Vec<T>, String> {
+        let mut out = Vec::with_capacity(self.check_len(item)?);
+        self.blocks(item, &mut |b| decode(b, &mut out))?;
+        Ok(out)
     }
 
     /// The data in blocks of whole `item`-byte values, whatever the shape says, then the end.
@@ -241,66 +241,43 @@ impl NpyData<'_> {
         item: usize,
         put: &mut dyn FnMut(&[u8]),
     ) -> std::result::Result<(), String> {
-        let mut left = self.bytes as usize;
-        let mut block = vec![0u8; left.clamp(8, 1 << 16) / item * item];
-        while left > 0 {
-            let take = left.min(block.len());
-            let b = &mut block[..take];
-            self.r.read_exact(b).map_err(entry_error)?;
-            put(b);
-            left -= b.len();
-        }
+        let r = &mut *self.r;
+        read_blocks(
+            self.bytes as usize,
+            item,
+            &mut |b| r.read_exact(b).map_err(entry_error),
+            put,
+        )?;
         let mut end = [0u8; 1];
-        match self.r.read(&mut end) {
+        match r.read(&mut end) {
             Ok(0) => Ok(()),
             Ok(_) => Err("more data than the header says".into()),
             Err(e) => Err(entry_error(e)),
         }
     }
 
-    /// As f64 (recorded joint angles keep their precision), from float64 or float32.
-    fn f64s(mut self) -> std::result::Result<Vec<f64>, String> {
-        let mut out = Vec::new();
+    /// float32 or float64 data as `T`, converted block by block (no copy of the array in the
+    /// other width).
+    fn floats<T>(
+        mut self,
+        from32: fn(f32) -> T,
+        from64: fn(f64) -> T,
+    ) -> std::result::Result<Vec<T>, String> {
         match self.header.dtype.as_str() {
-            "<f8" => {
-                out.reserve_exact(self.check_len(8)?);
-                self.values(8, &mut |b| {
-                    out.extend(
-                        b.chunks_exact(8)
-                            .map(|c| f64::from_le_bytes(c.try_into().expect("8"))),
-                    )
-                })?;
-            }
-            "<f4" => {
-                out.reserve_exact(self.check_len(4)?);
-                self.values(4, &mut |b| out.extend(le_f32s(b).map(f64::from)))?;
-            }
-            d => return Err(format!("dtype {d} where float32 or float64 was expected")),
+            "<f4" => self.values(4, |b, out| out.extend(le_f32s(b).map(from32))),
+            "<f8" => self.values(8, |b, out| out.extend(le_f64s(b).map(from64))),
+            d => Err(format!("dtype {d} where float32 or float64 was expected")),
         }
-        Ok(out)
     }
 
-    /// As f32, converting from f64 where a Python user saved doubles (block by block: no f64
-    /// copy of the array either).
-    fn f32s(mut self) -> std::result::Result<Vec<f32>, String> {
-        let mut out = Vec::new();
-        match self.header.dtype.as_str() {
-            "<f4" => {
-                out.reserve_exact(self.check_len(4)?);
-                self.values(4, &mut |b| out.extend(le_f32s(b)))?;
-            }
-            "<f8" => {
-                out.reserve_exact(self.check_len(8)?);
-                self.values(8, &mut |b| {
-                    out.extend(
-                        b.chunks_exact(8)
-                            .map(|c| f64::from_le_bytes(c.try_into().expect("8")) as f32),
-                    )
-                })?;
-            }
-            d => return Err(format!("dtype {d} where float32 or float64 was expected")),
-        }
-        Ok(out)
+    /// As f64 (recorded joint angles keep their precision), from float64 or float32.
+    fn f64s(self) -> std::result::Result<Vec<f64>, String> {
+        self.floats(f64::from, |x| x)
+    }
+
+    /// As f32, converting from f64 where a Python user saved doubles.
+    fn f32s(self) -> std::result::Result<Vec<f32>, String> {
+        self.floats(|x| x, |x| x as f32)
     }
 
     /// The raw bytes of a one-byte dtype among `dtypes`.
@@ -312,9 +289,7 @@ impl NpyData<'_> {
                 dtypes.join(" or ")
             ));
         }
-        let mut out = Vec::with_capacity(self.check_len(1)?);
-        self.values(1, &mut |b| out.extend_from_slice(b))?;
-        Ok(out)
+        self.values(1, |b, out| out.extend_from_slice(b))
     }
 
     /// The data's bytes as they are, whatever the dtype and shape (the JSON metadata).
@@ -331,9 +306,7 @@ impl NpyData<'_> {
                 self.header.dtype
             ));
         }
-        let mut out = Vec::with_capacity(self.check_len(2)?);
-        self.values(2, &mut |b| out.extend(le_u16s(b)))?;
-        Ok(out)
+        self.values(2, |b, out| out.extend(le_u16s(b)))
     }
 }
 
