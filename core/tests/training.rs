@@ -1,7 +1,7 @@
 //! MN-MD3+BC / TD3+BC training: learning on a toy problem, determinism, options, checkpoints.
 
 use visor_core::algo::{
-    Algo, BcWeight, TargetReduce, TrainConfig, Trainer, load_policy, policy_from_bytes,
+    Algo, BcWeight, Normalizer, TargetReduce, TrainConfig, Trainer, load_policy, policy_from_bytes,
     save_policy, step_traffic, train_memory,
 };
 use visor_core::dataset::{self, CollectConfig, RecombineConfig, Transitions};
@@ -140,6 +140,20 @@ fn a_trainer_on_an_owned_dataset_trains_the_same_bits() {
     }
     assert_eq!(weights(&borrowed), weights(&owned));
     assert_eq!(borrowed.stats(&mut be), owned.stats(&mut be));
+    // The in-place encoding against one written out here: each observation row encoded into a
+    // fresh row, then the normaliser of those rows.
+    let rig = Rig::preset("puma560").unwrap().spec();
+    let policy = owned.policy(&mut be, 0, &rig);
+    let s = data.state_dim;
+    let mut encoded = vec![0f32; data.observations.len()];
+    for (src, dst) in data
+        .observations
+        .chunks_exact(s)
+        .zip(encoded.chunks_exact_mut(s))
+    {
+        policy.input.encode_unclipped(src, dst);
+    }
+    assert_eq!(policy.norm, Normalizer::from_rows(&encoded, s));
 }
 
 /// The two-thread CPU backend splits every op into the same two parts the one-thread backend runs
