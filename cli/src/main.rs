@@ -12,6 +12,12 @@ use clap::Parser;
 
 fn main() -> ExitCode {
     let cli = args::Cli::parse();
+    if !matches!(
+        cli.command,
+        args::Command::Serve(_) | args::Command::ServePolicy(_)
+    ) {
+        end_quietly_on_a_closed_pipe();
+    }
     match commands::run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -29,5 +35,19 @@ fn main() -> ExitCode {
             // the same code as clap's usage errors.
             ExitCode::from(2)
         }
+    }
+}
+
+/// Rust ignores SIGPIPE, so `visor inspect dataset F | head` made the next `println!` fail
+/// with a broken pipe, and `println!` panics on that. The commands that print restore the
+/// default, so a closed pipe ends them quietly, as it ends `cat` or `grep`. The servers keep
+/// ignoring it: a client that hangs up must cost one connection (an EPIPE error), never the
+/// process.
+fn end_quietly_on_a_closed_pipe() {
+    #[cfg(unix)]
+    // SAFETY: called once at start-up, before any thread is spawned; SIG_DFL is a valid
+    // disposition for SIGPIPE.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }

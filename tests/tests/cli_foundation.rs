@@ -168,3 +168,29 @@ fn python_made_npz_files_load() {
         .unwrap();
     assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
 }
+
+/// `visor … | head`: output into a pipe whose reader has gone ends the command quietly (by
+/// SIGPIPE, as `cat` or `grep`), where `println!` used to panic with a backtrace.
+#[cfg(unix)]
+#[test]
+fn a_closed_output_pipe_ends_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(visor_tests::visor_bin())
+        .args(["inspect", "fk", "--arm", "puma560", "--q", "0,0,0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The reader goes before visor has started: its first write finds no reader.
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let err = stderr(&o);
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(
+        // 13: SIGPIPE on Linux and the BSDs.
+        o.status.success() || o.status.signal() == Some(13),
+        "{:?}: {err}",
+        o.status
+    );
+}
