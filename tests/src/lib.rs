@@ -159,3 +159,23 @@ pub fn python_with(modules: &str) -> bool {
     }
     ok
 }
+
+/// Runs `tests/python/SCRIPT VISOR ARG`, failing the test with the script's output unless it
+/// succeeds.
+pub fn python_check(script: &str, arg: &std::path::Path) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("python")
+        .join(script);
+    let o = Command::new("python3")
+        .arg(path)
+        .arg(visor_bin())
+        .arg(arg)
+        .output()
+        .expect("run python3");
+    assert!(
+        o.status.success(),
+        "{script}: {}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+}

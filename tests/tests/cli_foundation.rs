@@ -158,15 +158,7 @@ fn python_made_npz_files_load() {
     if !visor_tests::python_with("numpy") {
         return;
     }
-    let d = scratch("pynpz");
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("python/check_npz.py");
-    let o = std::process::Command::new("python3")
-        .arg(script)
-        .arg(visor_tests::visor_bin())
-        .arg(&d)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    visor_tests::python_check("check_npz.py", &scratch("pynpz"));
 }
 
 /// `visor … | head`: output into a pipe whose reader has gone ends the command quietly (by

@@ -251,14 +251,7 @@ fn python_loads_the_policy() {
         "--out",
         pol.to_str().unwrap(),
     ]);
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/check_policy.py");
-    let o = std::process::Command::new("python3")
-        .arg(script)
-        .arg(visor_tests::visor_bin())
-        .arg(&pol)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}\n{}", stdout(&o), stderr(&o));
+    visor_tests::python_check("check_policy.py", &pol);
 }
 
 /// `visor train --agents K` on the CPU says when K agents of the network's size outgrow the
