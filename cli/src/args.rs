@@ -217,7 +217,8 @@ pub struct TrainArgs {
     /// Training config file (JSON or TOML); flags override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Independent agents trained in one stacked pass (seeds seed..seed+K-1).
+    /// Independent agents (seeds seed..seed+K-1): stacked into one pass on the GPU, lone runs
+    /// side by side on the CPU's cores (the same policies either way).
     #[arg(long, default_value_t = 1)]
     pub agents: usize,
     /// Output policy file (with K > 1 agents: NAME-k.safetensors for each k).

@@ -660,3 +660,117 @@ fn big_stacks_are_cut_and_train_the_same_policies() {
         assert_eq!(load_policy(path).unwrap().layers, uncut[k].layers);
     }
 }
+
+/// `visor train --agents K` on the CPU trains a cohort: stacks of consecutive seeds side by
+/// side on the cores, sharing one copy of the data. It must train exactly what one stack of all
+/// K agents trains (every agent's actor, the checkpoint file byte for byte, the per-agent
+/// losses), and either must resume the other's checkpoint.
+#[test]
+fn a_cohort_trains_checkpoints_and_resumes_like_one_stack() {
+    use visor_core::algo::Cohort;
+    use visor_core::algo::run::{RunOptions, Solo, Training, run_training};
+    let data = toy(400);
+    let rig = RigSpec::preset("puma560").unwrap();
+    let cfg = small_cfg(Algo::Mnmd3bc, 30);
+    for (agents, want) in [(3, vec![(0, 2), (2, 1)]), (5, vec![(0, 3), (3, 2)])] {
+        let opts = |name: &str| RunOptions {
+            log_every: 10,
+            csv: None,
+            checkpoint_every: 20,
+            checkpoint_path: Some(tmp(&format!("{name}{agents}.ckpt.safetensors"))),
+        };
+        let mut be = Cpu::with_threads(2);
+        let mut stacked = Trainer::new(&mut be, cfg.clone(), agents, &data, 0.05).unwrap();
+        let mut solo = Solo {
+            be: &mut be,
+            trainer: &mut stacked,
+        };
+        let last_stacked = run_training(&mut solo, &rig, &opts("stack"), |_| {}).unwrap();
+
+        let mut cohort = Cohort::new(cfg.clone(), agents, 2, data.clone(), 0.05).unwrap();
+        assert_eq!(cohort.stacks(), want, "K = {agents}");
+        assert_eq!(
+            std::sync::Arc::strong_count(cohort.data()),
+            want.len() + 1,
+            "every stack samples from the one copy of the data"
+        );
+        let last = run_training(&mut cohort, &rig, &opts("cohort"), |_| {}).unwrap();
+        assert_eq!(cohort.step(), 30);
+        for k in 0..agents {
+            let p = cohort.policy(k, &rig);
+            assert_eq!(
+                p.layers,
+                stacked.policy(&mut be, k, &rig).layers,
+                "agent {k}"
+            );
+            assert_eq!(p.config.seed, cfg.seed + k as u64);
+        }
+        assert_eq!(
+            last.critic_loss_per_agent,
+            last_stacked.critic_loss_per_agent
+        );
+        assert_eq!(last.critic_loss, last_stacked.critic_loss);
+        assert_eq!(last.bc_loss, last_stacked.bc_loss);
+        // Mean Q is summed per stack, then over the stacks: equal to rounding.
+        assert!((last.mean_q - last_stacked.mean_q).abs() <= 1e-5 * last_stacked.mean_q.abs());
+        let (ck_stack, ck_cohort) = (
+            tmp(&format!("stack{agents}.ckpt.safetensors")),
+            tmp(&format!("cohort{agents}.ckpt.safetensors")),
+        );
+        assert_eq!(
+            std::fs::read(&ck_stack).unwrap(),
+            std::fs::read(&ck_cohort).unwrap(),
+            "the checkpoint at step 20 is the same file"
+        );
+
+        // A cohort resumes a stack's checkpoint and ends where the uninterrupted run did.
+        let mut resumed = Cohort::new(cfg.clone(), agents, 2, data.clone(), 0.05).unwrap();
+        resumed.load_checkpoint(&rig, &ck_stack).unwrap();
+        assert_eq!(resumed.step(), 20);
+        resumed.train_to(30);
+        for k in 0..agents {
+            assert_eq!(
+                resumed.policy(k, &rig).layers,
+                stacked.policy(&mut be, k, &rig).layers,
+                "resumed agent {k}"
+            );
+        }
+        // One of another agent count is refused by name.
+        let mut other = Cohort::new(cfg.clone(), agents + 1, 2, data.clone(), 0.05).unwrap();
+        let e = other
+            .load_checkpoint(&rig, &ck_cohort)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("agents"), "{e}");
+    }
+}
+
+/// Trainers share a dataset only where they would have encoded it alike.
+#[test]
+fn sharing_data_needs_the_same_encoding() {
+    let data = toy(100);
+    let cfg = small_cfg(Algo::Mnmd3bc, 10);
+    let mut be = Cpu::new();
+    let first = Trainer::new(&mut be, cfg.clone(), 1, &data, 0.05).unwrap();
+    let shared = first.data().clone();
+    let seed = TrainConfig {
+        seed: 9,
+        ..cfg.clone()
+    };
+    let mut second = Trainer::sharing(&mut be, seed.clone(), 1, &shared).unwrap();
+    let mut alone = Trainer::new(&mut be, seed, 1, &data, 0.05).unwrap();
+    for _ in 0..10 {
+        second.step(&mut be);
+        alone.step(&mut be);
+    }
+    assert_eq!(weights(&second), weights(&alone));
+    let raw = TrainConfig {
+        normalize: !cfg.normalize,
+        ..cfg
+    };
+    let e = Trainer::sharing(&mut be, raw, 1, &shared)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("normalize"), "{e}");
+}

@@ -254,24 +254,23 @@ fn python_loads_the_policy() {
     visor_tests::python_check("check_policy.py", &pol);
 }
 
-/// `visor train --agents K` on the CPU says when K agents of the network's size outgrow the
-/// caches (a stack then trains slower per agent than lone runs) and keeps quiet for small ones.
+/// `visor train --agents K` on the CPU trains the paper's networks as K lone runs side by side
+/// (a stack of them would outgrow the caches), small networks stacked, and a run of K agents
+/// interrupted at a checkpoint resumes, on another thread count, to the same K policies.
 #[test]
-fn cpu_stacks_that_outgrow_the_caches_are_noted() {
-    let d = scratch("stacknote");
+fn cpu_agents_train_side_by_side_and_resume() {
+    let d = scratch("cohort");
     let ds = dataset(&d);
-    let small = d.join("small.toml");
-    std::fs::write(&small, "hidden = [16, 16]\n").unwrap();
-    let run = |config: Option<&Path>, name: &str| {
+    let run = |name: &str, steps: &str, extra: &[&str]| {
         let out = d.join(name);
         let mut args = vec![
             "train",
             "--dataset",
             &ds,
             "--agents",
-            "2",
+            "3",
             "--steps",
-            "20",
+            steps,
             "--batch",
             "8",
             "--log-every",
@@ -279,18 +278,46 @@ fn cpu_stacks_that_outgrow_the_caches_are_noted() {
             "--out",
             out.to_str().unwrap(),
         ];
-        if let Some(c) = config {
-            args.extend(["--config", c.to_str().unwrap()]);
-        }
+        args.extend(extra);
         stderr(&visor_ok(&args))
     };
-    let big = run(None, "big.safetensors");
+    let full = run("full.safetensors", "40", &["--threads", "2"]);
     assert!(
-        big.contains("note: on the CPU a stack of more than 1 such agents"),
-        "{big}"
+        full.contains("cpu: 3 agents as 3 lone runs on 2 thread(s)"),
+        "{full}"
     );
-    let small = run(Some(&small), "small.safetensors");
-    assert!(!small.contains("note: on the CPU a stack"), "{small}");
+    let ck = d.join("part.ckpt.safetensors");
+    let ck_arg = ck.to_str().unwrap();
+    run(
+        "part.safetensors",
+        "20",
+        &["--threads", "1", "--checkpoint-every", "20"],
+    );
+    assert_eq!(checkpoint_step(&ck), 20);
+    let resumed = run(
+        "part.safetensors",
+        "40",
+        &["--threads", "2", "--resume", ck_arg],
+    );
+    assert!(resumed.contains("resumed at step 20"), "{resumed}");
+    for k in 0..3 {
+        let a = visor_core::algo::load_policy(&d.join(format!("full-{k}.safetensors"))).unwrap();
+        let b = visor_core::algo::load_policy(&d.join(format!("part-{k}.safetensors"))).unwrap();
+        assert_eq!((a.step, a.config.seed), (40, k as u64));
+        assert_eq!(a, b, "agent {k}: the resumed run's policy, bit for bit");
+    }
+
+    let small = d.join("small.toml");
+    std::fs::write(&small, "hidden = [16, 16]\n").unwrap();
+    let stacked = run(
+        "small.safetensors",
+        "20",
+        &["--threads", "1", "--config", small.to_str().unwrap()],
+    );
+    assert!(
+        stacked.contains("cpu: 3 agents as 1 stack(s) of up to 3 on 1 thread(s)"),
+        "{stacked}"
+    );
 }
 
 /// `--backend gpu` trains K stacked agents on wgpu (lavapipe here); without an adapter it fails

@@ -4,7 +4,8 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 use visor_core::Rig;
-use visor_core::algo::{TrainConfig, Trainer};
+use visor_core::algo::run::Training;
+use visor_core::algo::{Cohort, TrainConfig, Trainer};
 use visor_core::dataset::{self, CollectConfig, RecombineConfig};
 use visor_core::env::EnvConfig;
 use visor_core::tensor::{Backend, Cpu, SplitStats, peak_gflops, stream_gbps};
@@ -33,9 +34,66 @@ struct Row {
     model_gbps: f64,
     stream_gbps: Option<f64>,
     of_stream: Option<f64>,
+    /// CPU, K > 1 agents as a cohort (`visor train`'s way): how many stacks it ran as.
+    cohort_stacks: Option<usize>,
     /// CPU, 2 threads: what the split did in the timed steps (runs handed over and taken back
     /// from a late worker, runs done solo because that measured faster).
     split: Option<SplitStats>,
+}
+
+/// What one timed configuration gives: `sps` steps/s of `agents` agents whose step takes
+/// `flops` and moves `bytes` under the traffic model.
+struct Measured {
+    backend: String,
+    agents: usize,
+    batch: usize,
+    critics: usize,
+    sps: f64,
+    flops: f64,
+    bytes: f64,
+}
+
+impl Row {
+    fn new(m: Measured, contend: usize) -> Row {
+        Row {
+            backend: m.backend,
+            contend,
+            batch: m.batch,
+            critics: m.critics,
+            agents: m.agents,
+            steps_per_s: m.sps,
+            steps_per_s_aggregate: m.sps * m.agents as f64,
+            mflop_per_step: m.flops / 1e6,
+            gflops: m.flops * m.sps / 1e9,
+            peak_gflops: None,
+            of_peak: None,
+            mb_per_step: m.bytes / 1e6,
+            model_gbps: m.bytes * m.sps / 1e9,
+            stream_gbps: None,
+            of_stream: None,
+            cohort_stacks: None,
+            split: None,
+        }
+    }
+}
+
+/// Every (agents, batch, critics) the flags ask for, with its training config.
+fn configs(a: &BenchTrainArgs) -> Vec<(usize, TrainConfig)> {
+    let mut out = Vec::new();
+    for &agents in &a.agents {
+        for &batch in &a.batch {
+            for &critics in &a.critics {
+                let cfg = TrainConfig {
+                    batch,
+                    critics,
+                    steps: u64::MAX,
+                    ..TrainConfig::default()
+                };
+                out.push((agents, cfg));
+            }
+        }
+    }
+    out
 }
 
 pub fn run(c: BenchCommand) -> anyhow::Result<()> {
@@ -103,7 +161,9 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
                 let peak = peak_gflops(be.simd(), t, Duration::from_millis(300));
                 let bw = stream_gbps(t, Duration::from_millis(300));
                 let stats = |b: &Cpu| (b.threads() == 2).then(|| b.split_stats());
-                for mut r in train_on(&mut be, &a, stats)? {
+                let mut measured = train_on(&mut be, &a, stats)?;
+                measured.extend(cohorts_on(t, &a)?);
+                for mut r in measured {
                     r.peak_gflops = Some(peak);
                     r.of_peak = Some(r.gflops / peak);
                     r.stream_gbps = Some(bw);
@@ -118,74 +178,92 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
     print_rows(&rows, a.json)
 }
 
-fn train_on<B: Backend>(
-    be: &mut B,
-    a: &BenchTrainArgs,
-    stats: impl Fn(&B) -> Option<SplitStats>,
-) -> anyhow::Result<Vec<Row>> {
+/// The benchmark's dataset: a small one, so that it builds in a moment.
+fn bench_dataset() -> anyhow::Result<dataset::Dataset> {
     let rig = Rig::preset("puma560")?;
     let collect = CollectConfig::walks(4, 500);
-    let ds = dataset::build(
+    Ok(dataset::build(
         &rig,
         &EnvConfig::default(),
         &collect,
         &RecombineConfig::default(),
         |_, _| {},
-    )?;
+    )?)
+}
+
+/// Every K > 1 of `--agents` as `visor train` trains it on the CPU: a cohort of lone runs on
+/// `threads` cores.
+fn cohorts_on(threads: usize, a: &BenchTrainArgs) -> anyhow::Result<Vec<Row>> {
+    let ds = bench_dataset()?;
     let mut rows = Vec::new();
-    for &agents in &a.agents {
-        for &batch in &a.batch {
-            for &critics in &a.critics {
-                let cfg = TrainConfig {
-                    batch,
-                    critics,
-                    steps: u64::MAX,
-                    ..TrainConfig::default()
-                };
-                let mut tr = Trainer::new(be, cfg, agents, &ds.transitions, 0.05)?;
-                let warm = (a.steps / 10).max(1);
-                for _ in 0..warm {
-                    tr.step(be);
-                }
-                be.sync();
-                let before = stats(be);
-                let t0 = Instant::now();
-                for _ in 0..a.steps {
-                    tr.step(be);
-                }
-                be.sync();
-                if let Some(e) = be.error() {
-                    anyhow::bail!("benchmark agents {agents} batch {batch} critics {critics}: {e}");
-                }
-                let secs = t0.elapsed().as_secs_f64();
-                let split = stats(be).zip(before).map(|(a, b)| SplitStats {
-                    runs: a.runs - b.runs,
-                    stolen: a.stolen - b.stolen,
-                    solo: a.solo - b.solo,
-                });
-                let sps = a.steps as f64 / secs;
-                let flops = tr.flops_per_step();
-                let bytes = tr.bytes_per_step();
-                rows.push(Row {
-                    backend: be.name(),
-                    contend: a.contend,
-                    batch,
-                    critics,
-                    agents,
-                    steps_per_s: sps,
-                    steps_per_s_aggregate: sps * agents as f64,
-                    mflop_per_step: flops / 1e6,
-                    gflops: flops * sps / 1e9,
-                    peak_gflops: None,
-                    of_peak: None,
-                    mb_per_step: bytes / 1e6,
-                    model_gbps: bytes * sps / 1e9,
-                    stream_gbps: None,
-                    of_stream: None,
-                    split,
-                });
-            }
+    for (agents, cfg) in configs(a).into_iter().filter(|(k, _)| *k > 1) {
+        let (batch, critics) = (cfg.batch, cfg.critics);
+        let mut c = Cohort::new(cfg, agents, threads, ds.transitions.clone(), 0.05)?;
+        let warm = (a.steps / 10).max(1);
+        c.train_to(warm);
+        let t0 = Instant::now();
+        c.train_to(warm + a.steps);
+        let sps = a.steps as f64 / t0.elapsed().as_secs_f64();
+        let m = Measured {
+            backend: format!("cpu cohort ({} thr)", c.threads()),
+            agents,
+            batch,
+            critics,
+            sps,
+            flops: c.flops_per_step(),
+            bytes: c.bytes_per_step(),
+        };
+        rows.push(Row {
+            cohort_stacks: Some(c.stacks().len()),
+            ..Row::new(m, a.contend)
+        });
+    }
+    Ok(rows)
+}
+
+fn train_on<B: Backend>(
+    be: &mut B,
+    a: &BenchTrainArgs,
+    stats: impl Fn(&B) -> Option<SplitStats>,
+) -> anyhow::Result<Vec<Row>> {
+    let ds = bench_dataset()?;
+    let mut rows = Vec::new();
+    for (agents, cfg) in configs(a) {
+        let (batch, critics) = (cfg.batch, cfg.critics);
+        let mut tr = Trainer::new(be, cfg, agents, &ds.transitions, 0.05)?;
+        let warm = (a.steps / 10).max(1);
+        for _ in 0..warm {
+            tr.step(be);
         }
+        be.sync();
+        let before = stats(be);
+        let t0 = Instant::now();
+        for _ in 0..a.steps {
+            tr.step(be);
+        }
+        be.sync();
+        if let Some(e) = be.error() {
+            anyhow::bail!("benchmark agents {agents} batch {batch} critics {critics}: {e}");
+        }
+        let secs = t0.elapsed().as_secs_f64();
+        let split = stats(be).zip(before).map(|(a, b)| SplitStats {
+            runs: a.runs - b.runs,
+            stolen: a.stolen - b.stolen,
+            solo: a.solo - b.solo,
+        });
+        let m = Measured {
+            backend: be.name(),
+            agents,
+            batch,
+            critics,
+            sps: a.steps as f64 / secs,
+            flops: tr.flops_per_step(),
+            bytes: tr.bytes_per_step(),
+        };
+        rows.push(Row {
+            split,
+            ..Row::new(m, a.contend)
+        });
     }
     Ok(rows)
 }

@@ -4,9 +4,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
-use visor_core::algo::run::{RunOptions, run as run_training};
-use visor_core::algo::{Algo, TrainConfig, Trainer, save_policy};
+use visor_core::algo::run::{RunOptions, Solo, Training, run_training};
+use visor_core::algo::{Algo, Cohort, TrainConfig, Trainer, save_policy};
 use visor_core::dataset::{self, Dataset};
+use visor_core::rig::RigSpec;
 use visor_core::tensor::{Backend, Cpu};
 
 use crate::args::{AlgoArg, TrainArgs};
@@ -65,42 +66,113 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     match choose(a.backend)? {
         Chosen::Cpu => {
             let threads = crate::backend::cpu_threads(a.threads)?;
-            let limit = visor_core::study::stack_limit(&cfg, &ds);
-            if a.agents > limit {
-                eprintln!(
-                    "note: on the CPU a stack of more than {limit} such agents trains slower per \
-                     agent than lone runs (their weights and moments outgrow the caches); \
-                     separate runs, or `visor sweep`, give the same policies faster"
-                );
+            if a.agents > 1 {
+                train_cohort(&a, cfg, ds, threads)
+            } else {
+                let mut be = Cpu::with_threads(threads);
+                let trainer = Trainer::from_transitions(
+                    &mut be,
+                    cfg.clone(),
+                    1,
+                    ds.transitions,
+                    ds.meta.env.action_bound as f32,
+                )?;
+                let mut run = Run::Solo(be, Box::new(trainer));
+                train_on(&mut run, &a, &cfg, &ds.meta.rig)
             }
-            train_on(&mut Cpu::with_threads(threads), &a, cfg, ds)
         }
-        Chosen::Gpu(mut g) => train_on(&mut g, &a, cfg, ds),
+        Chosen::Gpu(mut g) => {
+            let trainer = Trainer::from_transitions(
+                &mut g,
+                cfg.clone(),
+                a.agents,
+                ds.transitions,
+                ds.meta.env.action_bound as f32,
+            )?;
+            train_on(&mut Run::Solo(g, Box::new(trainer)), &a, &cfg, &ds.meta.rig)
+        }
     }
 }
 
-/// Trains on `ds`, which it consumes: the trainer takes the dataset's arrays as its own.
-fn train_on<B: Backend>(
-    be: &mut B,
+/// K agents on the CPU: lone runs (or small stacks) side by side on the cores, sharing the
+/// dataset, which beats one stack of all K (see `algo::Cohort`).
+fn train_cohort(
     a: &TrainArgs,
     cfg: TrainConfig,
     ds: Dataset,
+    threads: usize,
 ) -> anyhow::Result<()> {
-    let rig = ds.meta.rig.clone();
     let bound = ds.meta.env.action_bound as f32;
-    eprintln!("config: {}", serde_json::to_string(&cfg)?);
+    let cohort = Cohort::new(cfg.clone(), a.agents, threads, ds.transitions, bound)?;
+    let stacks = cohort.stacks();
+    let largest = stacks.iter().map(|s| s.1).max().unwrap_or(1);
+    let how = if largest == 1 {
+        format!("{} lone runs", stacks.len())
+    } else {
+        format!("{} stack(s) of up to {largest}", stacks.len())
+    };
     eprintln!(
-        "dataset: {} ({} transitions, arm {}), agents: {}, backend: {}",
+        "cpu: {} agents as {how} on {} thread(s), sharing one copy of the dataset",
+        a.agents,
+        cohort.threads()
+    );
+    let mut run: Run<Cpu> = Run::Cohort(cohort);
+    train_on(&mut run, a, &cfg, &ds.meta.rig)
+}
+
+/// What `visor train` drives: one trainer on its backend, or a CPU cohort.
+enum Run<B: Backend> {
+    Solo(B, Box<Trainer<B>>),
+    Cohort(Cohort),
+}
+
+impl<B: Backend> Run<B> {
+    fn session(&mut self) -> Box<dyn Training + '_> {
+        match self {
+            Run::Solo(be, trainer) => Box::new(Solo { be, trainer }),
+            Run::Cohort(c) => Box::new(c),
+        }
+    }
+
+    fn backend_name(&self) -> String {
+        match self {
+            Run::Solo(be, _) => be.name(),
+            Run::Cohort(c) => format!("cpu ({} thread(s), one per run)", c.threads()),
+        }
+    }
+
+    fn resume(&mut self, rig: &RigSpec, ck: &Path) -> visor_core::Result<()> {
+        match self {
+            Run::Solo(be, trainer) => trainer.load_checkpoint(be, rig, ck),
+            Run::Cohort(c) => c.load_checkpoint(rig, ck),
+        }
+    }
+
+    fn policy(&mut self, k: usize, rig: &RigSpec) -> visor_core::algo::Policy {
+        match self {
+            Run::Solo(be, trainer) => trainer.policy(be, k, rig),
+            Run::Cohort(c) => c.policy(k, rig),
+        }
+    }
+}
+
+/// Trains `run` (built on the dataset at `a.dataset`) and writes every agent's policy.
+fn train_on<B: Backend>(
+    run: &mut Run<B>,
+    a: &TrainArgs,
+    cfg: &TrainConfig,
+    rig: &RigSpec,
+) -> anyhow::Result<()> {
+    eprintln!("config: {}", serde_json::to_string(cfg)?);
+    eprintln!(
+        "dataset: {}, arm {}, agents: {}, backend: {}",
         a.dataset.display(),
-        ds.transitions.len(),
         rig.arm.name,
         a.agents,
-        be.name()
+        run.backend_name()
     );
-    let mut trainer = Trainer::from_transitions(be, cfg.clone(), a.agents, ds.transitions, bound)?;
     if let Some(ck) = &a.resume {
-        trainer.load_checkpoint(be, &rig, ck).context("--resume")?;
-        eprintln!("resumed at step {} from {}", trainer.step, ck.display());
+        run.resume(rig, ck).context("--resume")?;
     }
     let ckpt = a
         .checkpoint
@@ -116,11 +188,18 @@ fn train_on<B: Backend>(
         checkpoint_every: a.checkpoint_every,
         checkpoint_path: Some(ckpt),
     };
+    let mut session = run.session();
+    let first = session.step();
+    if a.resume.is_some() {
+        eprintln!(
+            "resumed at step {first} from {}",
+            a.resume.as_deref().unwrap_or(Path::new("")).display()
+        );
+    }
     let pb = bar(cfg.steps, "train");
-    pb.set_position(trainer.step);
+    pb.set_position(first);
     let start = Instant::now();
-    let first = trainer.step;
-    let last = run_training(be, &mut trainer, &rig, &opts, |st| {
+    let last = run_training(&mut *session, rig, &opts, |st| {
         let rate = (st.step - first) as f64 / start.elapsed().as_secs_f64().max(1e-9);
         pb.set_position(st.step);
         pb.set_message(format!(
@@ -130,16 +209,18 @@ fn train_on<B: Backend>(
     })?;
     pb.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
+    let step = session.step();
+    drop(session);
     for k in 0..a.agents {
         let p = agent_path(&a.out, k, a.agents);
-        save_policy(&trainer.policy(be, k, &rig), &p)?;
+        save_policy(&run.policy(k, rig), &p)?;
     }
-    let done = trainer.step - first;
+    let done = step - first;
     println!(
         "trained {} agent(s) of {:?} for {} steps in {:.1} s ({:.0} steps/s per agent)",
         a.agents,
         cfg.algo,
-        trainer.step,
+        step,
         secs,
         done as f64 / secs.max(1e-9)
     );

@@ -150,12 +150,13 @@ enum Net {
     CriticTarget,
 }
 
-/// Every (network, stack member, name prefix, part) a checkpoint holds, in file order; saving and
-/// loading both walk this one list.
-fn layout(agents: usize, critics: usize) -> Vec<(Net, usize, String, Part)> {
+/// Every (network, stack member, name prefix, part) a checkpoint holds for a trainer of `agents`
+/// agents that are agents `first..` of the run, in file order; saving and loading both walk
+/// this one list.
+fn layout(first: usize, agents: usize, critics: usize) -> Vec<(Net, usize, String, Part)> {
     let mut v = Vec::new();
     for k in 0..agents {
-        let p = format!("agents.{k}.");
+        let p = format!("agents.{}.", first + k);
         v.push((Net::Actor, k, format!("{p}actor."), Part::Param));
         v.push((
             Net::ActorTarget,
@@ -314,78 +315,149 @@ impl<B: Backend> Trainer<B> {
 
     /// Writes a full checkpoint (all agents, targets, Adam state) atomically.
     pub fn save_checkpoint(&self, be: &mut B, rig: &RigSpec, path: &Path) -> Result<()> {
-        let mut t = Vec::new();
-        for (net, g, prefix, part) in layout(self.agents, self.cfg.critics) {
-            export_mlp(be, self.net(net), g, &prefix, part, &mut t);
-        }
-        t.push(named(
-            "obs_mean".into(),
-            vec![self.state_dim],
-            &self.norm.mean,
-        ));
-        t.push(named(
-            "obs_std".into(),
-            vec![self.state_dim],
-            &self.norm.std,
-        ));
-        let meta = base_meta(
-            "checkpoint",
-            &self.cfg,
-            rig,
-            self.state_dim,
-            self.action_dim,
-            self.action_bound,
-            self.step,
-            self.agents,
-        )?;
-        atomic_write(path, &serialize(&t, meta)?)
+        save_checkpoint_of(&self.cfg, self.agents, rig, path, [(be, self, 0)])
     }
 
     /// Restores a checkpoint written by [`save_checkpoint`](Self::save_checkpoint) into a trainer
     /// built with the same config, agent count and dataset; errors name what differs.
     pub fn load_checkpoint(&mut self, be: &mut B, rig: &RigSpec, path: &Path) -> Result<()> {
+        let file = CheckpointFile::read(path)?;
+        let step = file.check(&self.cfg, self.agents, self, rig)?;
+        self.import_agents(be, &file.tensors()?, 0, path)?;
+        self.step = step;
+        Ok(())
+    }
+
+    /// This trainer's tensors, its agents named as agents `first..` of the run.
+    fn export_agents(&self, be: &mut B, first: usize, out: &mut Vec<Named>) {
+        for (net, g, prefix, part) in layout(first, self.agents, self.cfg.critics) {
+            export_mlp(be, self.net(net), g, &prefix, part, out);
+        }
+    }
+
+    /// Reads agents `first..first + self.agents` of a checkpoint into this trainer.
+    pub(crate) fn import_agents(
+        &mut self,
+        be: &mut B,
+        st: &SafeTensors<'_>,
+        first: usize,
+        path: &Path,
+    ) -> Result<()> {
+        for (net, g, prefix, part) in layout(first, self.agents, self.cfg.critics) {
+            import_mlp(be, st, self.net_mut(net), g, &prefix, part, path)?;
+        }
+        Ok(())
+    }
+}
+
+/// Writes one checkpoint of a run of `agents` agents of `cfg` held by `members`: each a trainer
+/// (on its backend) of consecutive agents starting at the index given, together every agent
+/// once. The run's dataset, normalisation and step are the first member's (all share them).
+pub(crate) fn save_checkpoint_of<'a, B: Backend + 'a>(
+    cfg: &TrainConfig,
+    agents: usize,
+    rig: &RigSpec,
+    path: &Path,
+    members: impl IntoIterator<Item = (&'a mut B, &'a Trainer<B>, usize)>,
+) -> Result<()> {
+    let mut t = Vec::new();
+    let mut lead: Option<&Trainer<B>> = None;
+    for (be, tr, first) in members {
+        tr.export_agents(be, first, &mut t);
+        lead.get_or_insert(tr);
+    }
+    let lead = lead.ok_or_else(|| Error::config("checkpoint", "no trainer to save"))?;
+    t.push(named(
+        "obs_mean".into(),
+        vec![lead.state_dim],
+        &lead.norm.mean,
+    ));
+    t.push(named(
+        "obs_std".into(),
+        vec![lead.state_dim],
+        &lead.norm.std,
+    ));
+    let meta = base_meta(
+        "checkpoint",
+        cfg,
+        rig,
+        lead.state_dim,
+        lead.action_dim,
+        lead.action_bound,
+        lead.step,
+        agents,
+    )?;
+    atomic_write(path, &serialize(&t, meta)?)
+}
+
+/// A checkpoint file read whole, to check against a run and restore into its trainers.
+pub(crate) struct CheckpointFile {
+    bytes: Vec<u8>,
+    path: std::path::PathBuf,
+}
+
+impl CheckpointFile {
+    pub fn read(path: &Path) -> Result<Self> {
         let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Ok(CheckpointFile {
+            bytes,
+            path: path.to_path_buf(),
+        })
+    }
+
+    pub fn tensors(&self) -> Result<SafeTensors<'_>> {
+        SafeTensors::deserialize(&self.bytes).map_err(|e| {
+            Error::bad_file(&self.path, format!("not a readable safetensors file: {e}"))
+        })
+    }
+
+    /// Checks that this checkpoint is of a run of `agents` agents of `cfg` (up to the step
+    /// budget, which a resume may raise) on the arm of `rig` and the dataset `like` trains on
+    /// (any trainer of the run); returns the step it was written at.
+    pub fn check<B: Backend>(
+        &self,
+        cfg: &TrainConfig,
+        agents: usize,
+        like: &Trainer<B>,
+        rig: &RigSpec,
+    ) -> Result<u64> {
+        let path = self.path.as_path();
         let bad = |r: String| Error::bad_file(path, r);
-        let st = SafeTensors::deserialize(&bytes)
-            .map_err(|e| bad(format!("not a readable safetensors file: {e}")))?;
-        let meta = read_meta(&bytes, path)?;
+        let st = self.tensors()?;
+        let meta = read_meta(&self.bytes, path)?;
         expect_meta(&meta, "kind", "checkpoint", path)?;
         expect_meta(&meta, "format_version", FORMAT_VERSION, path)?;
         expect_meta(&meta, "arm", &rig.arm.name, path)?;
-        expect_meta(&meta, "state_dim", &self.state_dim.to_string(), path)?;
-        expect_meta(&meta, "action_dim", &self.action_dim.to_string(), path)?;
-        expect_meta(&meta, "agents", &self.agents.to_string(), path)?;
-        let cfg: TrainConfig =
+        expect_meta(&meta, "state_dim", &like.state_dim.to_string(), path)?;
+        expect_meta(&meta, "action_dim", &like.action_dim.to_string(), path)?;
+        expect_meta(&meta, "agents", &agents.to_string(), path)?;
+        let saved: TrainConfig =
             serde_json::from_str(meta.get("config").map(String::as_str).unwrap_or(""))
                 .map_err(|e| bad(format!("metadata `config`: {e}")))?;
         // The step budget may change on resume (to train further); nothing else may.
         if (TrainConfig {
-            steps: self.cfg.steps,
-            ..cfg.clone()
-        }) != self.cfg
+            steps: cfg.steps,
+            ..saved.clone()
+        }) != *cfg
         {
             return Err(bad(format!(
                 "was trained with a different configuration; resume with the same flags (checkpoint: {})",
-                serde_json::to_string(&cfg).unwrap_or_default()
+                serde_json::to_string(&saved).unwrap_or_default()
             )));
         }
         let step: u64 = meta
             .get("step")
             .and_then(|s| s.parse().ok())
             .ok_or_else(|| bad("metadata `step` missing or not a number".into()))?;
-        for (net, g, prefix, part) in layout(self.agents, self.cfg.critics) {
-            import_mlp(be, &st, self.net_mut(net), g, &prefix, part, path)?;
-        }
-        let mean = tensor_f32(&st, "obs_mean", &[self.state_dim], path)?;
-        let std = tensor_f32(&st, "obs_std", &[self.state_dim], path)?;
-        if mean != self.norm.mean || std != self.norm.std {
+        let mean = tensor_f32(&st, "obs_mean", &[like.state_dim], path)?;
+        let std = tensor_f32(&st, "obs_std", &[like.state_dim], path)?;
+        if mean != like.norm.mean || std != like.norm.std {
             return Err(bad(
                 "normalisation statistics differ: the checkpoint was trained on another dataset"
                     .into(),
             ));
         }
-        self.step = step;
-        Ok(())
+        Ok(step)
     }
 }
 

@@ -1,6 +1,7 @@
 //! MN-MD3+BC and TD3+BC: configuration, the trainer, policies and checkpoints.
 
 pub mod checkpoint;
+mod cohort;
 mod config;
 mod encoding;
 mod policy;
@@ -8,7 +9,10 @@ pub mod run;
 mod trainer;
 
 pub use checkpoint::{load_policy, policy_from_bytes, policy_to_bytes, save_policy};
+pub use cohort::{Cohort, STACK_BYTES, cohort_stacks, stack_limit};
 pub use config::{ActorQ, Algo, BcWeight, TargetReduce, TrainConfig};
 pub use encoding::{InputMap, StateEncoding};
 pub use policy::{DenseLayer, FastActor, Policy, mlp_forward};
-pub use trainer::{Normalizer, StepStats, TrainMemory, Trainer, step_traffic, train_memory};
+pub use trainer::{
+    Normalizer, StepStats, TrainData, TrainMemory, Trainer, step_traffic, train_memory,
+};

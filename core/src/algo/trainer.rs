@@ -7,6 +7,8 @@
 
 use super::config::{ActorQ, BcWeight, TargetReduce, TrainConfig};
 use super::encoding::{InputMap, StateEncoding};
+use std::sync::Arc;
+
 use crate::dataset::Transitions;
 use crate::error::{Error, Result};
 use crate::nn::StackedMlp;
@@ -84,13 +86,184 @@ pub struct StepStats {
     pub critic_loss_per_agent: Vec<f32>,
 }
 
-struct DeviceData<B: Backend> {
+/// A logged step's sums per agent, before they are averaged into [`StepStats`].
+#[derive(Clone, Debug, Default)]
+pub(crate) struct StatParts {
+    pub step: u64,
+    /// Per agent: Σ over the minibatch of the critic loss, of the BC term, and mean |Q|.
+    pub critic: Vec<f32>,
+    pub bc: Vec<f32>,
+    pub q_abs: Vec<f32>,
+    /// Σ of the policy's Q over every agent's minibatch.
+    pub q_sum: f32,
+}
+
+impl StatParts {
+    /// Appends the parts of the agents that follow (a trainer of the next seeds).
+    pub fn extend(&mut self, next: StatParts) {
+        self.step = next.step;
+        self.critic.extend(next.critic);
+        self.bc.extend(next.bc);
+        self.q_abs.extend(next.q_abs);
+        self.q_sum += next.q_sum;
+    }
+
+    /// The averages over the agents, as the paper's losses.
+    pub fn stats(&self, cfg: &TrainConfig, action_dim: usize) -> StepStats {
+        let (k, bsz) = (self.critic.len() as f32, cfg.batch as f32);
+        let mean_q = self.q_sum / (k * bsz);
+        let ad = action_dim as f32;
+        let per_agent: Vec<f32> = self.critic.iter().map(|l| l / bsz).collect();
+        let q_term = self.q_abs.iter().map(|a| a.max(1e-6)).sum::<f32>() / k;
+        let (actor_loss, bc_loss) = match cfg.bc {
+            BcWeight::Paper { lambda } => {
+                let bc_mean = self.bc.iter().sum::<f32>() / (k * bsz);
+                (
+                    -lambda * mean_q / q_term + (1.0 - lambda) * bc_mean,
+                    bc_mean,
+                )
+            }
+            BcWeight::Td3bc { alpha } => {
+                let bc_mean = self.bc.iter().sum::<f32>() / (k * bsz * ad);
+                (-alpha * mean_q / q_term + bc_mean, bc_mean)
+            }
+        };
+        StepStats {
+            step: self.step,
+            critic_loss: per_agent.iter().sum::<f32>() / k,
+            actor_loss,
+            mean_q,
+            bc_loss,
+            critic_loss_per_agent: per_agent,
+        }
+    }
+}
+
+/// A dataset encoded, normalised and on the backend: what a [`Trainer`] samples its minibatches
+/// from. Trainers of one configuration that differ only in their seeds can share one
+/// ([`Trainer::sharing`]), so a [`Cohort`](super::Cohort) of K lone runs holds the data once
+/// instead of K times.
+pub struct TrainData<B: Backend> {
     obs: B::Buf,
     next_obs: B::Buf,
     act: B::Buf,
     rew: B::Buf,
     term: B::Buf,
     n: usize,
+    pub state_dim: usize,
+    pub action_dim: usize,
+    pub action_bound: f32,
+    /// The state encoding and error clip the deployed policy applies before `norm`.
+    pub input: InputMap,
+    pub norm: Normalizer,
+    /// `cfg.normalize` and `cfg.error_clip` of the encoding: a trainer of another setting
+    /// cannot share these arrays.
+    normalize: bool,
+    error_clip: Option<f32>,
+}
+
+impl<B: Backend> TrainData<B> {
+    /// Encodes `data` (the caller's: its arrays are encoded in place and handed to the backend)
+    /// as `cfg` says, with actions scaled by `action_bound` to [−1, 1] (as TD3+BC's D4RL tasks).
+    /// Checks the data, not the memory: [`Trainer::new`] and `Cohort::new` check that first.
+    pub fn encode(
+        be: &mut B,
+        cfg: &TrainConfig,
+        mut data: Transitions,
+        action_bound: f32,
+    ) -> Result<Self> {
+        check_data(&data, action_bound)?;
+        let (s_dim, a_dim, n) = (data.state_dim, data.action_dim, data.len());
+        let input = InputMap {
+            encoding: cfg.encoding,
+            error_clip: match cfg.encoding {
+                StateEncoding::Raw => f32::INFINITY,
+                StateEncoding::Error => cfg
+                    .error_clip
+                    .unwrap_or_else(|| InputMap::data_reach(&data.observations, s_dim)),
+            },
+        };
+        // Encoded in place, row by row through a copy of the row.
+        let mut raw = vec![0f32; s_dim];
+        let mut obs = std::mem::take(&mut data.observations);
+        let mut next_obs = std::mem::take(&mut data.next_observations);
+        for row in obs
+            .chunks_exact_mut(s_dim)
+            .chain(next_obs.chunks_exact_mut(s_dim))
+        {
+            raw.copy_from_slice(row);
+            input.encode_unclipped(&raw, row);
+        }
+        let norm = if cfg.normalize {
+            Normalizer::from_rows(&obs, s_dim)
+        } else {
+            Normalizer::identity(s_dim)
+        };
+        for row in obs
+            .chunks_exact_mut(s_dim)
+            .chain(next_obs.chunks_exact_mut(s_dim))
+        {
+            norm.apply_in_place(row);
+        }
+        let mut act = std::mem::take(&mut data.actions);
+        for a in &mut act {
+            *a = (*a / action_bound).clamp(-1.0, 1.0);
+        }
+        let term: Vec<f32> = data.terminals.iter().map(|&t| t as f32).collect();
+        Ok(TrainData {
+            obs: be.upload_vec(obs),
+            next_obs: be.upload_vec(next_obs),
+            act: be.upload_vec(act),
+            rew: be.upload_vec(std::mem::take(&mut data.rewards)),
+            term: be.upload_vec(term),
+            n,
+            state_dim: s_dim,
+            action_dim: a_dim,
+            action_bound,
+            input,
+            norm,
+            normalize: cfg.normalize,
+            error_clip: cfg.error_clip,
+        })
+    }
+
+    /// Transitions held.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Bytes of the arrays on the backend.
+    pub fn bytes(&self) -> u64 {
+        data_bytes(self.n, self.state_dim, self.action_dim)
+    }
+
+    /// Whether a trainer of `cfg` trains on exactly these arrays.
+    fn encodes_as(&self, cfg: &TrainConfig) -> bool {
+        self.input.encoding == cfg.encoding
+            && self.normalize == cfg.normalize
+            && self.error_clip == cfg.error_clip
+    }
+}
+
+/// Bytes of `n` transitions on the backend: s, s', a, r and the terminal flag as f32.
+fn data_bytes(n: usize, state_dim: usize, action_dim: usize) -> u64 {
+    4 * (n as u64) * (2 * state_dim + action_dim + 2) as u64
+}
+
+/// The checks on a dataset and action bound every trainer makes before it allocates.
+fn check_data(data: &Transitions, action_bound: f32) -> Result<()> {
+    if data.is_empty() {
+        return Err(Error::config("dataset", "has no transitions"));
+    }
+    data.check_shapes()?;
+    if !(action_bound > 0.0) {
+        return Err(Error::config("action_bound", "must be positive"));
+    }
+    Ok(())
 }
 
 /// One training run of K agents.
@@ -105,7 +278,7 @@ pub struct Trainer<B: Backend> {
     pub norm: Normalizer,
     /// Gradient steps done.
     pub step: u64,
-    data: DeviceData<B>,
+    data: Arc<TrainData<B>>,
     pub actor: StackedMlp<B>,
     pub actor_target: StackedMlp<B>,
     pub critic: StackedMlp<B>,
@@ -164,21 +337,13 @@ impl<B: Backend> Trainer<B> {
         be: &mut B,
         cfg: TrainConfig,
         agents: usize,
-        mut data: Transitions,
+        data: Transitions,
         action_bound: f32,
         owned: bool,
     ) -> Result<Self> {
         cfg.validate()?;
-        if agents == 0 {
-            return Err(Error::config("agents", "need at least one agent"));
-        }
-        if data.is_empty() {
-            return Err(Error::config("dataset", "has no transitions"));
-        }
-        data.check_shapes()?;
-        if !(action_bound > 0.0) {
-            return Err(Error::config("action_bound", "must be positive"));
-        }
+        check_agents(agents)?;
+        check_data(&data, action_bound)?;
         let (s_dim, a_dim, n) = (data.state_dim, data.action_dim, data.len());
         // The arrays handed over below are already resident when the dataset was the caller's
         // and the backend keeps host vectors as they are.
@@ -188,52 +353,42 @@ impl<B: Backend> Trainer<B> {
             0
         };
         check_memory(be, &cfg, agents, s_dim, a_dim, n, resident)?;
+        let data = Arc::new(TrainData::encode(be, &cfg, data, action_bound)?);
+        Ok(Self::assemble(be, cfg, agents, data))
+    }
+
+    /// K agents with seeds `cfg.seed + k` on arrays another trainer of the same configuration
+    /// (up to its seed and step budget) already holds: the same trainer, bit for bit, as
+    /// [`Trainer::new`] on the dataset `data` was encoded from, with nothing allocated for the
+    /// data.
+    pub fn sharing(
+        be: &mut B,
+        cfg: TrainConfig,
+        agents: usize,
+        data: &Arc<TrainData<B>>,
+    ) -> Result<Self> {
+        cfg.validate()?;
+        check_agents(agents)?;
+        if !data.encodes_as(&cfg) {
+            return Err(Error::config(
+                "encoding/normalize/error_clip",
+                "differ from those the shared dataset was encoded with",
+            ));
+        }
+        let (s, a, n) = (data.state_dim, data.action_dim, data.len());
+        check_memory(be, &cfg, agents, s, a, n, data.bytes())?;
+        Ok(Self::assemble(be, cfg, agents, Arc::clone(data)))
+    }
+
+    /// The dataset this trainer samples from.
+    pub fn data(&self) -> &Arc<TrainData<B>> {
+        &self.data
+    }
+
+    /// Allocates the networks and minibatch buffers of K agents on `data` (all checks done).
+    fn assemble(be: &mut B, cfg: TrainConfig, agents: usize, data: Arc<TrainData<B>>) -> Self {
+        let (s_dim, a_dim) = (data.state_dim, data.action_dim);
         let (k, m, bsz) = (agents, cfg.critics, cfg.batch);
-        let input = InputMap {
-            encoding: cfg.encoding,
-            error_clip: match cfg.encoding {
-                StateEncoding::Raw => f32::INFINITY,
-                StateEncoding::Error => cfg
-                    .error_clip
-                    .unwrap_or_else(|| InputMap::data_reach(&data.observations, s_dim)),
-            },
-        };
-        // Encoded in place, row by row through a copy of the row.
-        let mut raw = vec![0f32; s_dim];
-        let mut obs = std::mem::take(&mut data.observations);
-        let mut next_obs = std::mem::take(&mut data.next_observations);
-        for row in obs
-            .chunks_exact_mut(s_dim)
-            .chain(next_obs.chunks_exact_mut(s_dim))
-        {
-            raw.copy_from_slice(row);
-            input.encode_unclipped(&raw, row);
-        }
-        let norm = if cfg.normalize {
-            Normalizer::from_rows(&obs, s_dim)
-        } else {
-            Normalizer::identity(s_dim)
-        };
-        for row in obs
-            .chunks_exact_mut(s_dim)
-            .chain(next_obs.chunks_exact_mut(s_dim))
-        {
-            norm.apply_in_place(row);
-        }
-        let mut act = std::mem::take(&mut data.actions);
-        for a in &mut act {
-            *a = (*a / action_bound).clamp(-1.0, 1.0);
-        }
-        let term: Vec<f32> = data.terminals.iter().map(|&t| t as f32).collect();
-        let dev = DeviceData {
-            obs: be.upload_vec(obs),
-            next_obs: be.upload_vec(next_obs),
-            act: be.upload_vec(act),
-            rew: be.upload_vec(std::mem::take(&mut data.rewards)),
-            term: be.upload_vec(term),
-            n,
-        };
-        drop(data);
         let actor_sizes = layer_sizes(s_dim, &cfg.hidden, a_dim);
         let critic_sizes = layer_sizes(s_dim + a_dim, &cfg.hidden, 1);
         let actor_streams: Vec<_> = (0..k)
@@ -273,15 +428,15 @@ impl<B: Backend> Trainer<B> {
             };
             dq[g * bsz..(g + 1) * bsz].fill(v);
         }
-        Ok(Trainer {
+        Trainer {
             agents,
             state_dim: s_dim,
             action_dim: a_dim,
-            action_bound,
-            input,
-            norm,
+            action_bound: data.action_bound,
+            input: data.input,
+            norm: data.norm.clone(),
             step: 0,
-            data: dev,
+            data,
             actor,
             actor_target,
             critic,
@@ -311,7 +466,7 @@ impl<B: Backend> Trainer<B> {
                 .map(|j| (cfg.seed + j) ^ STREAM_NOISE)
                 .collect(),
             cfg,
-        })
+        }
     }
 
     fn concat(
@@ -461,39 +616,20 @@ impl<B: Backend> Trainer<B> {
 
     /// Reads back the losses of the last step (the only readback during training).
     pub fn stats(&mut self, be: &mut B) -> StepStats {
-        let (k, bsz) = (self.agents as f32, self.cfg.batch as f32);
-        let cl = be.read(&self.critic_loss);
-        let bc = be.read(&self.bc_loss);
-        let qa = be.read(&self.q_abs);
-        let qs = be.read(&self.q_sum)[0];
-        let mean_q = qs / (k * bsz);
-        let ad = self.action_dim as f32;
-        let per_agent: Vec<f32> = cl.iter().map(|l| l / bsz).collect();
-        let (actor_loss, bc_loss) = match self.cfg.bc {
-            BcWeight::Paper { lambda } => {
-                let bc_mean = bc.iter().sum::<f32>() / (k * bsz);
-                let q_term = qa.iter().map(|a| a.max(1e-6)).sum::<f32>() / k;
-                (
-                    -lambda * mean_q / q_term + (1.0 - lambda) * bc_mean,
-                    bc_mean,
-                )
-            }
-            BcWeight::Td3bc { alpha } => {
-                let bc_mean = bc.iter().sum::<f32>() / (k * bsz * ad);
-                let q_term = qa.iter().map(|a| a.max(1e-6)).sum::<f32>() / k;
-                (-alpha * mean_q / q_term + bc_mean, bc_mean)
-            }
-        };
-        StepStats {
-            step: self.step,
-            critic_loss: per_agent.iter().sum::<f32>() / k,
-            actor_loss,
-            mean_q,
-            bc_loss,
-            critic_loss_per_agent: per_agent,
-        }
+        self.stat_parts(be).stats(&self.cfg, self.action_dim)
     }
 
+    /// The per-agent sums [`stats`](Self::stats) is computed from, which trainers of
+    /// consecutive agents concatenate into the statistics of the whole set.
+    pub(crate) fn stat_parts(&mut self, be: &mut B) -> StatParts {
+        StatParts {
+            step: self.step,
+            critic: be.read(&self.critic_loss),
+            bc: be.read(&self.bc_loss),
+            q_abs: be.read(&self.q_abs),
+            q_sum: be.read(&self.q_sum)[0],
+        }
+    }
     /// Bytes of every buffer this trainer holds on `be`, which [`train_memory`] predicts from
     /// the configuration before anything is allocated.
     pub fn buffer_bytes(&self, be: &B) -> u64 {
@@ -614,8 +750,16 @@ pub fn step_traffic(cfg: &TrainConfig, agents: usize, state_dim: usize, action_d
     traffic(pc, pa, cfg.policy_delay as f64)
 }
 
-/// Refuses a run whose buffers the backend cannot hold, before any is allocated.
-fn check_memory<B: Backend>(
+fn check_agents(agents: usize) -> Result<()> {
+    if agents == 0 {
+        return Err(Error::config("agents", "need at least one agent"));
+    }
+    Ok(())
+}
+
+/// Refuses a run whose buffers the backend cannot hold, before any is allocated; `resident`
+/// bytes of them are already allocated (the dataset's arrays, held elsewhere).
+pub(crate) fn check_memory<B: Backend>(
     be: &B,
     cfg: &TrainConfig,
     agents: usize,

@@ -183,16 +183,17 @@ fn one_setting(
     // One trainer per seed, each run a whole evaluation window at a time: a stacked agent
     // trains bit for bit as a lone run of its seed, and lone runs keep their weights and
     // moments in cache where a stack of 256-256 agents streams them all on every op (see
-    // `jobs::STACK_BYTES`).
-    let mut trainers = (0..cfg.seeds)
-        .map(|a| {
-            let seed = TrainConfig {
-                seed: tc.seed + a as u64,
-                ..tc.clone()
-            };
-            Trainer::new(&mut be, seed, 1, data, bound)
-        })
-        .collect::<Result<Vec<_>>>()?;
+    // `algo::STACK_BYTES`). They share the first one's copy of the data.
+    let first = Trainer::new(&mut be, tc.clone(), 1, data, bound)?;
+    let shared = first.data().clone();
+    let mut trainers = vec![first];
+    for a in 1..cfg.seeds {
+        let seed = TrainConfig {
+            seed: tc.seed + a as u64,
+            ..tc.clone()
+        };
+        trainers.push(Trainer::sharing(&mut be, seed, 1, &shared)?);
+    }
     let gamma = tc.gamma as f64;
     let mut curve = Vec::new();
     let mut step = 0;

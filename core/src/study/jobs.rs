@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use crate::algo::run::{RunOptions, run as run_training};
-use crate::algo::{Policy, TrainConfig, Trainer, save_policy, step_traffic, train_memory};
+use crate::algo::{Policy, TrainConfig, Trainer, save_policy, train_memory};
 use crate::dataset::Dataset;
 use crate::error::{Error, Result};
 use crate::tensor::{Backend, Cpu};
@@ -22,23 +22,9 @@ pub struct TrainJob {
     pub outs: Vec<PathBuf>,
 }
 
-/// A stack of agents trains as one only while its modelled traffic per step
-/// ([`step_traffic`]) stays within this many bytes; [`train_all`] cuts a job with more agents
-/// into stacks that do (one agent at least) and runs them as jobs of their own. Stacking saves
-/// per-op overhead and nothing else: every agent has its own weights and moments. Past the
-/// caches a stack streams every agent's state on every op, where lone runs keep theirs close.
-/// Agent-steps/s of a stack against one agent, batch 8, M = 3, one core of a Zen 4 EPYC (1 MB
-/// L2, 32 MB L3; modelled traffic of the stack in brackets):
-///
-/// | hidden | 2 agents | 4 | 8 | 16 |
-/// |---|---|---|---|---|
-/// | 32-32 | 1.10 (0.5 MB) | 1.10 (0.9) | 1.12 (1.9) | 1.13 (3.7) |
-/// | 64-64 | 1.03 (1.6) | 1.01 (3.2) | 0.99 (6.3) | 1.00 (12.6) |
-/// | 128-128 | 1.00 (5.7) | 0.99 (11.4) | 0.83 (22.8) | 0.65 (45.6) |
-/// | 256-256 (the paper's) | 0.95 (21.6) | 0.68 (43.3) | 0.53 (86.5) | 0.40 (173) |
-pub const STACK_BYTES: f64 = 12e6;
-
-/// `job` cut into stacks of at most as many agents as keep a stack within [`STACK_BYTES`]
+/// `job` cut into stacks of at most as many agents as keep a stack within [`STACK_BYTES`](crate::algo::STACK_BYTES)
+/// (stacking saves per-op overhead only; past the caches a stack streams every agent's state on
+/// every op, where lone runs keep theirs close)
 /// (consecutive seeds, their output paths with them). A stacked agent trains bit for bit as a
 /// lone run of its seed, so the cut changes no policy.
 pub fn stacks(job: &TrainJob, ds: &Dataset) -> Vec<TrainJob> {
@@ -60,12 +46,11 @@ pub fn stacks(job: &TrainJob, ds: &Dataset) -> Vec<TrainJob> {
         .collect()
 }
 
-/// The most agents of `cfg` on `ds` that one CPU stack holds within [`STACK_BYTES`] (at least
+/// The most agents of `cfg` on `ds` that one CPU stack holds within [`STACK_BYTES`](crate::algo::STACK_BYTES) (at least
 /// one).
 pub fn stack_limit(cfg: &TrainConfig, ds: &Dataset) -> usize {
     let t = &ds.transitions;
-    let one = step_traffic(cfg, 1, t.state_dim, t.action_dim);
-    ((STACK_BYTES / one).floor() as usize).max(1)
+    crate::algo::stack_limit(cfg, t.state_dim, t.action_dim)
 }
 
 /// Runs `jobs` on `threads` threads (at least 1); returns each job's policies, in job order.

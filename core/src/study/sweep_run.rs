@@ -238,7 +238,7 @@ pub fn ibvs_reference(plan: &SweepPlan) -> Result<BTreeMap<String, f64>> {
 
 /// Runs the jobs that `out` does not hold yet on this machine's cores (`threads` trainings at
 /// once; a point's missing seeds train stacked where the stack stays small enough to gain by it,
-/// see `jobs::STACK_BYTES`), then assembles the report from every job's
+/// see `algo::STACK_BYTES`), then assembles the report from every job's
 /// result. Returns the report and how many jobs were already done.
 pub fn run_sweep(
     plan: &SweepPlan,
