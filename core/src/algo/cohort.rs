@@ -21,7 +21,9 @@ use super::checkpoint::{CheckpointFile, save_checkpoint_of};
 use super::config::TrainConfig;
 use super::policy::Policy;
 use super::run::Training;
-use super::trainer::{StatParts, StepStats, TrainData, Trainer, check_memory, step_traffic};
+use super::trainer::{
+    StatParts, StepStats, TrainData, Trainer, check_memory, handed_over_bytes, step_traffic,
+};
 use crate::dataset::Transitions;
 use crate::error::{Error, Result};
 use crate::rig::RigSpec;
@@ -67,6 +69,14 @@ struct Member {
     first: usize,
 }
 
+impl Member {
+    fn train_to(&mut self, step: u64) {
+        while self.tr.step < step {
+            self.tr.step(&mut self.be);
+        }
+    }
+}
+
 /// K agents of one configuration (seeds `cfg.seed + k`) trained as stacks side by side on the
 /// CPU's cores, in step at every log point.
 pub struct Cohort {
@@ -95,10 +105,9 @@ impl Cohort {
         }
         let (s, a, n) = (data.state_dim, data.action_dim, data.len());
         let mut be = Cpu::new();
-        // The arrays are the caller's and the CPU keeps them as its buffers.
-        let resident = 4 * (n as u64) * (2 * s + a + 1) as u64;
         if n > 0 {
-            check_memory(&be, &cfg, agents, s, a, n, resident)?;
+            // The arrays are the caller's and the CPU keeps them as its buffers.
+            check_memory(&be, &cfg, agents, s, a, n, handed_over_bytes(n, s, a))?;
         }
         let data = Arc::new(TrainData::encode(&mut be, &cfg, data, action_bound)?);
         let threads = threads.max(1);
@@ -189,6 +198,10 @@ impl Training for Cohort {
     /// Each core takes the next stack that is behind and trains it to `step`.
     fn train_to(&mut self, step: u64) {
         let workers = self.threads();
+        if workers == 1 {
+            self.members.iter_mut().for_each(|m| m.train_to(step));
+            return;
+        }
         let queue = Mutex::new(self.members.iter_mut().collect::<Vec<_>>());
         std::thread::scope(|s| {
             for _ in 0..workers {
@@ -197,9 +210,7 @@ impl Training for Cohort {
                         let Some(m) = queue.lock().expect("queue").pop() else {
                             break;
                         };
-                        while m.tr.step < step {
-                            m.tr.step(&mut m.be);
-                        }
+                        m.train_to(step);
                     }
                 });
             }

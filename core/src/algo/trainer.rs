@@ -5,10 +5,10 @@
 //! i of agent k). All buffers are allocated in [`Trainer::new`]; [`Trainer::step`] allocates
 //! nothing and reads nothing back.
 
-use super::config::{ActorQ, BcWeight, TargetReduce, TrainConfig};
-use super::encoding::{InputMap, StateEncoding};
 use std::sync::Arc;
 
+use super::config::{ActorQ, BcWeight, TargetReduce, TrainConfig};
+use super::encoding::{InputMap, StateEncoding};
 use crate::dataset::Transitions;
 use crate::error::{Error, Result};
 use crate::nn::StackedMlp;
@@ -254,6 +254,13 @@ fn data_bytes(n: usize, state_dim: usize, action_dim: usize) -> u64 {
     4 * (n as u64) * (2 * state_dim + action_dim + 2) as u64
 }
 
+/// Bytes of the arrays of `n` transitions that a trainer built on a dataset the caller hands
+/// over keeps as its buffers on a backend that keeps host vectors (s, s', a, r: all but the
+/// terminal flags, which are bytes in the dataset and f32 on the backend).
+pub(crate) fn handed_over_bytes(n: usize, state_dim: usize, action_dim: usize) -> u64 {
+    4 * (n as u64) * (2 * state_dim + action_dim + 1) as u64
+}
+
 /// The checks on a dataset and action bound every trainer makes before it allocates.
 fn check_data(data: &Transitions, action_bound: f32) -> Result<()> {
     if data.is_empty() {
@@ -348,7 +355,7 @@ impl<B: Backend> Trainer<B> {
         // The arrays handed over below are already resident when the dataset was the caller's
         // and the backend keeps host vectors as they are.
         let resident = if owned && be.upload_vec_moves() {
-            4 * (n as u64) * (2 * s_dim + a_dim + 1) as u64
+            handed_over_bytes(n, s_dim, a_dim)
         } else {
             0
         };
