@@ -400,6 +400,55 @@ fn gpu_backend_trains_stacked_agents_or_explains() {
 
 /// `visor bench train --contend N` runs beside N busy processes of its own, reports what the
 /// two-thread split did, and leaves no busy process behind.
+/// `visor bench train --agents K` times K > 1 both as one stack and as `visor train`'s cohort
+/// of lone runs: the same work per step (FLOPs, modelled traffic), each row's aggregate rate K
+/// times its per-agent rate.
+#[test]
+fn bench_times_cohorts_beside_stacks() {
+    let o = visor_ok(&[
+        "bench",
+        "train",
+        "--agents",
+        "1,3",
+        "--batch",
+        "8",
+        "--critics",
+        "2",
+        "--threads",
+        "2",
+        "--steps",
+        "20",
+        "--json",
+    ]);
+    let rows: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 3, "{rows:?}");
+    let (stack, cohort) = (&rows[1], &rows[2]);
+    assert_eq!(
+        (stack["agents"].as_u64(), cohort["agents"].as_u64()),
+        (Some(3), Some(3))
+    );
+    assert!(
+        cohort["backend"]
+            .as_str()
+            .unwrap()
+            .starts_with("cpu cohort"),
+        "{cohort}"
+    );
+    assert_eq!(cohort["cohort_stacks"], 3, "256-256 agents train alone");
+    assert!(stack["cohort_stacks"].is_null());
+    assert_eq!(stack["mflop_per_step"], cohort["mflop_per_step"]);
+    assert_eq!(stack["mb_per_step"], cohort["mb_per_step"]);
+    for r in rows {
+        let (one, all) = (
+            r["steps_per_s"].as_f64().unwrap(),
+            r["steps_per_s_aggregate"].as_f64().unwrap(),
+        );
+        let k = r["agents"].as_f64().unwrap();
+        assert!(one > 0.0 && (all - k * one).abs() <= 1e-9 * all, "{r}");
+    }
+}
+
 #[test]
 fn bench_contend_runs_beside_its_own_busy_processes() {
     let o = visor_ok(&[
