@@ -178,6 +178,19 @@ fn bad_training_input_is_explained() {
         &[
             "train",
             "--dataset",
+            &ds,
+            "--agents",
+            "0",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &["--agents 0", "at least one agent"],
+    );
+    assert!(!out.exists(), "nothing written for --agents 0");
+    visor_err(
+        &[
+            "train",
+            "--dataset",
             "missing.visor",
             "--out",
             out.to_str().unwrap(),
@@ -210,6 +223,24 @@ fn bad_training_input_is_explained() {
         ],
         &["--resume"],
     );
+    // The same through a CPU cohort of agents.
+    visor_err(
+        &[
+            "train",
+            "--dataset",
+            &ds,
+            "--steps",
+            "10",
+            "--agents",
+            "3",
+            "--out",
+            out.to_str().unwrap(),
+            "--resume",
+            junk.to_str().unwrap(),
+        ],
+        &["--resume", "junk.safetensors"],
+    );
+    assert!(!d.join("p-0.safetensors").exists());
     // Networks far beyond the machine's memory: an error naming them, not an allocation abort
     // (where the OS tells what is available, as Linux does).
     if cfg!(target_os = "linux") {

@@ -61,6 +61,9 @@ pub fn config_from_args(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
 }
 
 pub fn run(a: TrainArgs) -> anyhow::Result<()> {
+    if a.agents == 0 {
+        anyhow::bail!("--agents 0: need at least one agent");
+    }
     let cfg = config_from_args(&a)?;
     let ds = dataset::load(&a.dataset)?;
     match choose(a.backend)? {
@@ -73,7 +76,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
                 let trainer = Trainer::from_transitions(
                     &mut be,
                     cfg.clone(),
-                    1,
+                    a.agents,
                     ds.transitions,
                     ds.meta.env.action_bound as f32,
                 )?;
