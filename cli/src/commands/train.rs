@@ -137,6 +137,14 @@ impl<B: Backend> Run<B> {
         }
     }
 
+    /// Transitions the run samples from.
+    fn transitions(&self) -> usize {
+        match self {
+            Run::Solo(_, trainer) => trainer.data().len(),
+            Run::Cohort(c) => c.data().len(),
+        }
+    }
+
     fn backend_name(&self) -> String {
         match self {
             Run::Solo(be, _) => be.name(),
@@ -168,8 +176,9 @@ fn train_on<B: Backend>(
 ) -> anyhow::Result<()> {
     eprintln!("config: {}", serde_json::to_string(cfg)?);
     eprintln!(
-        "dataset: {}, arm {}, agents: {}, backend: {}",
+        "dataset: {} ({} transitions, arm {}), agents: {}, backend: {}",
         a.dataset.display(),
+        run.transitions(),
         rig.arm.name,
         a.agents,
         run.backend_name()
