@@ -3,10 +3,11 @@
 //! `visor reproduce` and `visor sweep` both train through here.
 
 use std::path::PathBuf;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
+use crate::algo::check_memory;
 use crate::algo::run::{RunOptions, run as run_training};
-use crate::algo::{Policy, TrainConfig, Trainer, save_policy, train_memory};
+use crate::algo::{Policy, TrainConfig, TrainData, Trainer, save_policy, train_memory};
 use crate::dataset::Dataset;
 use crate::error::{Error, Result};
 use crate::tensor::{Backend, Cpu};
@@ -98,8 +99,27 @@ pub fn train_all(
         })
         .collect();
     let threads = threads_that_fit(threads, &need, crate::memory::available());
-    let trained = parallel_map(cut, threads, |job| {
-        train_stack(&mut Cpu::new(), &datasets[job.dataset], &job, progress)
+    // The stacks of one job (its seeds) share one encoded copy of its dataset.
+    let shared: Vec<Mutex<JobData>> = jobs.iter().map(|_| Mutex::default()).collect();
+    for &i in &owner {
+        shared[i].lock().expect("job data").left += 1;
+    }
+    let stacks: Vec<(usize, TrainJob)> = owner.iter().copied().zip(cut).collect();
+    let trained = parallel_map(stacks, threads, |(i, job)| {
+        let ds = &datasets[job.dataset];
+        let mut be = Cpu::new();
+        let data = shared_data(&shared[i], &mut be, ds, &job);
+        let pols = data.and_then(|d| {
+            let tr = Trainer::sharing(&mut be, job.cfg.clone(), job.agents, &d);
+            train_trainer(&mut be, tr, ds, &job, progress)
+        });
+        // The last stack of the job lets its copy go.
+        let mut slot = shared[i].lock().expect("job data");
+        slot.left -= 1;
+        if slot.left == 0 {
+            slot.data = None;
+        }
+        pols
     })?;
     let mut out: Vec<Vec<Policy>> = jobs.iter().map(|_| Vec::new()).collect();
     for (i, pols) in owner.into_iter().zip(trained) {
@@ -163,6 +183,42 @@ pub fn parallel_map<T: Send, R: Send>(
     rs.into_iter().map(|(_, r)| r).collect()
 }
 
+/// A job's encoded dataset while any of its stacks is still to train: built by the first that
+/// starts, dropped by the last that ends.
+#[derive(Default)]
+struct JobData {
+    data: Option<Arc<TrainData<Cpu>>>,
+    left: usize,
+}
+
+/// The encoded dataset of `job`'s job, encoding it (after the memory check of a trainer of
+/// its own) if no stack of the job has yet. The lock is held while encoding: another stack of
+/// the job waits for the copy rather than make its own.
+fn shared_data(
+    slot: &Mutex<JobData>,
+    be: &mut Cpu,
+    ds: &Dataset,
+    job: &TrainJob,
+) -> Result<Arc<TrainData<Cpu>>> {
+    let mut slot = slot.lock().expect("job data");
+    if let Some(d) = &slot.data {
+        return Ok(Arc::clone(d));
+    }
+    let t = &ds.transitions;
+    let (cfg, bound) = (&job.cfg, ds.meta.env.action_bound as f32);
+    let named = |e: Error| Error::config("training", format!("{}: {e}", job_name(job)));
+    if !t.is_empty() {
+        check_memory(be, cfg, job.agents, t.state_dim, t.action_dim, t.len(), 0).map_err(named)?;
+    }
+    let d = Arc::new(TrainData::encode(be, cfg, t.clone(), bound).map_err(named)?);
+    slot.data = Some(Arc::clone(&d));
+    Ok(d)
+}
+
+fn job_name(job: &TrainJob) -> String {
+    format!("{:?} seed {}", job.cfg.algo, job.cfg.seed)
+}
+
 /// Trains one job's stacked agents on `be` (any backend), writing each policy to its path;
 /// `progress` gets agent-steps.
 pub fn train_stack<B: Backend>(
@@ -171,15 +227,26 @@ pub fn train_stack<B: Backend>(
     job: &TrainJob,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<Vec<Policy>> {
-    let job_name = || format!("{:?} seed {}", job.cfg.algo, job.cfg.seed);
-    let mut tr = Trainer::new(
+    let tr = Trainer::new(
         be,
         job.cfg.clone(),
         job.agents,
         &ds.transitions,
         ds.meta.env.action_bound as f32,
-    )
-    .map_err(|e| Error::config("training", format!("{}: {e}", job_name())))?;
+    );
+    train_trainer(be, tr, ds, job, progress)
+}
+
+/// [`train_stack`] of a trainer already built (or the error building it gave).
+fn train_trainer<B: Backend>(
+    be: &mut B,
+    tr: Result<Trainer<B>>,
+    ds: &Dataset,
+    job: &TrainJob,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<Vec<Policy>> {
+    let job_name = || job_name(job);
+    let mut tr = tr.map_err(|e| Error::config("training", format!("{}: {e}", job_name())))?;
     // The same loop as `visor train` (NaN/Inf guard at every log point).
     let opts = RunOptions {
         log_every: 1000,
