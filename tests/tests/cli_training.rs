@@ -209,37 +209,28 @@ fn bad_training_input_is_explained() {
         ],
         &["junk.safetensors"],
     );
-    visor_err(
-        &[
-            "train",
-            "--dataset",
-            &ds,
-            "--steps",
-            "10",
-            "--out",
-            out.to_str().unwrap(),
-            "--resume",
-            junk.to_str().unwrap(),
-        ],
-        &["--resume"],
-    );
-    // The same through a CPU cohort of agents.
-    visor_err(
-        &[
-            "train",
-            "--dataset",
-            &ds,
-            "--steps",
-            "10",
-            "--agents",
-            "3",
-            "--out",
-            out.to_str().unwrap(),
-            "--resume",
-            junk.to_str().unwrap(),
-        ],
-        &["--resume", "junk.safetensors"],
-    );
+    // One trainer, and a CPU cohort of agents.
+    for (agents, names) in [
+        ("1", &["--resume"][..]),
+        ("3", &["--resume", "junk.safetensors"]),
+    ] {
+        visor_err(
+            &[
+                "train",
+                "--dataset",
+                &ds,
+                "--steps",
+                "10",
+                "--agents",
+                agents,
+                "--out",
+                out.to_str().unwrap(),
+                "--resume",
+                junk.to_str().unwrap(),
+            ],
+            names,
+        );
+    }
     assert!(!d.join("p-0.safetensors").exists());
     // Networks far beyond the machine's memory: an error naming them, not an allocation abort
     // (where the OS tells what is available, as Linux does).

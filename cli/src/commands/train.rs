@@ -72,29 +72,23 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             if a.agents > 1 {
                 train_cohort(&a, cfg, ds, threads)
             } else {
-                let mut be = Cpu::with_threads(threads);
-                let trainer = Trainer::from_transitions(
-                    &mut be,
-                    cfg.clone(),
-                    a.agents,
-                    ds.transitions,
-                    ds.meta.env.action_bound as f32,
-                )?;
-                let mut run = Run::Solo(be, Box::new(trainer));
-                train_on(&mut run, &a, &cfg, &ds.meta.rig)
+                train_solo(Cpu::with_threads(threads), &a, cfg, ds)
             }
         }
-        Chosen::Gpu(mut g) => {
-            let trainer = Trainer::from_transitions(
-                &mut g,
-                cfg.clone(),
-                a.agents,
-                ds.transitions,
-                ds.meta.env.action_bound as f32,
-            )?;
-            train_on(&mut Run::Solo(g, Box::new(trainer)), &a, &cfg, &ds.meta.rig)
-        }
+        Chosen::Gpu(g) => train_solo(g, &a, cfg, ds),
     }
+}
+
+/// All `--agents` in one trainer on `be`, which takes the dataset's arrays as its own.
+fn train_solo<B: Backend>(
+    mut be: B,
+    a: &TrainArgs,
+    cfg: TrainConfig,
+    ds: Dataset,
+) -> anyhow::Result<()> {
+    let bound = ds.meta.env.action_bound as f32;
+    let trainer = Trainer::from_transitions(&mut be, cfg.clone(), a.agents, ds.transitions, bound)?;
+    train_on(&mut Run::Solo(be, Box::new(trainer)), a, &cfg, &ds.meta.rig)
 }
 
 /// K agents on the CPU: lone runs (or small stacks) side by side on the cores, sharing the

@@ -14,6 +14,7 @@
 //! same bits as two, so a cohort's policies are those of one stacked trainer of all K agents
 //! on any backend and thread count; its checkpoints are the same file and resume either way.
 
+use std::borrow::Cow;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
@@ -21,11 +22,9 @@ use super::checkpoint::{CheckpointFile, save_checkpoint_of};
 use super::config::TrainConfig;
 use super::policy::Policy;
 use super::run::Training;
-use super::trainer::{
-    StatParts, StepStats, TrainData, Trainer, check_memory, handed_over_bytes, step_traffic,
-};
+use super::trainer::{StatParts, StepStats, TrainData, Trainer, step_traffic};
 use crate::dataset::Transitions;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::rig::RigSpec;
 use crate::tensor::Cpu;
 
@@ -71,9 +70,7 @@ struct Member {
 
 impl Member {
     fn train_to(&mut self, step: u64) {
-        while self.tr.step < step {
-            self.tr.step(&mut self.be);
-        }
+        self.tr.train_to(&mut self.be, step);
     }
 }
 
@@ -91,7 +88,7 @@ impl Cohort {
     /// Sets up `agents` agents of `cfg` on `data` (taken over: encoded in place and held once)
     /// with actions bounded by `action_bound`, to train on `threads` cores in stacks of at
     /// most [`stack_limit`] agents. Refuses, before allocating anything, what [`Trainer::new`]
-    /// would refuse for one stack of all of them.
+    /// would refuse for one stack of all of them ([`TrainData::new`]).
     pub fn new(
         cfg: TrainConfig,
         agents: usize,
@@ -99,17 +96,15 @@ impl Cohort {
         data: Transitions,
         action_bound: f32,
     ) -> Result<Self> {
-        cfg.validate()?;
-        if agents == 0 {
-            return Err(Error::config("agents", "need at least one agent"));
-        }
-        let (s, a, n) = (data.state_dim, data.action_dim, data.len());
+        let (s, a) = (data.state_dim, data.action_dim);
         let mut be = Cpu::new();
-        if n > 0 {
-            // The arrays are the caller's and the CPU keeps them as its buffers.
-            check_memory(&be, &cfg, agents, s, a, n, handed_over_bytes(n, s, a))?;
-        }
-        let data = Arc::new(TrainData::encode(&mut be, &cfg, data, action_bound)?);
+        let data = Arc::new(TrainData::new(
+            &mut be,
+            &cfg,
+            agents,
+            Cow::Owned(data),
+            action_bound,
+        )?);
         let threads = threads.max(1);
         let mut members = Vec::new();
         let mut spare = Some(be);

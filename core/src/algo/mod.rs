@@ -13,7 +13,6 @@ pub use cohort::{Cohort, STACK_BYTES, cohort_stacks, stack_limit};
 pub use config::{ActorQ, Algo, BcWeight, TargetReduce, TrainConfig};
 pub use encoding::{InputMap, StateEncoding};
 pub use policy::{DenseLayer, FastActor, Policy, mlp_forward};
-pub(crate) use trainer::check_memory;
 pub use trainer::{
     Normalizer, StepStats, TrainData, TrainMemory, Trainer, step_traffic, train_memory,
 };

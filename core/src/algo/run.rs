@@ -73,9 +73,7 @@ impl<B: Backend> Training for Solo<'_, B> {
     }
 
     fn train_to(&mut self, step: u64) {
-        while self.trainer.step < step {
-            self.trainer.step(self.be);
-        }
+        self.trainer.train_to(self.be, step);
     }
 
     fn stats(&mut self) -> StepStats {

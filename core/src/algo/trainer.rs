@@ -5,6 +5,7 @@
 //! i of agent k). All buffers are allocated in [`Trainer::new`]; [`Trainer::step`] allocates
 //! nothing and reads nothing back.
 
+use std::borrow::Cow;
 use std::sync::Arc;
 
 use super::config::{ActorQ, BcWeight, TargetReduce, TrainConfig};
@@ -163,17 +164,33 @@ pub struct TrainData<B: Backend> {
 }
 
 impl<B: Backend> TrainData<B> {
-    /// Encodes `data` (the caller's: its arrays are encoded in place and handed to the backend)
-    /// as `cfg` says, with actions scaled by `action_bound` to [−1, 1] (as TD3+BC's D4RL tasks).
-    /// Checks the data, not the memory: [`Trainer::new`] and `Cohort::new` check that first.
-    pub fn encode(
+    /// Encodes `data` as `cfg` says, with actions scaled by `action_bound` to [−1, 1] (as
+    /// TD3+BC's D4RL tasks), for trainers of `agents` agents in all: its arrays are encoded in
+    /// place and handed to the backend. First it makes every check a trainer makes before it
+    /// allocates (the config, the agent count, the data, and the memory for the data and all
+    /// `agents` agents' buffers); a borrowed dataset is copied only once they pass, an owned one
+    /// (the caller's, already in memory) is not copied at all.
+    pub fn new(
         be: &mut B,
         cfg: &TrainConfig,
-        mut data: Transitions,
+        agents: usize,
+        data: Cow<'_, Transitions>,
         action_bound: f32,
     ) -> Result<Self> {
+        cfg.validate()?;
+        check_agents(agents)?;
         check_data(&data, action_bound)?;
         let (s_dim, a_dim, n) = (data.state_dim, data.action_dim, data.len());
+        // The arrays handed over below are already resident when the dataset was the caller's
+        // and the backend keeps host vectors as they are.
+        let owned = matches!(data, Cow::Owned(_));
+        let resident = if owned && be.upload_vec_moves() {
+            handed_over_bytes(n, s_dim, a_dim)
+        } else {
+            0
+        };
+        check_memory(be, cfg, agents, s_dim, a_dim, n, resident)?;
+        let mut data = data.into_owned();
         let input = InputMap {
             encoding: cfg.encoding,
             error_clip: match cfg.encoding {
@@ -257,7 +274,7 @@ fn data_bytes(n: usize, state_dim: usize, action_dim: usize) -> u64 {
 /// Bytes of the arrays of `n` transitions that a trainer built on a dataset the caller hands
 /// over keeps as its buffers on a backend that keeps host vectors (s, s', a, r: all but the
 /// terminal flags, which are bytes in the dataset and f32 on the backend).
-pub(crate) fn handed_over_bytes(n: usize, state_dim: usize, action_dim: usize) -> u64 {
+fn handed_over_bytes(n: usize, state_dim: usize, action_dim: usize) -> u64 {
     4 * (n as u64) * (2 * state_dim + action_dim + 1) as u64
 }
 
@@ -323,7 +340,7 @@ impl<B: Backend> Trainer<B> {
         data: &Transitions,
         action_bound: f32,
     ) -> Result<Self> {
-        Self::build(be, cfg, agents, data.clone(), action_bound, false)
+        Self::build(be, cfg, agents, Cow::Borrowed(data), action_bound)
     }
 
     /// [`Trainer::new`] on a dataset the caller is done with: its arrays are encoded in place
@@ -336,31 +353,17 @@ impl<B: Backend> Trainer<B> {
         data: Transitions,
         action_bound: f32,
     ) -> Result<Self> {
-        Self::build(be, cfg, agents, data, action_bound, true)
+        Self::build(be, cfg, agents, Cow::Owned(data), action_bound)
     }
 
-    /// `owned`: `data` is the caller's dataset, already in memory (not a copy made here).
     fn build(
         be: &mut B,
         cfg: TrainConfig,
         agents: usize,
-        data: Transitions,
+        data: Cow<'_, Transitions>,
         action_bound: f32,
-        owned: bool,
     ) -> Result<Self> {
-        cfg.validate()?;
-        check_agents(agents)?;
-        check_data(&data, action_bound)?;
-        let (s_dim, a_dim, n) = (data.state_dim, data.action_dim, data.len());
-        // The arrays handed over below are already resident when the dataset was the caller's
-        // and the backend keeps host vectors as they are.
-        let resident = if owned && be.upload_vec_moves() {
-            handed_over_bytes(n, s_dim, a_dim)
-        } else {
-            0
-        };
-        check_memory(be, &cfg, agents, s_dim, a_dim, n, resident)?;
-        let data = Arc::new(TrainData::encode(be, &cfg, data, action_bound)?);
+        let data = Arc::new(TrainData::new(be, &cfg, agents, data, action_bound)?);
         Ok(Self::assemble(be, cfg, agents, data))
     }
 
@@ -487,6 +490,13 @@ impl<B: Backend> Trainer<B> {
     ) {
         be.copy_cols(s, sd, 0, out, sd + ad, 0, sd, rows);
         be.copy_cols(a, ad, 0, out, sd + ad, sd, ad, rows);
+    }
+
+    /// Steps every agent until `step` gradient steps are done.
+    pub fn train_to(&mut self, be: &mut B, step: u64) {
+        while self.step < step {
+            self.step(be);
+        }
     }
 
     /// One gradient step of Algorithm 1 for every agent.
@@ -766,7 +776,7 @@ fn check_agents(agents: usize) -> Result<()> {
 
 /// Refuses a run whose buffers the backend cannot hold, before any is allocated; `resident`
 /// bytes of them are already allocated (the dataset's arrays, held elsewhere).
-pub(crate) fn check_memory<B: Backend>(
+fn check_memory<B: Backend>(
     be: &B,
     cfg: &TrainConfig,
     agents: usize,

@@ -200,9 +200,7 @@ fn one_setting(
     while step < tc.steps {
         let next = (step + cfg.eval_every).min(tc.steps);
         for tr in &mut trainers {
-            while tr.step < next {
-                tr.step(&mut be);
-            }
+            tr.train_to(&mut be, next);
             if !tr.stats(&mut be).critic_loss.is_finite() {
                 return Err(Error::config(
                     "training",

@@ -2,10 +2,10 @@
 //! backend (two trainers on two cores beat one trainer split over both, and never contend).
 //! `visor reproduce` and `visor sweep` both train through here.
 
+use std::borrow::Cow;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
-use crate::algo::check_memory;
 use crate::algo::run::{RunOptions, run as run_training};
 use crate::algo::{Policy, TrainConfig, TrainData, Trainer, save_policy, train_memory};
 use crate::dataset::Dataset;
@@ -191,8 +191,8 @@ struct JobData {
     left: usize,
 }
 
-/// The encoded dataset of `job`'s job, encoding it (after the memory check of a trainer of
-/// its own) if no stack of the job has yet. The lock is held while encoding: another stack of
+/// The encoded dataset of `job`'s job, encoding it (after the checks a trainer of its own
+/// makes) if no stack of the job has yet. The lock is held while encoding: another stack of
 /// the job waits for the copy rather than make its own.
 fn shared_data(
     slot: &Mutex<JobData>,
@@ -204,13 +204,16 @@ fn shared_data(
     if let Some(d) = &slot.data {
         return Ok(Arc::clone(d));
     }
-    let t = &ds.transitions;
-    let (cfg, bound) = (&job.cfg, ds.meta.env.action_bound as f32);
-    let named = |e: Error| Error::config("training", format!("{}: {e}", job_name(job)));
-    if !t.is_empty() {
-        check_memory(be, cfg, job.agents, t.state_dim, t.action_dim, t.len(), 0).map_err(named)?;
-    }
-    let d = Arc::new(TrainData::encode(be, cfg, t.clone(), bound).map_err(named)?);
+    let bound = ds.meta.env.action_bound as f32;
+    let d = TrainData::new(
+        be,
+        &job.cfg,
+        job.agents,
+        Cow::Borrowed(&ds.transitions),
+        bound,
+    )
+    .map_err(|e| Error::config("training", format!("{}: {e}", job_name(job))))?;
+    let d = Arc::new(d);
     slot.data = Some(Arc::clone(&d));
     Ok(d)
 }
@@ -245,8 +248,8 @@ fn train_trainer<B: Backend>(
     job: &TrainJob,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<Vec<Policy>> {
-    let job_name = || job_name(job);
-    let mut tr = tr.map_err(|e| Error::config("training", format!("{}: {e}", job_name())))?;
+    let named = |e: Error| Error::config("training", format!("{}: {e}", job_name(job)));
+    let mut tr = tr.map_err(named)?;
     // The same loop as `visor train` (NaN/Inf guard at every log point).
     let opts = RunOptions {
         log_every: 1000,
@@ -257,7 +260,7 @@ fn train_trainer<B: Backend>(
         progress((st.step - done) * job.agents as u64);
         done = st.step;
     })
-    .map_err(|e| Error::config("training", format!("{}: {e}", job_name())))?;
+    .map_err(named)?;
     let mut out = Vec::new();
     for k in 0..job.agents {
         let p = tr.policy(be, k, &ds.meta.rig);
