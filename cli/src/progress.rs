@@ -42,4 +42,10 @@ impl Progress for StageBars {
             b.inc(units);
         }
     }
+    fn note(&self, line: &str) {
+        match self.0.lock().expect("bar").as_ref() {
+            Some(b) => b.suspend(|| eprintln!("{line}")),
+            None => eprintln!("{line}"),
+        }
+    }
 }

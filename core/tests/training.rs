@@ -566,6 +566,7 @@ fn networks_too_big_for_the_machine_are_refused_before_they_are_allocated() {
             tr.buffer_bytes(&be),
             "{agents} agents, batch {batch}"
         );
+        assert_eq!(est.data, tr.data().bytes(), "the dataset's share");
     }
     let est = train_memory(&cfg, 2, 9, 3, 100).unwrap();
     assert_eq!(est.largest, 2 * 3 * 256 * 256, "the critics' hidden layer");
@@ -596,6 +597,24 @@ fn networks_too_big_for_the_machine_are_refused_before_they_are_allocated() {
             }
         }
         other => eprintln!("skipped the refusal: {other:?} bytes available, {need} needed"),
+    }
+}
+
+/// A study's progress as counted agent-steps and the notes it was given.
+#[derive(Default)]
+struct Counted {
+    units: std::sync::atomic::AtomicU64,
+    notes: std::sync::Mutex<Vec<String>>,
+}
+
+impl visor_core::study::Progress for Counted {
+    fn stage(&self, _: &str, _: u64) {}
+    fn advance(&self, units: u64) {
+        self.units
+            .fetch_add(units, std::sync::atomic::Ordering::Relaxed);
+    }
+    fn note(&self, line: &str) {
+        self.notes.lock().unwrap().push(line.to_string());
     }
 }
 
@@ -642,11 +661,8 @@ fn big_stacks_are_cut_and_train_the_same_policies() {
     );
 
     let uncut = train_stack(&mut Cpu::new(), &ds, &big, &|_| {}).unwrap();
-    let done = std::sync::atomic::AtomicU64::new(0);
-    let all = train_all(std::slice::from_ref(&ds), vec![big.clone()], 2, &|n| {
-        done.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
-    })
-    .unwrap();
+    let done = Counted::default();
+    let all = train_all(std::slice::from_ref(&ds), vec![big.clone()], 2, &done).unwrap();
     assert_eq!(all.len(), 1);
     let layers =
         |ps: &[visor_core::algo::Policy]| ps.iter().map(|p| p.layers.clone()).collect::<Vec<_>>();
@@ -655,7 +671,16 @@ fn big_stacks_are_cut_and_train_the_same_policies() {
         layers(&uncut),
         "cut stacks train the uncut stack's policies"
     );
-    assert_eq!(done.into_inner(), 3 * 6, "progress counts agent-steps");
+    assert_eq!(
+        done.units.into_inner(),
+        3 * 6,
+        "progress counts agent-steps"
+    );
+    assert_eq!(
+        done.notes.into_inner().unwrap(),
+        Vec::<String>::new(),
+        "the memory fits two at once"
+    );
     for (k, path) in big.outs.iter().enumerate() {
         assert_eq!(load_policy(path).unwrap().layers, uncut[k].layers);
     }

@@ -75,7 +75,7 @@ fn local(a: &SweepArgs, plan: &SweepPlan, out: &Path) -> anyhow::Result<()> {
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     eprintln!(
-        "sweep: {} points × {} seeds on {}, {} trainings at once",
+        "sweep: {} points × {} seeds on {}, up to {} trainings at once",
         plan.points.len(),
         plan.seeds,
         plan.arm,

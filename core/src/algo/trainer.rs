@@ -832,6 +832,9 @@ fn check_memory<B: Backend>(
 pub struct TrainMemory {
     /// Bytes of every buffer the trainer holds.
     pub bytes: u64,
+    /// Of `bytes`, those of the encoded dataset, which trainers built with
+    /// [`Trainer::sharing`] hold once between them.
+    pub data: u64,
     /// Elements of the longest single buffer.
     pub largest: u64,
 }
@@ -889,7 +892,8 @@ pub fn train_memory(
         .checked_add(ad.checked_mul(4)?)?
         .checked_add(5)?;
     // The dataset on the backend (host vectors are handed over, not copied: `upload_vec`).
-    add(n.checked_mul(sd.checked_mul(2)?.checked_add(ad)?.checked_add(2)?))?;
+    let data = n.checked_mul(sd.checked_mul(2)?.checked_add(ad)?.checked_add(2)?)?;
+    add(Some(data))?;
     // The minibatch: indices, s, s', a, noise, r, d, y, Q and the two concatenations.
     add(rows.checked_mul(per_row))?;
     add(km.checked_mul(bsz)?.checked_mul(ad.checked_add(1)?))?;
@@ -897,6 +901,7 @@ pub fn train_memory(
     add(k.checked_mul(3)?.checked_add(1))?;
     Some(TrainMemory {
         bytes: floats.checked_mul(4)?,
+        data: data.checked_mul(4)?,
         largest,
     })
 }

@@ -56,13 +56,14 @@ pub fn stack_limit(cfg: &TrainConfig, ds: &Dataset) -> usize {
 
 /// Runs `jobs` on `threads` threads (at least 1); returns each job's policies, in job order.
 /// Each job trains as the [`stacks`] it cuts into, spread over the threads like jobs.
-/// `progress` is called with the agent-steps each log point adds (training steps times the
-/// stack's agents). The first failure is returned once the other jobs have finished.
+/// `progress` advances by the agent-steps each log point adds (training steps times the stack's
+/// agents), and is told when memory allows fewer trainings at once than `threads`. The first
+/// failure is returned once the other jobs have finished.
 pub fn train_all(
     datasets: &[Dataset],
     jobs: Vec<TrainJob>,
     threads: usize,
-    progress: &(dyn Fn(u64) + Sync),
+    progress: &dyn Progress,
 ) -> Result<Vec<Vec<Policy>>> {
     for (i, j) in jobs.iter().enumerate() {
         if j.dataset >= datasets.len() {
@@ -90,28 +91,41 @@ pub fn train_all(
             owner.push(i);
         }
     }
-    let need: Vec<u64> = cut
+    let need: Vec<StackNeed> = cut
         .iter()
-        .map(|j| {
+        .zip(&owner)
+        .map(|(j, &job)| {
             let t = &datasets[j.dataset].transitions;
-            train_memory(&j.cfg, j.agents, t.state_dim, t.action_dim, t.len())
-                .map_or(u64::MAX, |m| m.bytes)
+            let m = train_memory(&j.cfg, j.agents, t.state_dim, t.action_dim, t.len());
+            StackNeed {
+                own: m.map_or(u64::MAX, |m| m.bytes - m.data),
+                data: m.map_or(0, |m| m.data),
+                job,
+            }
         })
         .collect();
-    let threads = threads_that_fit(threads, &need, crate::memory::available());
+    let available = crate::memory::available();
+    let fit = threads_that_fit(threads, &need, available);
+    if let (Some(have), true) = (available, fit < threads.min(cut.len())) {
+        progress.note(&format!(
+            "training {fit} run(s) at a time, not {}: {} of memory available",
+            threads.min(cut.len()),
+            crate::memory::gib(have)
+        ));
+    }
     // The stacks of one job (its seeds) share one encoded copy of its dataset.
     let shared: Vec<Mutex<JobData>> = jobs.iter().map(|_| Mutex::default()).collect();
     for &i in &owner {
         shared[i].lock().expect("job data").left += 1;
     }
     let stacks: Vec<(usize, TrainJob)> = owner.iter().copied().zip(cut).collect();
-    let trained = parallel_map(stacks, threads, |(i, job)| {
+    let trained = parallel_map(stacks, fit, |(i, job)| {
         let ds = &datasets[job.dataset];
         let mut be = Cpu::new();
         let data = shared_data(&shared[i], &mut be, ds, &job);
         let pols = data.and_then(|d| {
             let tr = Trainer::sharing(&mut be, job.cfg.clone(), job.agents, &d);
-            train_trainer(&mut be, tr, ds, &job, progress)
+            train_trainer(&mut be, tr, ds, &job, &|n| progress.advance(n))
         });
         // The last stack of the job lets its copy go.
         let mut slot = shared[i].lock().expect("job data");
@@ -128,21 +142,46 @@ pub fn train_all(
     Ok(out)
 }
 
-/// How many of `threads` trainings can run at once when each needs `need[i]` bytes and
-/// `available` are free: each trainer checks its own needs when it starts, so this keeps a set
-/// that fits one at a time from running out of memory together. Assumes the largest run side
-/// by side; at least one (a job too big alone is refused by its trainer, by name).
-pub fn threads_that_fit(threads: usize, need: &[u64], available: Option<u64>) -> usize {
+/// What one stack needs in memory while it trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StackNeed {
+    /// Bytes of its own: networks, Adam moments, minibatch buffers.
+    pub own: u64,
+    /// Bytes of its job's encoded dataset, which the job's stacks hold once between them.
+    pub data: u64,
+    /// The job it belongs to.
+    pub job: usize,
+}
+
+/// How many of `threads` stacks can train at once when each needs `need[i]` and `available`
+/// bytes are free: each trainer checks its own needs when it starts, so this keeps a set that
+/// fits one at a time from running out of memory together. Assumes the largest stacks run side
+/// by side, each with the copy of a different job (the largest copies): [`train_all`] hands out
+/// stacks in order, a job's stacks one after another, so a job's copy lives only while one of
+/// its stacks trains, and at most as many copies live as stacks train. At least one (a stack too
+/// big alone is refused by its trainer, by name).
+pub fn threads_that_fit(threads: usize, need: &[StackNeed], available: Option<u64>) -> usize {
     let Some(have) = available else {
         return threads.max(1);
     };
-    let mut big = need.to_vec();
-    big.sort_unstable_by(|a, b| b.cmp(a));
+    let down = |v: &mut Vec<u64>| v.sort_unstable_by(|a, b| b.cmp(a));
+    let mut own: Vec<u64> = need.iter().map(|n| n.own).collect();
+    down(&mut own);
+    let mut per_job = std::collections::BTreeMap::<usize, u64>::new();
+    for n in need {
+        let d = per_job.entry(n.job).or_default();
+        *d = (*d).max(n.data);
+    }
+    let mut data: Vec<u64> = per_job.into_values().collect();
+    down(&mut data);
     let mut sum = 0u64;
-    let fit = big
+    let fit = own
         .iter()
-        .take_while(|&&n| {
-            sum = sum.saturating_add(n);
+        .enumerate()
+        .take_while(|&(i, &o)| {
+            sum = sum
+                .saturating_add(o)
+                .saturating_add(data.get(i).copied().unwrap_or(0));
             sum <= have
         })
         .count();
@@ -153,6 +192,8 @@ pub fn threads_that_fit(threads: usize, need: &[u64], available: Option<u64>) ->
 pub trait Progress: Sync {
     fn stage(&self, name: &str, total: u64);
     fn advance(&self, units: u64);
+    /// A line for the user on how the study runs (such as fewer trainings at once than asked).
+    fn note(&self, line: &str);
 }
 
 /// Maps `f` over `items` on `threads` threads (at least 1), each taking the next item when it
@@ -274,24 +315,61 @@ fn train_trainer<B: Backend>(
 
 #[cfg(test)]
 mod tests {
-    use super::threads_that_fit;
+    use super::{StackNeed, threads_that_fit};
+
+    /// Stacks of `own` GiB each, job by job, each job's copy `data` GiB.
+    fn stacks(jobs: &[(u64, u64, usize)]) -> Vec<StackNeed> {
+        let gib = 1u64 << 30;
+        let mut out = Vec::new();
+        for (job, &(own, data, n)) in jobs.iter().enumerate() {
+            for _ in 0..n {
+                out.push(StackNeed {
+                    own: own * gib,
+                    data: data * gib,
+                    job,
+                });
+            }
+        }
+        out
+    }
 
     #[test]
     fn concurrent_trainings_are_capped_to_what_fits_together() {
         let gib = 1u64 << 30;
         // Two 6 GiB runs and a 1 GiB one on 10 GiB: only one of the big ones at a time.
+        let three = stacks(&[(1, 0, 1), (6, 0, 1), (6, 0, 1)]);
+        assert_eq!(threads_that_fit(2, &three, Some(10 * gib)), 1);
+        assert_eq!(threads_that_fit(2, &three, Some(13 * gib)), 2);
+        // Never more than asked, never fewer than one, unlimited where the OS does not say.
         assert_eq!(
-            threads_that_fit(2, &[gib, 6 * gib, 6 * gib], Some(10 * gib)),
-            1
-        );
-        assert_eq!(
-            threads_that_fit(2, &[gib, 6 * gib, 6 * gib], Some(13 * gib)),
+            threads_that_fit(2, &stacks(&[(1, 0, 8)]), Some(100 * gib)),
             2
         );
-        // Never more than asked, never fewer than one, unlimited where the OS does not say.
-        assert_eq!(threads_that_fit(2, &[gib; 8], Some(100 * gib)), 2);
-        assert_eq!(threads_that_fit(4, &[20 * gib], Some(gib)), 1);
+        assert_eq!(threads_that_fit(4, &stacks(&[(20, 0, 1)]), Some(gib)), 1);
         assert_eq!(threads_that_fit(2, &[], Some(gib)), 1);
-        assert_eq!(threads_that_fit(3, &[u64::MAX; 4], None), 3);
+        let huge = StackNeed {
+            own: u64::MAX,
+            data: 0,
+            job: 0,
+        };
+        assert_eq!(threads_that_fit(3, &[huge; 4], None), 3);
+    }
+
+    #[test]
+    fn the_stacks_of_one_job_count_its_dataset_once() {
+        let gib = 1u64 << 30;
+        // Two seeds of one job on a 6 GiB dataset: 1 + 1 + 6 fits in 10 GiB, side by side.
+        assert_eq!(
+            threads_that_fit(2, &stacks(&[(1, 6, 2)]), Some(10 * gib)),
+            2
+        );
+        // Two jobs, each with its own copy: 1 + 1 + 6 + 6 does not.
+        let two_jobs = stacks(&[(1, 6, 1), (1, 6, 1)]);
+        assert_eq!(threads_that_fit(2, &two_jobs, Some(10 * gib)), 1);
+        assert_eq!(threads_that_fit(2, &two_jobs, Some(14 * gib)), 2);
+        // The largest copies and the largest stacks are assumed together, whichever job.
+        let mixed = stacks(&[(4, 1, 1), (1, 5, 3)]);
+        assert_eq!(threads_that_fit(3, &mixed, Some(11 * gib)), 2);
+        assert_eq!(threads_that_fit(3, &mixed, Some(10 * gib)), 1);
     }
 }

@@ -188,7 +188,7 @@ pub fn run_reproduce(
     let n_jobs = jobs.len();
     let tags: Vec<usize> = jobs.iter().map(|j| j.dataset).collect();
     progress.stage("training", total);
-    let policies: Vec<Policy> = train_all(&datasets, jobs, threads, &|n| progress.advance(n))?
+    let policies: Vec<Policy> = train_all(&datasets, jobs, threads, progress)?
         .into_iter()
         .flatten()
         .collect();

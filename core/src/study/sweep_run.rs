@@ -300,7 +300,7 @@ pub fn run_sweep(
             .map(|j| j.cfg.steps * j.agents as u64)
             .sum(),
     );
-    let trained = train_all(&datasets, train_jobs, threads, &|n| progress.advance(n))?;
+    let trained = train_all(&datasets, train_jobs, threads, progress)?;
     let todo: Vec<(&SweepJob, Policy)> = runs
         .iter()
         .zip(trained)
