@@ -696,13 +696,26 @@ fn a_cohort_trains_checkpoints_and_resumes_like_one_stack() {
     use visor_core::algo::run::{RunOptions, Solo, Training, run_training};
     let data = toy(400);
     let rig = RigSpec::preset("puma560").unwrap();
-    let cfg = small_cfg(Algo::Mnmd3bc, 30);
-    for (agents, want) in [(3, vec![(0, 2), (2, 1)]), (5, vec![(0, 3), (3, 2)])] {
+    let small = small_cfg(Algo::Mnmd3bc, 30);
+    // The paper's networks train as lone runs: three of them on two cores take turns.
+    let paper = TrainConfig {
+        hidden: vec![256, 256],
+        ..small.clone()
+    };
+    let lone = vec![(0, 1), (1, 1), (2, 1)];
+    for (agents, cfg, want) in [
+        (3, small.clone(), vec![(0, 2), (2, 1)]),
+        (5, small, vec![(0, 3), (3, 2)]),
+        (3, paper, lone),
+    ] {
         let opts = |name: &str| RunOptions {
             log_every: 10,
             csv: None,
             checkpoint_every: 20,
-            checkpoint_path: Some(tmp(&format!("{name}{agents}.ckpt.safetensors"))),
+            checkpoint_path: Some(tmp(&format!(
+                "{name}{agents}-{}.ckpt.safetensors",
+                cfg.hidden[0]
+            ))),
         };
         let mut be = Cpu::with_threads(2);
         let mut stacked = Trainer::new(&mut be, cfg.clone(), agents, &data, 0.05).unwrap();
@@ -739,8 +752,11 @@ fn a_cohort_trains_checkpoints_and_resumes_like_one_stack() {
         // Mean Q is summed per stack, then over the stacks: equal to rounding.
         assert!((last.mean_q - last_stacked.mean_q).abs() <= 1e-5 * last_stacked.mean_q.abs());
         let (ck_stack, ck_cohort) = (
-            tmp(&format!("stack{agents}.ckpt.safetensors")),
-            tmp(&format!("cohort{agents}.ckpt.safetensors")),
+            tmp(&format!("stack{agents}-{}.ckpt.safetensors", cfg.hidden[0])),
+            tmp(&format!(
+                "cohort{agents}-{}.ckpt.safetensors",
+                cfg.hidden[0]
+            )),
         );
         assert_eq!(
             std::fs::read(&ck_stack).unwrap(),

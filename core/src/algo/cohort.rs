@@ -15,6 +15,7 @@
 //! on any backend and thread count; its checkpoints are the same file and resume either way.
 
 use std::borrow::Cow;
+use std::collections::VecDeque;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
@@ -59,6 +60,13 @@ pub fn cohort_stacks(agents: usize, limit: usize, threads: usize) -> Vec<(usize,
         .map(|first| (first, size.min(agents - first)))
         .collect()
 }
+
+/// How many turns a stack's way to the next log point is cut into. Whole segments let the
+/// cores run out unevenly: three lone runs on two cores left one idle for a third of every
+/// segment. With turns, the cores finish within one turn of each other. A stack changing
+/// cores costs next to nothing: its state is in the shared L3 either way at 256-256, and a
+/// small stack refills its core's L2 in microseconds against milliseconds of work a turn.
+const PIECES: u64 = 8;
 
 /// One stack of the cohort on its own backend.
 struct Member {
@@ -190,22 +198,27 @@ impl Training for Cohort {
         self.cfg.steps
     }
 
-    /// Each core takes the next stack that is behind and trains it to `step`.
+    /// The cores take turns on the stacks, a [`PIECES`]th of the way to `step` at a time, so
+    /// that they finish together even when the stacks do not divide evenly between them.
     fn train_to(&mut self, step: u64) {
         let workers = self.threads();
         if workers == 1 {
             self.members.iter_mut().for_each(|m| m.train_to(step));
             return;
         }
-        let queue = Mutex::new(self.members.iter_mut().collect::<Vec<_>>());
+        let piece = step.saturating_sub(self.step()).div_ceil(PIECES).max(1);
+        let queue = Mutex::new(self.members.iter_mut().collect::<VecDeque<_>>());
         std::thread::scope(|s| {
             for _ in 0..workers {
                 s.spawn(|| {
                     loop {
-                        let Some(m) = queue.lock().expect("queue").pop() else {
+                        let Some(m) = queue.lock().expect("queue").pop_front() else {
                             break;
                         };
-                        m.train_to(step);
+                        m.train_to(step.min(m.tr.step + piece));
+                        if m.tr.step < step {
+                            queue.lock().expect("queue").push_back(m);
+                        }
                     }
                 });
             }
