@@ -686,6 +686,61 @@ fn big_stacks_are_cut_and_train_the_same_policies() {
     }
 }
 
+/// A sweep's points on one dataset that encode it alike share one copy in `train_all` (the
+/// first point's), and each trains what it trains alone; a point that normalises otherwise,
+/// or trains on another dataset, gets its own copy.
+#[test]
+fn jobs_that_encode_a_dataset_alike_share_it_and_train_as_alone() {
+    use visor_core::algo::BcWeight;
+    use visor_core::study::data_copies;
+    let rig = Rig::preset("puma560").unwrap();
+    let build = |episodes| {
+        dataset::build(
+            &rig,
+            &EnvConfig::default(),
+            &CollectConfig::walks(episodes, 40),
+            &RecombineConfig::default(),
+            |_, _| {},
+        )
+        .unwrap()
+    };
+    let datasets = [build(2), build(3)];
+    let job = |dataset: usize, lambda: f32, normalize: bool| TrainJob {
+        dataset,
+        cfg: TrainConfig {
+            steps: 6,
+            batch: 8,
+            seed: 7,
+            hidden: vec![32, 32],
+            normalize,
+            bc: BcWeight::Paper { lambda },
+            ..TrainConfig::preset(Algo::Mnmd3bc)
+        },
+        agents: 2,
+        outs: Vec::new(),
+    };
+    let jobs = vec![
+        job(0, 0.7, true),
+        job(0, 0.5, false),
+        job(1, 0.7, true),
+        job(0, 0.9, true),
+        job(0, 0.3, false),
+    ];
+    assert_eq!(data_copies(&jobs), vec![0, 1, 2, 0, 1]);
+    let all = train_all(&datasets, jobs.clone(), 2, &Counted::default()).unwrap();
+    for (i, j) in jobs.iter().enumerate() {
+        let alone = train_stack(&mut Cpu::new(), &datasets[j.dataset], j, &|_| {}).unwrap();
+        let layers = |ps: &[visor_core::algo::Policy]| {
+            ps.iter().map(|p| p.layers.clone()).collect::<Vec<_>>()
+        };
+        assert_eq!(layers(&all[i]), layers(&alone), "job {i}");
+        assert_eq!(
+            all[i][0].config.bc, j.cfg.bc,
+            "job {i} keeps its own config"
+        );
+    }
+}
+
 /// `visor train --agents K` on the CPU trains a cohort: stacks of consecutive seeds side by
 /// side on the cores, sharing one copy of the data. It must train exactly what one stack of all
 /// K agents trains (every agent's actor, the checkpoint file byte for byte, the per-agent

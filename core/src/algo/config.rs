@@ -132,6 +132,14 @@ impl TrainConfig {
         }
     }
 
+    /// Whether trainers of `self` and of `other` encode a dataset into the same arrays (the
+    /// same state encoding, normalisation and error clip), and so can share one copy of it.
+    pub fn encodes_data_like(&self, other: &TrainConfig) -> bool {
+        self.encoding == other.encoding
+            && self.normalize == other.normalize
+            && self.error_clip == other.error_clip
+    }
+
     pub fn validate(&self) -> Result<()> {
         let bad = |f: &str, r: String| Err(Error::config(f, r));
         if self.critics == 0 {

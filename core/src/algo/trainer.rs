@@ -157,10 +157,9 @@ pub struct TrainData<B: Backend> {
     /// The state encoding and error clip the deployed policy applies before `norm`.
     pub input: InputMap,
     pub norm: Normalizer,
-    /// `cfg.normalize` and `cfg.error_clip` of the encoding: a trainer of another setting
-    /// cannot share these arrays.
-    normalize: bool,
-    error_clip: Option<f32>,
+    /// The config it was encoded for: a trainer of a config that does not
+    /// [encode data like](TrainConfig::encodes_data_like) it cannot share these arrays.
+    encoded_for: TrainConfig,
 }
 
 impl<B: Backend> TrainData<B> {
@@ -239,8 +238,7 @@ impl<B: Backend> TrainData<B> {
             action_bound,
             input,
             norm,
-            normalize: cfg.normalize,
-            error_clip: cfg.error_clip,
+            encoded_for: cfg.clone(),
         })
     }
 
@@ -260,9 +258,7 @@ impl<B: Backend> TrainData<B> {
 
     /// Whether a trainer of `cfg` trains on exactly these arrays.
     fn encodes_as(&self, cfg: &TrainConfig) -> bool {
-        self.input.encoding == cfg.encoding
-            && self.normalize == cfg.normalize
-            && self.error_clip == cfg.error_clip
+        self.encoded_for.encodes_data_like(cfg)
     }
 }
 

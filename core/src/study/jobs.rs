@@ -83,9 +83,15 @@ pub fn train_all(
             ));
         }
     }
+    let copy = data_copies(&jobs);
+    // The stacks of the jobs sharing a copy run one after another, so that a copy lives only
+    // while one of its stacks trains (what `threads_that_fit` assumes).
+    let mut order: Vec<usize> = (0..jobs.len()).collect();
+    order.sort_by_key(|&i| copy[i]);
     let mut cut = Vec::new();
     let mut owner = Vec::new();
-    for (i, j) in jobs.iter().enumerate() {
+    for i in order {
+        let j = &jobs[i];
         for s in stacks(j, &datasets[j.dataset]) {
             cut.push(s);
             owner.push(i);
@@ -94,13 +100,13 @@ pub fn train_all(
     let need: Vec<StackNeed> = cut
         .iter()
         .zip(&owner)
-        .map(|(j, &job)| {
+        .map(|(j, &i)| {
             let t = &datasets[j.dataset].transitions;
             let m = train_memory(&j.cfg, j.agents, t.state_dim, t.action_dim, t.len());
             StackNeed {
                 own: m.map_or(u64::MAX, |m| m.bytes - m.data),
                 data: m.map_or(0, |m| m.data),
-                job,
+                copy: copy[i],
             }
         })
         .collect();
@@ -113,22 +119,22 @@ pub fn train_all(
             crate::memory::gib(have)
         ));
     }
-    // The stacks of one job (its seeds) share one encoded copy of its dataset.
-    let shared: Vec<Mutex<JobData>> = jobs.iter().map(|_| Mutex::default()).collect();
+    let shared: Vec<Mutex<SharedData>> = jobs.iter().map(|_| Mutex::default()).collect();
     for &i in &owner {
-        shared[i].lock().expect("job data").left += 1;
+        shared[copy[i]].lock().expect("shared data").left += 1;
     }
     let stacks: Vec<(usize, TrainJob)> = owner.iter().copied().zip(cut).collect();
     let trained = parallel_map(stacks, fit, |(i, job)| {
         let ds = &datasets[job.dataset];
         let mut be = Cpu::new();
-        let data = shared_data(&shared[i], &mut be, ds, &job);
+        let slot = &shared[copy[i]];
+        let data = shared_data(slot, &mut be, ds, &job);
         let pols = data.and_then(|d| {
             let tr = Trainer::sharing(&mut be, job.cfg.clone(), job.agents, &d);
             train_trainer(&mut be, tr, ds, &job, &|n| progress.advance(n))
         });
-        // The last stack of the job lets its copy go.
-        let mut slot = shared[i].lock().expect("job data");
+        // The last stack on the copy lets it go.
+        let mut slot = slot.lock().expect("shared data");
         slot.left -= 1;
         if slot.left == 0 {
             slot.data = None;
@@ -142,24 +148,40 @@ pub fn train_all(
     Ok(out)
 }
 
+/// Which encoded copy of its dataset each job trains on: the first job on the same dataset
+/// whose trainers encode it alike ([`TrainConfig::encodes_data_like`]), or itself. So a
+/// sweep's points that differ in anything but the encoding share one copy, as a job's seeds do.
+pub fn data_copies(jobs: &[TrainJob]) -> Vec<usize> {
+    (0..jobs.len())
+        .map(|i| {
+            (0..i)
+                .find(|&j| {
+                    jobs[j].dataset == jobs[i].dataset
+                        && jobs[j].cfg.encodes_data_like(&jobs[i].cfg)
+                })
+                .unwrap_or(i)
+        })
+        .collect()
+}
+
 /// What one stack needs in memory while it trains.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct StackNeed {
     /// Bytes of its own: networks, Adam moments, minibatch buffers.
     pub own: u64,
-    /// Bytes of its job's encoded dataset, which the job's stacks hold once between them.
+    /// Bytes of the encoded dataset it trains on, which the stacks sharing it hold once.
     pub data: u64,
-    /// The job it belongs to.
-    pub job: usize,
+    /// Which encoded copy that is: stacks with the same number share one.
+    pub copy: usize,
 }
 
 /// How many of `threads` stacks can train at once when each needs `need[i]` and `available`
 /// bytes are free: each trainer checks its own needs when it starts, so this keeps a set that
 /// fits one at a time from running out of memory together. Assumes the largest stacks run side
-/// by side, each with the copy of a different job (the largest copies): [`train_all`] hands out
-/// stacks in order, a job's stacks one after another, so a job's copy lives only while one of
-/// its stacks trains, and at most as many copies live as stacks train. At least one (a stack too
-/// big alone is refused by its trainer, by name).
+/// by side, each with a different copy (the largest): [`train_all`] hands out stacks in order,
+/// those sharing a copy one after another, so a copy lives only while one of its stacks
+/// trains, and at most as many copies live as stacks train. At least one (a stack too big alone
+/// is refused by its trainer, by name).
 pub fn threads_that_fit(threads: usize, need: &[StackNeed], available: Option<u64>) -> usize {
     let Some(have) = available else {
         return threads.max(1);
@@ -167,12 +189,12 @@ pub fn threads_that_fit(threads: usize, need: &[StackNeed], available: Option<u6
     let down = |v: &mut Vec<u64>| v.sort_unstable_by(|a, b| b.cmp(a));
     let mut own: Vec<u64> = need.iter().map(|n| n.own).collect();
     down(&mut own);
-    let mut per_job = std::collections::BTreeMap::<usize, u64>::new();
+    let mut per_copy = std::collections::BTreeMap::<usize, u64>::new();
     for n in need {
-        let d = per_job.entry(n.job).or_default();
+        let d = per_copy.entry(n.copy).or_default();
         *d = (*d).max(n.data);
     }
-    let mut data: Vec<u64> = per_job.into_values().collect();
+    let mut data: Vec<u64> = per_copy.into_values().collect();
     down(&mut data);
     let mut sum = 0u64;
     let fit = own
@@ -224,24 +246,24 @@ pub fn parallel_map<T: Send, R: Send>(
     rs.into_iter().map(|(_, r)| r).collect()
 }
 
-/// A job's encoded dataset while any of its stacks is still to train: built by the first that
-/// starts, dropped by the last that ends.
+/// An encoded dataset while any stack that shares it is still to train: built by the first
+/// that starts, dropped by the last that ends.
 #[derive(Default)]
-struct JobData {
+struct SharedData {
     data: Option<Arc<TrainData<Cpu>>>,
     left: usize,
 }
 
-/// The encoded dataset of `job`'s job, encoding it (after the checks a trainer of its own
-/// makes) if no stack of the job has yet. The lock is held while encoding: another stack of
-/// the job waits for the copy rather than make its own.
+/// The encoded dataset in `slot`, encoding it for `job` (after the checks a trainer of its
+/// own makes) if no stack sharing it has yet. The lock is held while encoding: another stack
+/// sharing it waits for the copy rather than make its own.
 fn shared_data(
-    slot: &Mutex<JobData>,
+    slot: &Mutex<SharedData>,
     be: &mut Cpu,
     ds: &Dataset,
     job: &TrainJob,
 ) -> Result<Arc<TrainData<Cpu>>> {
-    let mut slot = slot.lock().expect("job data");
+    let mut slot = slot.lock().expect("shared data");
     if let Some(d) = &slot.data {
         return Ok(Arc::clone(d));
     }
@@ -326,7 +348,7 @@ mod tests {
                 out.push(StackNeed {
                     own: own * gib,
                     data: data * gib,
-                    job,
+                    copy: job,
                 });
             }
         }
@@ -350,7 +372,7 @@ mod tests {
         let huge = StackNeed {
             own: u64::MAX,
             data: 0,
-            job: 0,
+            copy: 0,
         };
         assert_eq!(threads_that_fit(3, &[huge; 4], None), 3);
     }

@@ -11,8 +11,8 @@ pub mod sweep_run;
 pub use crate::algo::STACK_BYTES;
 pub use bias::{BiasConfig, BiasReport, run_bias};
 pub use jobs::{
-    Progress, StackNeed, TrainJob, parallel_map, stack_limit, stacks, threads_that_fit, train_all,
-    train_stack,
+    Progress, StackNeed, TrainJob, data_copies, parallel_map, stack_limit, stacks,
+    threads_that_fit, train_all, train_stack,
 };
 pub use reproduce::{ReproducePlan, Reproduction, figure_stem, report, run_reproduce};
 pub use sweep::{DatasetSpec, PointResult, SweepFile, SweepPlan, SweepPoint, SweepReport};
