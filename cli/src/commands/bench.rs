@@ -6,7 +6,7 @@ use serde::Serialize;
 use visor_core::Rig;
 use visor_core::algo::run::Training;
 use visor_core::algo::{Cohort, TrainConfig, Trainer};
-use visor_core::dataset::{self, CollectConfig, RecombineConfig};
+use visor_core::dataset::{self, CollectConfig, Dataset, RecombineConfig};
 use visor_core::env::EnvConfig;
 use visor_core::tensor::{Backend, Cpu, SplitStats, peak_gflops, stream_gbps};
 
@@ -148,6 +148,7 @@ impl Drop for Contenders {
 
 fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
     let _contenders = Contenders::start(a.contend)?;
+    let ds = bench_dataset()?;
     let rows = match choose(a.backend)? {
         Chosen::Cpu => {
             let threads = match &a.threads {
@@ -161,8 +162,8 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
                 let peak = peak_gflops(be.simd(), t, Duration::from_millis(300));
                 let bw = stream_gbps(t, Duration::from_millis(300));
                 let stats = |b: &Cpu| (b.threads() == 2).then(|| b.split_stats());
-                let mut measured = train_on(&mut be, &a, stats)?;
-                measured.extend(cohorts_on(t, &a)?);
+                let mut measured = train_on(&mut be, &a, &ds, stats)?;
+                measured.extend(cohorts_on(t, &a, &ds)?);
                 for mut r in measured {
                     r.peak_gflops = Some(peak);
                     r.of_peak = Some(r.gflops / peak);
@@ -173,13 +174,13 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
             }
             rows
         }
-        Chosen::Gpu(mut g) => train_on(&mut g, &a, |_| None)?,
+        Chosen::Gpu(mut g) => train_on(&mut g, &a, &ds, |_| None)?,
     };
     print_rows(&rows, a.json)
 }
 
 /// The benchmark's dataset: a small one, so that it builds in a moment.
-fn bench_dataset() -> anyhow::Result<dataset::Dataset> {
+fn bench_dataset() -> anyhow::Result<Dataset> {
     let rig = Rig::preset("puma560")?;
     let collect = CollectConfig::walks(4, 500);
     Ok(dataset::build(
@@ -193,8 +194,7 @@ fn bench_dataset() -> anyhow::Result<dataset::Dataset> {
 
 /// Every K > 1 of `--agents` as `visor train` trains it on the CPU: a cohort of lone runs on
 /// `threads` cores.
-fn cohorts_on(threads: usize, a: &BenchTrainArgs) -> anyhow::Result<Vec<Row>> {
-    let ds = bench_dataset()?;
+fn cohorts_on(threads: usize, a: &BenchTrainArgs, ds: &Dataset) -> anyhow::Result<Vec<Row>> {
     let mut rows = Vec::new();
     for (agents, cfg) in configs(a).into_iter().filter(|(k, _)| *k > 1) {
         let (batch, critics) = (cfg.batch, cfg.critics);
@@ -224,23 +224,19 @@ fn cohorts_on(threads: usize, a: &BenchTrainArgs) -> anyhow::Result<Vec<Row>> {
 fn train_on<B: Backend>(
     be: &mut B,
     a: &BenchTrainArgs,
+    ds: &Dataset,
     stats: impl Fn(&B) -> Option<SplitStats>,
 ) -> anyhow::Result<Vec<Row>> {
-    let ds = bench_dataset()?;
     let mut rows = Vec::new();
     for (agents, cfg) in configs(a) {
         let (batch, critics) = (cfg.batch, cfg.critics);
         let mut tr = Trainer::new(be, cfg, agents, &ds.transitions, 0.05)?;
         let warm = (a.steps / 10).max(1);
-        for _ in 0..warm {
-            tr.step(be);
-        }
+        tr.train_to(be, warm);
         be.sync();
         let before = stats(be);
         let t0 = Instant::now();
-        for _ in 0..a.steps {
-            tr.step(be);
-        }
+        tr.train_to(be, warm + a.steps);
         be.sync();
         if let Some(e) = be.error() {
             anyhow::bail!("benchmark agents {agents} batch {batch} critics {critics}: {e}");

@@ -196,11 +196,8 @@ fn train_on<B: Backend>(
     };
     let mut session = run.session();
     let first = session.step();
-    if a.resume.is_some() {
-        eprintln!(
-            "resumed at step {first} from {}",
-            a.resume.as_deref().unwrap_or(Path::new("")).display()
-        );
+    if let Some(ck) = &a.resume {
+        eprintln!("resumed at step {first} from {}", ck.display());
     }
     let pb = bar(cfg.steps, "train");
     pb.set_position(first);

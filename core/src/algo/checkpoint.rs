@@ -279,9 +279,9 @@ impl<B: Backend> Trainer<B> {
         config.seed = self.cfg.seed + k as u64;
         Policy {
             layers,
-            input: self.input,
-            norm: self.norm.clone(),
-            action_bound: self.action_bound,
+            input: self.data().input,
+            norm: self.data().norm.clone(),
+            action_bound: self.data().action_bound,
             rig: rig.clone(),
             config,
             step: self.step,
@@ -322,8 +322,9 @@ impl<B: Backend> Trainer<B> {
     /// built with the same config, agent count and dataset; errors name what differs.
     pub fn load_checkpoint(&mut self, be: &mut B, rig: &RigSpec, path: &Path) -> Result<()> {
         let file = CheckpointFile::read(path)?;
-        let step = file.check(&self.cfg, self.agents, self, rig)?;
-        self.import_agents(be, &file.tensors()?, 0, path)?;
+        let st = file.tensors()?;
+        let step = file.check(&st, &self.cfg, self.agents, self, rig)?;
+        self.import_agents(be, &st, 0, path)?;
         self.step = step;
         Ok(())
     }
@@ -370,12 +371,12 @@ pub(crate) fn save_checkpoint_of<'a, B: Backend + 'a>(
     t.push(named(
         "obs_mean".into(),
         vec![lead.state_dim],
-        &lead.norm.mean,
+        &lead.data().norm.mean,
     ));
     t.push(named(
         "obs_std".into(),
         vec![lead.state_dim],
-        &lead.norm.std,
+        &lead.data().norm.std,
     ));
     let meta = base_meta(
         "checkpoint",
@@ -383,7 +384,7 @@ pub(crate) fn save_checkpoint_of<'a, B: Backend + 'a>(
         rig,
         lead.state_dim,
         lead.action_dim,
-        lead.action_bound,
+        lead.data().action_bound,
         lead.step,
         agents,
     )?;
@@ -411,11 +412,13 @@ impl CheckpointFile {
         })
     }
 
-    /// Checks that this checkpoint is of a run of `agents` agents of `cfg` (up to the step
-    /// budget, which a resume may raise) on the arm of `rig` and the dataset `like` trains on
-    /// (any trainer of the run); returns the step it was written at.
+    /// Checks that this checkpoint (its tensors `st`, from [`tensors`](Self::tensors)) is of a
+    /// run of `agents` agents of `cfg` (up to the step budget, which a resume may raise) on
+    /// the arm of `rig` and the dataset `like` trains on (any trainer of the run); returns the
+    /// step it was written at.
     pub fn check<B: Backend>(
         &self,
+        st: &SafeTensors<'_>,
         cfg: &TrainConfig,
         agents: usize,
         like: &Trainer<B>,
@@ -423,7 +426,6 @@ impl CheckpointFile {
     ) -> Result<u64> {
         let path = self.path.as_path();
         let bad = |r: String| Error::bad_file(path, r);
-        let st = self.tensors()?;
         let meta = read_meta(&self.bytes, path)?;
         expect_meta(&meta, "kind", "checkpoint", path)?;
         expect_meta(&meta, "format_version", FORMAT_VERSION, path)?;
@@ -449,9 +451,9 @@ impl CheckpointFile {
             .get("step")
             .and_then(|s| s.parse().ok())
             .ok_or_else(|| bad("metadata `step` missing or not a number".into()))?;
-        let mean = tensor_f32(&st, "obs_mean", &[like.state_dim], path)?;
-        let std = tensor_f32(&st, "obs_std", &[like.state_dim], path)?;
-        if mean != like.norm.mean || std != like.norm.std {
+        let mean = tensor_f32(st, "obs_mean", &[like.state_dim], path)?;
+        let std = tensor_f32(st, "obs_std", &[like.state_dim], path)?;
+        if mean != like.data().norm.mean || std != like.data().norm.std {
             return Err(bad(
                 "normalisation statistics differ: the checkpoint was trained on another dataset"
                     .into(),

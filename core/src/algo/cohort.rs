@@ -179,8 +179,8 @@ impl Cohort {
     /// of the same run, on any backend); errors name what differs.
     pub fn load_checkpoint(&mut self, rig: &RigSpec, path: &Path) -> Result<()> {
         let file = CheckpointFile::read(path)?;
-        let step = file.check(&self.cfg, self.agents, &self.members[0].tr, rig)?;
         let st = file.tensors()?;
+        let step = file.check(&st, &self.cfg, self.agents, &self.members[0].tr, rig)?;
         for m in &mut self.members {
             m.tr.import_agents(&mut m.be, &st, m.first, path)?;
             m.tr.step = step;

@@ -292,10 +292,6 @@ pub struct Trainer<B: Backend> {
     pub agents: usize,
     pub state_dim: usize,
     pub action_dim: usize,
-    pub action_bound: f32,
-    /// The state encoding and error clip the deployed policy applies before `norm`.
-    pub input: InputMap,
-    pub norm: Normalizer,
     /// Gradient steps done.
     pub step: u64,
     data: Arc<TrainData<B>>,
@@ -438,9 +434,6 @@ impl<B: Backend> Trainer<B> {
             agents,
             state_dim: s_dim,
             action_dim: a_dim,
-            action_bound: data.action_bound,
-            input: data.input,
-            norm: data.norm.clone(),
             step: 0,
             data,
             actor,
