@@ -323,6 +323,53 @@ fn simd_adam_matches_torch_semantics() {
     }
 }
 
+/// The paper's critic step size with torch's default betas and eps, at step `t`.
+fn step_at(t: u32) -> AdamStep {
+    AdamStep {
+        lr: 3e-4,
+        beta1: 0.9,
+        beta2: 0.999,
+        eps: 1e-8,
+        t,
+    }
+}
+
+/// An element's SIMD Adam update does not depend on where it sits: the flat pass takes several
+/// vectors per call (interleaved) and a lone vector or a padded tail otherwise, and a stack's
+/// small last layers train as lone runs only if all of these give the same bits.
+#[test]
+fn simd_adam_bits_do_not_depend_on_position() {
+    let n = 16 * 9 + 5;
+    let st = step_at(3);
+    for simd in [Simd::Avx2, Simd::Avx512] {
+        let mut be = Cpu::new().with_simd(simd);
+        let g = rand_vec(n, 51);
+        let (p0, m0) = (rand_vec(n, 52), rand_vec(n, 53));
+        let v0: Vec<f32> = rand_vec(n, 54).iter().map(|x| x * x).collect();
+        let (mut p, mut m, mut v) = (p0.clone(), m0.clone(), v0.clone());
+        be.adam(&mut p, &g, &mut m, &mut v, &st);
+        // The same elements a piece at a time: whole vectors, then shorter tails.
+        for (lo, hi) in [(0, 16), (16, 48), (48, 112), (112, 140), (140, n)] {
+            let (mut pp, mut mp, mut vp) = (
+                p0[lo..hi].to_vec(),
+                m0[lo..hi].to_vec(),
+                v0[lo..hi].to_vec(),
+            );
+            be.adam(&mut pp, &g[lo..hi].to_vec(), &mut mp, &mut vp, &st);
+            for (got, want) in [(&pp, &p), (&mp, &m), (&vp, &v)] {
+                let same = got
+                    .iter()
+                    .zip(&want[lo..hi])
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(
+                    same,
+                    "{simd:?}: elements {lo}..{hi} alone differ from the whole pass"
+                );
+            }
+        }
+    }
+}
+
 /// The MLP's hand-written backward (weights and inputs) against central finite differences of
 /// `L = Σ c ⊙ out` in f64-accumulated f32.
 #[test]
@@ -402,13 +449,7 @@ fn mlp_backward_matches_finite_differences() {
 /// critics share it.
 #[test]
 fn fused_backward_adam_gives_the_same_bits() {
-    let st = AdamStep {
-        lr: 3e-4,
-        beta1: 0.9,
-        beta2: 0.999,
-        eps: 1e-8,
-        t: 3,
-    };
+    let st = step_at(3);
     for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
         for threads in [1, 2] {
             for (rows, sizes, x_div) in [

@@ -135,51 +135,69 @@ impl Lanes16 {
     }
 }
 
-/// One Adam update of the 16 parameters at `pp` (moments at `mp`, `vp`) from the gradient `gv`;
-/// returns the new parameters.
+/// One Adam update of `N` vectors of 16 parameters (`pp[i]`, moments at `mp[i]`, `vp[i]`) from
+/// the gradients `gv`; returns the new parameters. Each operation is applied to all `N` vectors
+/// before the next, so that `N` independent chains of ~20 dependent operations (two hardware
+/// estimates among them) are interleaved in program order: one vector's chain alone fills the
+/// FP scheduler with operations waiting on their inputs, while `N` of them side by side keep the
+/// units busy. Every lane gets the same operations in the same order whatever `N` is, so the
+/// bits are those of one vector at a time.
 ///
 /// # Safety
 /// The CPU must support AVX-512F; each pointer addresses 16 floats.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[inline]
-pub unsafe fn step16(
+pub unsafe fn step16<const N: usize>(
     k: &Lanes16,
-    gv: std::arch::x86_64::__m512,
-    pp: *mut f32,
-    mp: *mut f32,
-    vp: *mut f32,
-) -> std::arch::x86_64::__m512 {
+    gv: [std::arch::x86_64::__m512; N],
+    pp: [*mut f32; N],
+    mp: [*mut f32; N],
+    vp: [*mut f32; N],
+) -> [std::arch::x86_64::__m512; N] {
     use std::arch::x86_64::*;
     let half = _mm512_set1_ps(0.5);
     let two = _mm512_set1_ps(2.0);
     let sign = _mm512_set1_epi32(0x7fff_ffff);
+    let each = |f: &mut dyn FnMut(usize) -> __m512| -> [__m512; N] { std::array::from_fn(f) };
     // SAFETY: 16 floats at each pointer.
     unsafe {
-        let mn = _mm512_fmadd_ps(k.b1, _mm512_loadu_ps(mp), _mm512_mul_ps(k.c1, gv));
-        let vn = _mm512_fmadd_ps(
-            k.b2,
-            _mm512_loadu_ps(vp),
-            _mm512_mul_ps(_mm512_mul_ps(k.c2, gv), gv),
-        );
-        let m_abs = _mm512_castsi512_ps(_mm512_and_si512(_mm512_castps_si512(mn), sign));
-        let mn = _mm512_maskz_mov_ps(_mm512_cmp_ps_mask::<_CMP_GE_OQ>(m_abs, k.tiny), mn);
-        let live = _mm512_cmp_ps_mask::<_CMP_GE_OQ>(vn, k.tiny);
-        let vn = _mm512_maskz_mov_ps(live, vn);
-        _mm512_storeu_ps(mp, mn);
-        _mm512_storeu_ps(vp, vn);
+        let mn = each(&mut |i| {
+            _mm512_fmadd_ps(k.b1, _mm512_loadu_ps(mp[i]), _mm512_mul_ps(k.c1, gv[i]))
+        });
+        let vn = each(&mut |i| {
+            _mm512_fmadd_ps(
+                k.b2,
+                _mm512_loadu_ps(vp[i]),
+                _mm512_mul_ps(_mm512_mul_ps(k.c2, gv[i]), gv[i]),
+            )
+        });
+        let mn = each(&mut |i| {
+            let m_abs = _mm512_castsi512_ps(_mm512_and_si512(_mm512_castps_si512(mn[i]), sign));
+            _mm512_maskz_mov_ps(_mm512_cmp_ps_mask::<_CMP_GE_OQ>(m_abs, k.tiny), mn[i])
+        });
+        let live: [__mmask16; N] =
+            std::array::from_fn(|i| _mm512_cmp_ps_mask::<_CMP_GE_OQ>(vn[i], k.tiny));
+        let vn = each(&mut |i| _mm512_maskz_mov_ps(live[i], vn[i]));
+        for i in 0..N {
+            _mm512_storeu_ps(mp[i], mn[i]);
+            _mm512_storeu_ps(vp[i], vn[i]);
+        }
         // sqrt(v) from r = rsqrt(v) (zero where v = 0) and one Newton step taken on the root
         // itself: s = v r, s ← s + s (0.5 − s r / 2), which is v · r (1.5 − 0.5 v r²).
-        let r = _mm512_maskz_rsqrt14_ps(live, vn);
-        let s0 = _mm512_mul_ps(vn, r);
-        let s = _mm512_fmadd_ps(s0, _mm512_fnmadd_ps(s0, _mm512_mul_ps(half, r), half), s0);
+        let r = each(&mut |i| _mm512_maskz_rsqrt14_ps(live[i], vn[i]));
+        let s0 = each(&mut |i| _mm512_mul_ps(vn[i], r[i]));
+        let hr = each(&mut |i| _mm512_mul_ps(half, r[i]));
+        let s = each(&mut |i| _mm512_fmadd_ps(s0[i], _mm512_fnmadd_ps(s0[i], hr[i], half), s0[i]));
         // 1 / denom by the estimate and one Newton step, q ← q (2 − d q).
-        let denom = _mm512_fmadd_ps(s, k.inv_bc2, k.eps);
-        let q = _mm512_rcp14_ps(denom);
-        let q = _mm512_mul_ps(q, _mm512_fnmadd_ps(denom, q, two));
-        let upd = _mm512_mul_ps(_mm512_mul_ps(k.step, mn), q);
-        let p = _mm512_sub_ps(_mm512_loadu_ps(pp), upd);
-        _mm512_storeu_ps(pp, p);
+        let denom = each(&mut |i| _mm512_fmadd_ps(s[i], k.inv_bc2, k.eps));
+        let q = each(&mut |i| _mm512_rcp14_ps(denom[i]));
+        let q = each(&mut |i| _mm512_mul_ps(q[i], _mm512_fnmadd_ps(denom[i], q[i], two)));
+        let upd = each(&mut |i| _mm512_mul_ps(_mm512_mul_ps(k.step, mn[i]), q[i]));
+        let p = each(&mut |i| _mm512_sub_ps(_mm512_loadu_ps(pp[i]), upd[i]));
+        for i in 0..N {
+            _mm512_storeu_ps(pp[i], p[i]);
+        }
         p
     }
 }
@@ -200,17 +218,30 @@ unsafe fn adam_avx512(
     use std::arch::x86_64::*;
     let n = p.len() / 16 * 16;
     let (pp, gp, mp, vp) = (p.as_mut_ptr(), g.as_ptr(), m.as_mut_ptr(), v.as_mut_ptr());
-    // SAFETY: i + 16 <= n <= the length of every slice; AVX-512F as the caller guarantees.
+    /// Vectors interleaved per call (see `step16`).
+    const N: usize = 4;
+    // SAFETY: every vector starts at i + 16 j with i + 16 (j + 1) <= n <= the length of every
+    // slice; AVX-512F as the caller guarantees.
     unsafe {
         let k = Lanes16::new(st);
-        for i in (0..n).step_by(16) {
+        let at = |base: *mut f32, i: usize| -> [*mut f32; N] {
+            std::array::from_fn(|j| base.add(i + 16 * j))
+        };
+        let mut i = 0;
+        while i + 16 * N <= n {
+            let gv = std::array::from_fn(|j| _mm512_loadu_ps(gp.add(i + 16 * j)));
+            step16::<N>(&k, gv, at(pp, i), at(mp, i), at(vp, i));
+            i += 16 * N;
+        }
+        while i < n {
             step16(
                 &k,
-                _mm512_loadu_ps(gp.add(i)),
-                pp.add(i),
-                mp.add(i),
-                vp.add(i),
+                [_mm512_loadu_ps(gp.add(i))],
+                [pp.add(i)],
+                [mp.add(i)],
+                [vp.add(i)],
             );
+            i += 16;
         }
     }
     n

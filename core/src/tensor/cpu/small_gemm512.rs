@@ -338,15 +338,18 @@ unsafe fn tile_nn<const R: usize, const V: usize, const ADAM: bool>(
         if let (true, Epi::Adam { m, v, t, k }) = (ADAM, epi) {
             let k = &*k;
             // Full lanes only (the caller checked that n is a multiple of 16).
+            // A row's V vectors at once (see `step16`).
             for (r, row) in c.iter().enumerate() {
-                for (j, g) in row.iter().enumerate() {
-                    let o = r * ldc + 16 * j;
-                    let p = step16(&k.adam, *g, cp.add(o), m.add(o), v.add(o));
-                    if !t.is_null() {
-                        let old = _mm512_loadu_ps(t.add(o));
+                let at = |base: *mut f32| -> [*mut f32; V] {
+                    std::array::from_fn(|j| base.add(r * ldc + 16 * j))
+                };
+                let p = step16(&k.adam, *row, at(cp), at(m), at(v));
+                if !t.is_null() {
+                    for (tp, p) in at(t).into_iter().zip(p) {
+                        let old = _mm512_loadu_ps(tp);
                         let new =
                             _mm512_add_ps(_mm512_mul_ps(k.tau, p), _mm512_mul_ps(k.keep, old));
-                        _mm512_storeu_ps(t.add(o), new);
+                        _mm512_storeu_ps(tp, new);
                     }
                 }
             }
