@@ -76,6 +76,8 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         (17, 33, 9),
         (1, 1, 1),
         (64, 40, 8),
+        // Whole 16 × 16 blocks and edges of the transposed copy of B (A·Bᵀ with 64+ rows).
+        (64, 40, 36),
     ] {
         for (a_t, b_t) in [(false, false), (true, false), (false, true)] {
             for (batch, a_div, accumulate) in [(1, 1, false), (3, 3, true), (4, 2, false)] {

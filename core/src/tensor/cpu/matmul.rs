@@ -40,7 +40,7 @@ thread_local! {
 /// `out[kk·n + j] = b[j·ld + kk]` for j < n, kk < k, in 16 × 16 blocks.
 ///
 /// # Safety
-/// `b` addresses n rows of k elements with stride `ld`.
+/// `b` addresses n rows of k elements with stride `ld`; the CPU supports AVX-512F.
 #[cfg(target_arch = "x86_64")]
 unsafe fn transpose(b: *const f32, ld: usize, n: usize, k: usize, out: &mut Vec<f32>) {
     if out.len() < n * k {
@@ -48,6 +48,19 @@ unsafe fn transpose(b: *const f32, ld: usize, n: usize, k: usize, out: &mut Vec<
     }
     for j0 in (0..n).step_by(16) {
         for k0 in (0..k).step_by(16) {
+            if j0 + 16 <= n && k0 + 16 <= k {
+                // SAFETY: rows j0..j0 + 16, columns k0..k0 + 16 of b (as the caller
+                // guarantees) and of out (resized above); this path runs under AVX-512 only.
+                unsafe {
+                    super::small_gemm512::transpose16(
+                        b.add(j0 * ld + k0),
+                        ld,
+                        out.as_mut_ptr().add(k0 * n + j0),
+                        n,
+                    );
+                }
+                continue;
+            }
             for j in j0..(j0 + 16).min(n) {
                 for kk in k0..(k0 + 16).min(k) {
                     // SAFETY: j < n, kk < k.

@@ -517,3 +517,51 @@ fn reduce16(v: &[__m512; 16]) -> __m512 {
     let y = _mm512_shuffle_ps::<0b11_01_11_01>(u[0], u[1]);
     _mm512_add_ps(x, y)
 }
+
+/// `dst[c · ldd + i] = src[i · ld + c]` for a 16 × 16 block, in 64 shuffles (unpack, shuffle
+/// within 128-bit blocks, then two rounds across them) instead of 256 scalar moves: the copy
+/// that lets a batch-256 input gradient run on the broadcast kernel took ~3% of the step as
+/// scalar code.
+///
+/// # Safety
+/// The CPU must support AVX-512F; `src` addresses 16 rows of 16 floats at stride `ld`, `dst` 16
+/// rows of 16 at stride `ldd`.
+#[target_feature(enable = "avx512f")]
+pub unsafe fn transpose16(src: *const f32, ld: usize, dst: *mut f32, ldd: usize) {
+    // SAFETY: the 16 rows of 16 floats on each side, as the caller guarantees.
+    unsafe {
+        let r: [__m512; 16] = std::array::from_fn(|i| _mm512_loadu_ps(src.add(i * ld)));
+        // Block L of t[2p] holds rows 2p, 2p + 1 at columns 4L, 4L + 1 (interleaved); t[2p + 1]
+        // the same at 4L + 2, 4L + 3.
+        let mut t = [_mm512_setzero_ps(); 16];
+        for p in 0..8 {
+            t[2 * p] = _mm512_unpacklo_ps(r[2 * p], r[2 * p + 1]);
+            t[2 * p + 1] = _mm512_unpackhi_ps(r[2 * p], r[2 * p + 1]);
+        }
+        // Block L of u[4g + c] holds rows 4g..4g + 4 at column 4L + c.
+        let mut u = [_mm512_setzero_ps(); 16];
+        for g in 0..4 {
+            let (a, b, c, d) = (t[4 * g], t[4 * g + 1], t[4 * g + 2], t[4 * g + 3]);
+            u[4 * g] = _mm512_shuffle_ps::<0b01_00_01_00>(a, c);
+            u[4 * g + 1] = _mm512_shuffle_ps::<0b11_10_11_10>(a, c);
+            u[4 * g + 2] = _mm512_shuffle_ps::<0b01_00_01_00>(b, d);
+            u[4 * g + 3] = _mm512_shuffle_ps::<0b11_10_11_10>(b, d);
+        }
+        // Output row 4L + c gathers block L of u[c], u[4 + c], u[8 + c], u[12 + c].
+        for c in 0..4 {
+            let v0 = _mm512_shuffle_f32x4::<0b01_00_01_00>(u[c], u[4 + c]);
+            let v1 = _mm512_shuffle_f32x4::<0b11_10_11_10>(u[c], u[4 + c]);
+            let v2 = _mm512_shuffle_f32x4::<0b01_00_01_00>(u[8 + c], u[12 + c]);
+            let v3 = _mm512_shuffle_f32x4::<0b11_10_11_10>(u[8 + c], u[12 + c]);
+            let rows = [
+                _mm512_shuffle_f32x4::<0b10_00_10_00>(v0, v2),
+                _mm512_shuffle_f32x4::<0b11_01_11_01>(v0, v2),
+                _mm512_shuffle_f32x4::<0b10_00_10_00>(v1, v3),
+                _mm512_shuffle_f32x4::<0b11_01_11_01>(v1, v3),
+            ];
+            for (l, row) in rows.into_iter().enumerate() {
+                _mm512_storeu_ps(dst.add((4 * l + c) * ldd), row);
+            }
+        }
+    }
+}
