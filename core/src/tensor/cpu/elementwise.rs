@@ -100,17 +100,96 @@ multiversion!(bias_act_rows, (x: &mut [f32], r0: usize, bias: &[f32], rows: usiz
     }
 });
 
-multiversion!(act_backward, (dy: &mut [f32], y: &[f32], act: Act), {
+multiversion!(tanh_backward, (dy: &mut [f32], y: &[f32]), {
+    dy.iter_mut().zip(y).for_each(|(d, &y)| *d *= 1.0 - y * y);
+});
+
+/// `dy ⊙= act'(y)` with `y = act(x)`.
+pub fn act_backward(dy: &mut [f32], y: &[f32], act: Act) {
     match act {
         Act::Identity => {}
-        // Branch-free so that it vectorises.
-        Act::Relu => dy.iter_mut().zip(y).for_each(|(d, &y)| *d = if y > 0.0 { *d } else { 0.0 }),
-        Act::Tanh => dy.iter_mut().zip(y).for_each(|(d, &y)| *d *= 1.0 - y * y),
+        Act::Relu => relu_backward(dy, y),
+        Act::Tanh => tanh_backward(dy, y),
     }
-});
+}
+
+/// `dy = 0` where `y ≤ 0`. Written as a select (`if y > 0 { d } else { 0 }`), LLVM stores the
+/// zeros with a masked store (`vmaskmovps`), microcoded on AMD: 2.4 cycles an element and 4–5%
+/// of a batch-256 step on a Zen 4. The AVX2 path masks with an AND and stores every lane; the
+/// bits are the same (+0.0 where y ≤ 0, d elsewhere).
+fn relu_backward(dy: &mut [f32], y: &[f32]) {
+    let n = dy.len().min(y.len());
+    #[cfg(target_arch = "x86_64")]
+    let done = if super::simd::Simd::detect() >= super::simd::Simd::Avx2 {
+        // SAFETY: AVX2 was detected; both slices hold n elements.
+        unsafe { relu_backward_avx2(&mut dy[..n], &y[..n]) }
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = 0;
+    dy[done..n]
+        .iter_mut()
+        .zip(&y[done..n])
+        .for_each(|(d, &y)| *d = if y > 0.0 { *d } else { 0.0 });
+}
+
+/// Whole 8-lane blocks of [`relu_backward`]; returns how many elements it did.
+///
+/// # Safety
+/// The CPU must support AVX2; the slices have the same length.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn relu_backward_avx2(dy: &mut [f32], y: &[f32]) -> usize {
+    use std::arch::x86_64::*;
+    let n = dy.len() / 8 * 8;
+    let (dp, yp) = (dy.as_mut_ptr(), y.as_ptr());
+    let zero = _mm256_setzero_ps();
+    // SAFETY: i + 8 <= n <= both lengths.
+    unsafe {
+        for i in (0..n).step_by(8) {
+            let keep = _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_loadu_ps(yp.add(i)), zero);
+            _mm256_storeu_ps(dp.add(i), _mm256_and_ps(_mm256_loadu_ps(dp.add(i)), keep));
+        }
+    }
+    n
+}
 
 multiversion!(axpby, (a: f32, x: &[f32], b: f32, y: &mut [f32]), {
     for (y, &x) in y.iter_mut().zip(x) {
         *y = a * x + b * *y;
     }
 });
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The vector ReLU backward against the select it replaces, bit for bit: signed zeros,
+    /// NaN, infinities and subnormals in `y` and `d`, at lengths with and without a tail.
+    #[test]
+    fn relu_backward_is_the_select_bit_for_bit() {
+        let specials = [
+            0.0f32,
+            -0.0,
+            1.0,
+            -1.0,
+            f32::NAN,
+            f32::INFINITY,
+            -f32::INFINITY,
+            1e-40,
+        ];
+        for n in [0, 7, 8, 61] {
+            let y: Vec<f32> = (0..n)
+                .map(|i| specials[(i * 5 + 1) % specials.len()])
+                .collect();
+            let d0: Vec<f32> = (0..n).map(|i| specials[(i * 3) % specials.len()]).collect();
+            let mut d = d0.clone();
+            relu_backward(&mut d, &y);
+            for i in 0..n {
+                let want = if y[i] > 0.0 { d0[i] } else { 0.0 };
+                assert_eq!(d[i].to_bits(), want.to_bits(), "n = {n}, element {i}");
+            }
+        }
+    }
+}
