@@ -323,6 +323,42 @@ fn simd_adam_matches_torch_semantics() {
     }
 }
 
+/// The CPU's input gradient through the activation below (`matmul_act_backward`, applied by
+/// each core to the columns it wrote) leaves the same bits as `matmul` then `act_backward`, on
+/// every kernel level and thread count: thin (batch 8, the dot-product kernel) and tall (the
+/// transposed copy) products, odd and even stacks.
+#[test]
+fn fused_act_backward_gives_the_same_bits() {
+    for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
+        for threads in [1, 2] {
+            let mut be = Cpu::with_threads(threads).with_simd(simd);
+            for (groups, m, n, k, act) in [
+                (3, 8, 256, 256, Act::Relu),
+                (2, 8, 36, 256, Act::Tanh),
+                (3, 96, 64, 48, Act::Relu),
+            ] {
+                let mm = MatMul {
+                    b_t: true,
+                    ..MatMul::new(groups, m, n, k)
+                };
+                let a = rand_vec(groups * m * k, 61);
+                let b = rand_vec(groups * n * k, 62);
+                let y = rand_vec(groups * m * n, 63);
+                let mut fused = vec![0f32; groups * m * n];
+                be.matmul_act_backward(&mm, (&a, &b, &mut fused), &y, act);
+                let mut apart = vec![0f32; groups * m * n];
+                be.matmul(&mm, &a, &b, &mut apart);
+                be.act_backward(&mut apart, &y, act);
+                let same = fused
+                    .iter()
+                    .zip(&apart)
+                    .all(|(x, z)| x.to_bits() == z.to_bits());
+                assert!(same, "{simd:?}, {threads} threads, {mm:?}");
+            }
+        }
+    }
+}
+
 /// The paper's critic step size with torch's default betas and eps, at step `t`.
 fn step_at(t: u32) -> AdamStep {
     AdamStep {

@@ -137,9 +137,12 @@ impl<B: Backend> StackedMlp<B> {
         input: bool,
     ) {
         let n = self.layers.len();
+        // The output layer's activation here; each layer below takes its own in the product
+        // that makes its gradient.
+        let out_act = self.act(n - 1);
+        be.act_backward(&mut self.d[n - 1], &self.h[n - 1], out_act);
         for i in (0..n).rev() {
-            let act = self.act(i);
-            be.act_backward(&mut self.d[i], &self.h[i], act);
+            let below = i.checked_sub(1).map(|j| self.act(j));
             let l = &mut self.layers[i];
             if i > 0 || input {
                 // d_in[g] = d[g] · W[g]ᵀ  (rows × out) · (out × in), before W changes.
@@ -148,12 +151,15 @@ impl<B: Backend> StackedMlp<B> {
                     ..MatMul::new(self.groups, self.rows, l.inp, l.out)
                 };
                 let (before, after) = self.d.split_at_mut(i);
-                let dst = if i == 0 {
-                    &mut self.dx
-                } else {
-                    &mut before[i - 1]
-                };
-                be.matmul(&mm, &after[0], &l.w, dst);
+                match below {
+                    None => be.matmul(&mm, &after[0], &l.w, &mut self.dx),
+                    Some(act) => be.matmul_act_backward(
+                        &mm,
+                        (&after[0], &l.w, &mut before[i - 1]),
+                        &self.h[i - 1],
+                        act,
+                    ),
+                }
             }
             let Some(weights) = weights.as_mut() else {
                 continue;

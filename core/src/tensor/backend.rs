@@ -250,6 +250,23 @@ pub trait Backend {
         self.bias_act(c, bias, mm.batch, mm.m, mm.n, act);
     }
 
+    /// An input gradient taken on through the activation below it: [`matmul`] then
+    /// [`act_backward`] of C with `y` (laid out like C). A backend may apply the activation's
+    /// derivative to each part of C as it finishes it (the CPU does, giving the same bits).
+    ///
+    /// [`matmul`]: Backend::matmul
+    /// [`act_backward`]: Backend::act_backward
+    fn matmul_act_backward(
+        &mut self,
+        mm: &MatMul,
+        (a, b, c): (&Self::Buf, &Self::Buf, &mut Self::Buf),
+        y: &Self::Buf,
+        act: Act,
+    ) {
+        self.matmul(mm, a, b, c);
+        self.act_backward(c, y, act);
+    }
+
     /// A weight gradient and the Adam step it feeds: `grad = op(A)·op(B)` as [`matmul`]
     /// computes it, then [`adam`] on `param` with it, then, with `soft = Some((target, τ))`,
     /// [`soft_update`] of `target` from the new `param`. A backend may apply the update straight

@@ -321,6 +321,38 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
             1e-5,
         )?;
     }
+    // An input gradient through the activation below (fused where the backend can): thin and
+    // tall (the CPU's transposed copy) products of an odd stack split by columns between the
+    // cores, and a plain layout, which the CPU finishes after both parts.
+    for (groups, m, n, k, b_t, act) in [
+        (3usize, 8usize, 40usize, 50usize, true, Act::Relu),
+        (3, 70, 33, 20, true, Act::Relu),
+        (2, 8, 40, 50, true, Act::Tanh),
+        (2, 8, 24, 30, false, Act::Relu),
+    ] {
+        let mm = MatMul {
+            b_t,
+            ..MatMul::new(groups, m, n, k)
+        };
+        let (a, b, y) = (
+            rand_vec(groups * m * k, 27),
+            rand_vec(groups * k * n, 28),
+            rand_vec(groups * m * n, 29),
+        );
+        let (ab, bb, yb) = (be.upload(&a), be.upload(&b), be.upload(&y));
+        let mut cb = be.zeros(groups * m * n);
+        be.matmul_act_backward(&mm, (&ab, &bb, &mut cb), &yb, act);
+        let mut cc = vec![0.0; groups * m * n];
+        cpu.matmul(&mm, &a, &b, &mut cc);
+        cpu.act_backward(&mut cc, &y, act);
+        close(
+            &format!("matmul_act_backward {mm:?} {act:?}"),
+            &be.read(&cb),
+            &cc,
+            1e-5,
+            1e-5,
+        )?;
+    }
     // A weight gradient fed to Adam (fused where the backend can): 3 stacked layers sharing one
     // input, a width the fused CPU kernel takes (32) and one it does not (6).
     for (inp, out) in [(20usize, 32usize), (20, 6)] {

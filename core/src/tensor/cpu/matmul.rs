@@ -209,9 +209,20 @@ fn half_part(h: usize, groups: usize) -> usize {
     usize::from(h >= groups)
 }
 
-/// `C (+)= op(A)·op(B)`, then, with `post = Some((bias, act))`, `C = act(C + bias)` as
-/// `bias_act` computes it, each part on the rows it wrote while they are in its cache (see
-/// [`batched`]'s notes on the thin forward products).
+/// What [`batched`] does to C once the product is done.
+#[derive(Clone, Copy)]
+pub enum Post<'a> {
+    None,
+    /// `C = act(C + bias)`, as `bias_act` computes it.
+    BiasAct(&'a [f32], Act),
+    /// `C = C ⊙ act'(y)` with `y` laid out like C, as `act_backward` computes it: an input
+    /// gradient taken through the activation of the layer below.
+    ActBackward(&'a [f32], Act),
+}
+
+/// `C (+)= op(A)·op(B)`, then `post`, each part on the rows (or, for an input gradient, the
+/// columns) it wrote while they are in its cache (see [`batched`]'s notes on the thin forward
+/// products): one pass over C fewer, and one hand-off to the worker fewer, than a second op.
 #[allow(clippy::too_many_arguments)]
 pub fn batched(
     pool: &mut Pool,
@@ -221,7 +232,7 @@ pub fn batched(
     a: &[f32],
     b: &[f32],
     c: &mut [f32],
-    post: Option<(&[f32], Act)>,
+    post: Post,
 ) {
     let (m, n, k) = (mm.m, mm.n, mm.k);
     let (a_sz, b_sz, c_sz) = (m * k, k * n, m * n);
@@ -231,8 +242,10 @@ pub fn batched(
     // Row-major op(A) is m × k: stored as m × k (rs = k, cs = 1) or, transposed, as k × m.
     let (rsa, csa) = if mm.a_t { (1, m) } else { (k, 1) };
     let (rsb, csb) = if mm.b_t { (1, k) } else { (n, 1) };
-    if let Some((bias, _)) = post {
-        assert!(bias.len() >= groups * n, "matmul: bias too short");
+    match post {
+        Post::BiasAct(bias, _) => assert!(bias.len() >= groups * n, "matmul: bias too short"),
+        Post::ActBackward(y, _) => assert!(y.len() >= groups * c_sz, "matmul: y too short"),
+        Post::None => {}
     }
     let k_split = !mm.a_t && !mm.b_t && m < ROW_SPLIT;
     // Thin forward products: every group is summed as two halves of k, the second into its own
@@ -338,7 +351,7 @@ pub fn batched(
                 .zip(second.iter())
                 .for_each(|(d, s)| *d += s);
         }
-        if let Some((bias, act)) = post {
+        if let Post::BiasAct(bias, act) = post {
             elementwise::bias_act_rows(rows, g * m + r0, bias, m, n, act);
         }
     };
@@ -352,12 +365,30 @@ pub fn batched(
     // Forward products finish in their parts; the gradient layouts (which `post` rarely meets)
     // after both parts are done, on this thread.
     let forward = !mm.a_t && !mm.b_t;
-    let finished_in_part = halves || (forward && post.is_some());
+    let bias_act = matches!(post, Post::BiasAct(..));
+    let finished_in_part = halves || (forward && bias_act);
+    // An input gradient (`A·Bᵀ`) is split by C's columns: each part takes its columns through
+    // the activation; other layouts do it after both parts, on this thread.
+    let act_in_part = match post {
+        Post::ActBackward(y, act) if !mm.a_t && mm.b_t => Some((y, act)),
+        _ => None,
+    };
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
         for g in 0..groups {
             if let Some(sub) = share(p, g) {
                 // SAFETY: the two parts write disjoint parts of C (or C and the scratch buffer).
                 unsafe { run_sub(simd, &sub) };
+            }
+        }
+        if let Some((y, act)) = act_in_part {
+            for g in 0..groups {
+                let (j0, j1) = part_rows(p, g, groups, n);
+                for r in (j0 < j1).then_some(0..m).into_iter().flatten() {
+                    let at = g * c_sz + r * n;
+                    // SAFETY: columns j0..j1 of group g, the ones this part wrote.
+                    let dy = unsafe { cp.slice(at + j0, at + j1) };
+                    elementwise::act_backward(dy, &y[at + j0..at + j1], act);
+                }
             }
         }
         if !finished_in_part {
@@ -377,8 +408,12 @@ pub fn batched(
     if let Some(g) = straddler {
         finish(g, (0, m));
     }
-    if post.is_some() && !forward {
+    if bias_act && !forward {
         (0..groups).for_each(|g| finish(g, (0, m)));
+    }
+    if let (Post::ActBackward(y, act), None) = (post, act_in_part) {
+        let all = groups * c_sz;
+        elementwise::act_backward(&mut c[..all], &y[..all], act);
     }
 }
 

@@ -75,6 +75,17 @@ impl Cpu {
         self.pool.threads()
     }
 
+    /// `C (+)= op(A)·op(B)` and what follows it in the same pass (see [`matmul::batched`]).
+    fn product(
+        &mut self,
+        mm: &MatMul,
+        (a, b, c): (&[f32], &[f32], &mut [f32]),
+        post: matmul::Post,
+    ) {
+        let (pool, scratch) = (&mut self.pool, &mut self.scratch);
+        matmul::batched(pool, self.simd, scratch, mm, a, b, c, post);
+    }
+
     /// The two-thread split's record: parallel runs, those whose second part the caller took
     /// back from a late worker, and how many of them ran solo because that measured faster.
     pub fn split_stats(&self) -> SplitStats {
@@ -157,16 +168,17 @@ impl Backend for Cpu {
     }
 
     fn matmul(&mut self, mm: &MatMul, a: &Vec<f32>, b: &Vec<f32>, c: &mut Vec<f32>) {
-        matmul::batched(
-            &mut self.pool,
-            self.simd,
-            &mut self.scratch,
-            mm,
-            a,
-            b,
-            c,
-            None,
-        );
+        self.product(mm, (a, b, c), matmul::Post::None);
+    }
+
+    fn matmul_act_backward(
+        &mut self,
+        mm: &MatMul,
+        (a, b, c): (&Vec<f32>, &Vec<f32>, &mut Vec<f32>),
+        y: &Vec<f32>,
+        act: Act,
+    ) {
+        self.product(mm, (a, b, c), matmul::Post::ActBackward(y, act));
     }
 
     fn matmul_bias_act(
@@ -178,17 +190,7 @@ impl Backend for Cpu {
         bias: &Vec<f32>,
         act: Act,
     ) {
-        let post = Some((bias.as_slice(), act));
-        matmul::batched(
-            &mut self.pool,
-            self.simd,
-            &mut self.scratch,
-            mm,
-            a,
-            b,
-            c,
-            post,
-        );
+        self.product(mm, (a, b, c), matmul::Post::BiasAct(bias, act));
     }
 
     fn bias_act(
