@@ -383,7 +383,10 @@ pub fn batched(
         if let Some((y, act)) = act_in_part {
             for g in 0..groups {
                 let (j0, j1) = part_rows(p, g, groups, n);
-                for r in (j0 < j1).then_some(0..m).into_iter().flatten() {
+                if j0 >= j1 {
+                    continue;
+                }
+                for r in 0..m {
                     let at = g * c_sz + r * n;
                     // SAFETY: columns j0..j1 of group g, the ones this part wrote.
                     let dy = unsafe { cp.slice(at + j0, at + j1) };
