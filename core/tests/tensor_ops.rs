@@ -2,7 +2,7 @@
 
 use visor_core::nn::StackedMlp;
 use visor_core::tensor::conformance::rand_vec;
-use visor_core::tensor::{Act, AdamStep, Backend, Cpu, MatMul, Simd, StackReduce};
+use visor_core::tensor::{Act, AdamStep, Backend, Cpu, CpuBuf, MatMul, Simd, StackReduce};
 
 fn naive(mm: &MatMul, a: &[f32], b: &[f32], c0: &[f32]) -> Vec<f32> {
     let (m, n, k) = (mm.m, mm.n, mm.k);
@@ -92,6 +92,12 @@ fn matmul_matches_reference_in_every_layout() {
                         for be in &mut backends {
                             let mut c = c0.clone();
                             be.matmul(&mm, &a, &b, &mut c);
+                            // Host vectors taken as they are (not on a cache line) give the
+                            // same bits as the backend's own buffers.
+                            let host = |x: &CpuBuf| CpuBuf::from_vec(x.to_vec());
+                            let mut ch = host(&c0);
+                            be.matmul(&mm, &host(&a), &host(&b), &mut ch);
+                            assert!(ch == c, "{mm:?}: host vectors give other bits");
                             for (i, (x, y)) in c.iter().zip(&want).enumerate() {
                                 assert!(
                                     (x - y).abs() <= 1e-4 * (1.0 + y.abs()) * (k as f32).sqrt(),
@@ -110,6 +116,29 @@ fn matmul_matches_reference_in_every_layout() {
             }
         }
     }
+}
+
+/// The backend's own buffers, a network's weights among them, start on a cache line, so a
+/// 16-lane load of a weight row touches one line, not two.
+#[test]
+fn cpu_buffers_start_on_a_cache_line() {
+    let mut be = Cpu::new();
+    let aligned = |b: &CpuBuf| (b.as_ptr() as usize).is_multiple_of(64);
+    for len in [1, 17, 4096, 65_536 + 5] {
+        assert!(aligned(&be.zeros(len)) && aligned(&be.upload(&vec![1.0; len])));
+    }
+    let mlp = StackedMlp::new(
+        &mut be,
+        8,
+        &[12, 256, 256, 1],
+        Act::Identity,
+        &[(1, 0); 3],
+        true,
+    );
+    for l in &mlp.layers {
+        assert!(aligned(&l.w) && aligned(&l.b));
+    }
+    assert!(mlp.h.iter().chain(&mlp.d).all(aligned) && aligned(&mlp.dx));
 }
 
 #[test]
@@ -131,7 +160,7 @@ fn elementwise_and_reductions() {
             assert!((x[i] - want).abs() < 1e-6);
         }
     }
-    let mut db = vec![0.0; g * c];
+    let mut db = CpuBuf::zeros(g * c);
     be.bias_grad(&x0, &mut db, g, r, c);
     for gg in 0..g {
         for cc in 0..c {
@@ -142,7 +171,7 @@ fn elementwise_and_reductions() {
     // Stack reductions over groups of 3 of a [6, 4] buffer.
     let s = rand_vec(24, 9);
     for op in [StackReduce::Mean, StackReduce::Min, StackReduce::Sum] {
-        let mut out = vec![0.0; 8];
+        let mut out = CpuBuf::zeros(8);
         be.reduce_stack(&s, 3, 4, op, &mut out);
         for k in 0..2 {
             for i in 0..4 {
@@ -159,7 +188,7 @@ fn elementwise_and_reductions() {
     // Squared-error gradient against a target shared by 2 stacked predictions.
     let x = rand_vec(12, 10);
     let y = rand_vec(6, 11);
-    let (mut out, mut loss) = (vec![0.0; 12], vec![0.0; 1]);
+    let (mut out, mut loss) = (CpuBuf::zeros(12), CpuBuf::zeros(1));
     be.sq_err_grad(&x, &y, 2, 6, 0.5, &mut out, &mut loss);
     let mut want_loss = 0.0;
     for gg in 0..2 {
@@ -173,7 +202,7 @@ fn elementwise_and_reductions() {
     // Gather and column copies.
     let src = rand_vec(10 * 3, 12);
     let idx = vec![4u32, 0, 9, 4];
-    let mut dst = vec![0.0; 12];
+    let mut dst = CpuBuf::zeros(12);
     be.gather_rows(&src, 3, &idx, &mut dst);
     for (i, &r) in idx.iter().enumerate() {
         assert_eq!(
@@ -181,25 +210,30 @@ fn elementwise_and_reductions() {
             &src[r as usize * 3..r as usize * 3 + 3]
         );
     }
-    let mut wide = vec![0.0; 4 * 5];
+    let mut wide = CpuBuf::zeros(4 * 5);
     be.copy_cols(&dst, 3, 1, &mut wide, 5, 2, 2, 4);
     for r in 0..4 {
         assert_eq!(&wide[r * 5 + 2..r * 5 + 4], &dst[r * 3 + 1..r * 3 + 3]);
         assert_eq!(wide[r * 5], 0.0);
     }
-    let mut q = vec![2.0, 3.0];
-    be.td_target(&mut q, &vec![1.0, 1.0], &vec![0.0, 1.0], 0.5);
-    assert_eq!(q, vec![2.0, 1.0]);
-    let mut ma = vec![0.0; 2];
-    be.mean_abs(&vec![-1.0, 3.0, 2.0, -2.0], 2, &mut ma);
-    assert_eq!(ma, vec![2.0, 2.0]);
+    let mut q = CpuBuf::from_slice(&[2.0, 3.0]);
+    be.td_target(
+        &mut q,
+        &CpuBuf::from_slice(&[1.0, 1.0]),
+        &CpuBuf::from_slice(&[0.0, 1.0]),
+        0.5,
+    );
+    assert_eq!(*q, [2.0, 1.0]);
+    let mut ma = CpuBuf::zeros(2);
+    be.mean_abs(&CpuBuf::from_slice(&[-1.0, 3.0, 2.0, -2.0]), 2, &mut ma);
+    assert_eq!(*ma, [2.0, 2.0]);
 }
 
 #[test]
 fn random_fills_are_seeded_and_distributed() {
     let mut be = Cpu::new();
-    let mut a = vec![0.0; 20000];
-    let mut b = vec![0.0; 20000];
+    let mut a = CpuBuf::zeros(20000);
+    let mut b = CpuBuf::zeros(20000);
     be.fill_normal(&mut a, &[5], 7 << 32, 2.0);
     be.fill_normal(&mut b, &[5], 7 << 32, 2.0);
     assert_eq!(a, b);
@@ -227,8 +261,8 @@ fn random_fills_are_seeded_and_distributed() {
 #[test]
 fn adam_matches_torch_semantics() {
     let mut be = Cpu::new();
-    let mut p = vec![0.5f32, -1.0, 2.0];
-    let (mut m, mut v) = (vec![0f32; 3], vec![0f32; 3]);
+    let mut p = CpuBuf::from_slice(&[0.5, -1.0, 2.0]);
+    let (mut m, mut v) = (CpuBuf::zeros(3), CpuBuf::zeros(3));
     let grads = [[0.1f32, -0.2, 0.0], [0.3, 0.1, -0.5], [-0.2, 0.05, 0.4]];
     let (lr, b1, b2, eps) = (1e-2f64, 0.9f64, 0.999f64, 1e-8f64);
     let mut pr = [0.5f64, -1.0, 2.0];
@@ -241,7 +275,7 @@ fn adam_matches_torch_semantics() {
             eps: eps as f32,
             t: t as u32 + 1,
         };
-        be.adam(&mut p, &g.to_vec(), &mut m, &mut v, &st);
+        be.adam(&mut p, &CpuBuf::from_slice(g), &mut m, &mut v, &st);
         let tt = (t + 1) as i32;
         for i in 0..3 {
             let gi = g[i] as f64;
@@ -289,7 +323,7 @@ fn simd_adam_matches_torch_semantics() {
             let mut be = Cpu::with_threads(threads).with_simd(simd);
             let p0 = rand_vec(n, 39);
             let mut p = p0.clone();
-            let (mut m, mut v) = (vec![0f32; n], vec![0f32; n]);
+            let (mut m, mut v) = (CpuBuf::zeros(n), CpuBuf::zeros(n));
             let mut pr: Vec<f64> = p0.iter().map(|&x| x as f64).collect();
             let (mut mr, mut vr) = (vec![0f64; n], vec![0f64; n]);
             for (t, g) in grads.iter().enumerate() {
@@ -300,7 +334,7 @@ fn simd_adam_matches_torch_semantics() {
                     eps: eps as f32,
                     t: t as u32 + 1,
                 };
-                be.adam(&mut p, g, &mut m, &mut v, &st);
+                be.adam(&mut p, &CpuBuf::from_slice(g), &mut m, &mut v, &st);
                 let tt = (t + 1) as i32;
                 for i in 0..n {
                     let gi = g[i] as f64;
@@ -344,9 +378,9 @@ fn fused_act_backward_gives_the_same_bits() {
                 let a = rand_vec(groups * m * k, 61);
                 let b = rand_vec(groups * n * k, 62);
                 let y = rand_vec(groups * m * n, 63);
-                let mut fused = vec![0f32; groups * m * n];
+                let mut fused = CpuBuf::zeros(groups * m * n);
                 be.matmul_act_backward(&mm, (&a, &b, &mut fused), &y, act);
-                let mut apart = vec![0f32; groups * m * n];
+                let mut apart = CpuBuf::zeros(groups * m * n);
                 be.matmul(&mm, &a, &b, &mut apart);
                 be.act_backward(&mut apart, &y, act);
                 let same = fused
@@ -381,17 +415,18 @@ fn simd_adam_bits_do_not_depend_on_position() {
         let mut be = Cpu::new().with_simd(simd);
         let g = rand_vec(n, 51);
         let (p0, m0) = (rand_vec(n, 52), rand_vec(n, 53));
-        let v0: Vec<f32> = rand_vec(n, 54).iter().map(|x| x * x).collect();
+        let v0 = CpuBuf::from_vec(rand_vec(n, 54).iter().map(|x| x * x).collect());
         let (mut p, mut m, mut v) = (p0.clone(), m0.clone(), v0.clone());
         be.adam(&mut p, &g, &mut m, &mut v, &st);
         // The same elements a piece at a time: whole vectors, then shorter tails.
         for (lo, hi) in [(0, 16), (16, 48), (48, 112), (112, 140), (140, n)] {
             let (mut pp, mut mp, mut vp) = (
-                p0[lo..hi].to_vec(),
-                m0[lo..hi].to_vec(),
-                v0[lo..hi].to_vec(),
+                CpuBuf::from_slice(&p0[lo..hi]),
+                CpuBuf::from_slice(&m0[lo..hi]),
+                CpuBuf::from_slice(&v0[lo..hi]),
             );
-            be.adam(&mut pp, &g[lo..hi].to_vec(), &mut mp, &mut vp, &st);
+            let gp = CpuBuf::from_slice(&g[lo..hi]);
+            be.adam(&mut pp, &gp, &mut mp, &mut vp, &st);
             for (got, want) in [(&pp, &p), (&mp, &m), (&vp, &v)] {
                 let same = got
                     .iter()
@@ -571,9 +606,9 @@ fn fused_forward_gives_the_same_bits() {
                 let a = rand_vec(groups / a_div * m * k, 41);
                 let b = rand_vec(groups * k * n, 42);
                 let bias = rand_vec(groups * n, 43);
-                let mut fused = vec![0.0; groups * m * n];
+                let mut fused = CpuBuf::zeros(groups * m * n);
                 be.matmul_bias_act(&mm, &a, &b, &mut fused, &bias, act);
-                let mut plain = vec![0.0; groups * m * n];
+                let mut plain = CpuBuf::zeros(groups * m * n);
                 be.matmul(&mm, &a, &b, &mut plain);
                 be.bias_act(&mut plain, &bias, groups, m, n, act);
                 assert!(

@@ -47,8 +47,8 @@ fn weights(tr: &Trainer<Cpu>) -> Vec<Vec<f32>> {
     let mut out = Vec::new();
     for net in [&tr.actor, &tr.actor_target, &tr.critic, &tr.critic_target] {
         for l in &net.layers {
-            out.push(l.w.clone());
-            out.push(l.b.clone());
+            out.push(l.w.to_vec());
+            out.push(l.b.to_vec());
         }
     }
     out

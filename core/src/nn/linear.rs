@@ -57,8 +57,10 @@ impl<B: Backend> StackedLinear<B> {
                 bh[g * out + o] = u(inp * out + o);
             }
         }
-        let w = be.upload_vec(wh);
-        let b = be.upload_vec(bh);
+        // Copied, not handed over: the CPU backend's own buffers start on a cache line, which
+        // the product kernels' row loads want, and a host vector does not.
+        let w = be.upload(&wh);
+        let b = be.upload(&bh);
         let grads = trainable.then(|| Grads {
             gw: be.zeros(groups * inp * out),
             gb: be.zeros(groups * out),

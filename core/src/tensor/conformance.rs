@@ -4,16 +4,18 @@
 //! backend's fast paths (SIMD kernels, both cores) run it in core's tests; visor-gpu runs it on
 //! wgpu.
 
-use super::{Act, AdamStep, Backend, Cpu, MatMul, Simd, StackReduce, rng};
+use super::{Act, AdamStep, Backend, Cpu, CpuBuf, MatMul, Simd, StackReduce, rng};
 use crate::algo::{Algo, TrainConfig, Trainer};
 use crate::dataset::Transitions;
 
-/// Fresh inputs in [−1, 1) from the shared generator (never zeros, never a constant).
-pub fn rand_vec(len: usize, seed: u32) -> Vec<f32> {
+/// Fresh inputs in [−1, 1) from the shared generator (never zeros, never a constant), in a
+/// buffer the CPU backend takes as it is.
+pub fn rand_vec(len: usize, seed: u32) -> CpuBuf {
     let key = rng::pcg(seed ^ 0x51ed);
-    (0..len)
+    let v: Vec<f32> = (0..len)
         .map(|i| rng::unit(rng::words(key, i as u32).0) * 2.0 - 1.0)
-        .collect()
+        .collect();
+    CpuBuf::from_slice(&v)
 }
 
 fn close(what: &str, got: &[f32], want: &[f32], rel: f32, abs: f32) -> Result<(), String> {
@@ -43,13 +45,13 @@ fn both<B: Backend>(
     rel: f32,
     abs: f32,
     f_b: impl Fn(&mut B, &mut B::Buf),
-    f_c: impl Fn(&mut Cpu, &mut Vec<f32>),
+    f_c: impl Fn(&mut Cpu, &mut CpuBuf),
 ) -> Result<(), String> {
     let mut x = be.upload(init);
     f_b(be, &mut x);
     let got = be.read(&x);
     let mut cpu = reference();
-    let mut y = init.to_vec();
+    let mut y = CpuBuf::from_slice(init);
     f_c(&mut cpu, &mut y);
     close(what, &got, &y, rel, abs)
 }
@@ -141,7 +143,7 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         let xb = be.upload(&x0);
         let mut db = be.zeros(g * c);
         be.bias_grad(&xb, &mut db, g, r, c);
-        let mut dc = vec![0.0; g * c];
+        let mut dc = CpuBuf::zeros(g * c);
         cpu.bias_grad(&x0, &mut dc, g, r, c);
         close("bias_grad", &be.read(&db), &dc, 1e-5, 1e-5)?;
     }
@@ -204,7 +206,7 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         }
         let mut out = be.zeros(48);
         be.gather_rows(&db, 4, &ib, &mut out);
-        let mut oc = vec![0.0; 48];
+        let mut oc = CpuBuf::zeros(48);
         cpu.gather_rows(&data, 4, &ic, &mut oc);
         close("gather_rows", &be.read(&out), &oc, 0.0, 0.0)?;
     }
@@ -213,7 +215,7 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
     for op in [StackReduce::Mean, StackReduce::Min, StackReduce::Sum] {
         let mut o = be.zeros(16);
         be.reduce_stack(&stb, 3, 8, op, &mut o);
-        let mut oc = vec![0.0; 16];
+        let mut oc = CpuBuf::zeros(16);
         cpu.reduce_stack(&st, 3, 8, op, &mut oc);
         close(
             &format!("reduce_stack {op:?}"),
@@ -228,11 +230,11 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         let yb = be.upload(&y);
         let (mut ob, mut lb) = (be.zeros(48), be.zeros(2));
         be.sq_err_grad(&stb, &yb, 3, 8, 0.7, &mut ob, &mut lb);
-        let (mut oc, mut lc) = (vec![0.0; 48], vec![0.0; 2]);
+        let (mut oc, mut lc) = (CpuBuf::zeros(48), CpuBuf::zeros(2));
         cpu.sq_err_grad(&st, &y, 3, 8, 0.7, &mut oc, &mut lc);
         close("sq_err_grad", &be.read(&ob), &oc, 1e-6, 1e-6)?;
         close("sq_err_grad loss", &be.read(&lb), &lc, 1e-5, 1e-5)?;
-        let (r, t) = (rand_vec(16, 13), vec![0.0f32, 1.0].repeat(8));
+        let (r, t) = (rand_vec(16, 13), CpuBuf::from_vec([0.0f32, 1.0].repeat(8)));
         let (rb, tb) = (be.upload(&r), be.upload(&t));
         both(
             be,
@@ -245,10 +247,10 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         )?;
         let mut mb = be.zeros(2);
         be.mean_abs(&yb, 2, &mut mb);
-        let mut mc = vec![0.0; 2];
+        let mut mc = CpuBuf::zeros(2);
         cpu.mean_abs(&y, 2, &mut mc);
         close("mean_abs", &be.read(&mb), &mc, 1e-5, 1e-6)?;
-        let mbv = be.read(&mb);
+        let mbv = CpuBuf::from_vec(be.read(&mb));
         let mbb = be.upload(&mbv);
         both(
             be,
@@ -261,14 +263,14 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         )?;
         let mut sb2 = be.upload(&[1.0, 2.0]);
         be.sum_into(&stb, &mut sb2, 1, true);
-        let mut sc = vec![1.0, 2.0];
+        let mut sc = CpuBuf::from_slice(&[1.0, 2.0]);
         cpu.sum_into(&st, &mut sc, 1, true);
         close("sum_into", &be.read(&sb2), &sc, 1e-5, 1e-5)?;
     }
     {
         let mut nb = be.zeros(4096);
         be.fill_normal(&mut nb, &[5, 6, 7, 8], 7 << 32, 0.5);
-        let mut nc = vec![0.0; 4096];
+        let mut nc = CpuBuf::zeros(4096);
         cpu.fill_normal(&mut nc, &[5, 6, 7, 8], 7 << 32, 0.5);
         close("fill_normal", &be.read(&nb), &nc, 1e-4, 1e-5)?;
         be.fill_uniform(&mut nb, &[5], 9, -1.0, 3.0);
@@ -280,7 +282,7 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         let (p0, g0) = (rand_vec(n, 15), rand_vec(n, 16));
         let (mut pb, gb, mut mb, mut vb) =
             (be.upload(&p0), be.upload(&g0), be.zeros(n), be.zeros(n));
-        let (mut pc, mut mc, mut vc) = (p0.clone(), vec![0.0; n], vec![0.0; n]);
+        let (mut pc, mut mc, mut vc) = (p0.clone(), CpuBuf::zeros(n), CpuBuf::zeros(n));
         for t in 1..=3 {
             let st = adam_step(t);
             be.adam(&mut pb, &gb, &mut mb, &mut vb, &st);
@@ -310,7 +312,7 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         let (ab, bb, biasb) = (be.upload(&a), be.upload(&b), be.upload(&bias));
         let mut cb = be.zeros(groups * m * n);
         be.matmul_bias_act(&mm, &ab, &bb, &mut cb, &biasb, act);
-        let mut cc = vec![0.0; groups * m * n];
+        let mut cc = CpuBuf::zeros(groups * m * n);
         cpu.matmul(&mm, &a, &b, &mut cc);
         cpu.bias_act(&mut cc, &bias, groups, m, n, act);
         close(
@@ -342,7 +344,7 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         let (ab, bb, yb) = (be.upload(&a), be.upload(&b), be.upload(&y));
         let mut cb = be.zeros(groups * m * n);
         be.matmul_act_backward(&mm, (&ab, &bb, &mut cb), &yb, act);
-        let mut cc = vec![0.0; groups * m * n];
+        let mut cc = CpuBuf::zeros(groups * m * n);
         cpu.matmul(&mm, &a, &b, &mut cc);
         cpu.act_backward(&mut cc, &y, act);
         close(
@@ -368,8 +370,12 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         let (xb, db) = (be.upload(&x), be.upload(&d));
         let (mut gb, mut pb, mut mb, mut vb) =
             (be.zeros(n), be.upload(&p0), be.zeros(n), be.zeros(n));
-        let (mut gc, mut pc, mut mc, mut vc) =
-            (vec![0.0; n], p0.clone(), vec![0.0; n], vec![0.0; n]);
+        let (mut gc, mut pc, mut mc, mut vc) = (
+            CpuBuf::zeros(n),
+            p0.clone(),
+            CpuBuf::zeros(n),
+            CpuBuf::zeros(n),
+        );
         let t0 = rand_vec(n, 20);
         let (mut tb, mut tc) = (be.upload(&t0), t0.clone());
         for t in 1..=3 {

@@ -6,4 +6,4 @@ pub mod cpu;
 pub mod rng;
 
 pub use backend::{Act, AdamStep, Backend, MatMul, StackReduce};
-pub use cpu::{Cpu, Simd, SplitStats, peak_gflops, stream_gbps};
+pub use cpu::{Cpu, CpuBuf, Simd, SplitStats, peak_gflops, stream_gbps};

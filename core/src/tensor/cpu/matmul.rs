@@ -14,6 +14,7 @@
 //! fast as `matrixmultiply`'s packed AVX2 sgemm on one core); with AVX2 only thin products do,
 //! and the rest go to `matrixmultiply`, as they do on other targets (wasm32).
 
+use super::buf::CpuBuf;
 use super::elementwise;
 use super::pool::{Pool, SendPtr};
 use super::simd::Simd;
@@ -34,7 +35,7 @@ const TRANSPOSE_M: usize = 64;
 #[cfg(target_arch = "x86_64")]
 thread_local! {
     /// Each thread's transposed copy of B (grown once to the largest block, then reused).
-    static TRANSPOSED: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+    static TRANSPOSED: std::cell::RefCell<CpuBuf> = const { std::cell::RefCell::new(CpuBuf::new()) };
 }
 
 /// `out[kk·n + j] = b[j·ld + kk]` for j < n, kk < k, in 16 × 16 blocks.
@@ -42,10 +43,8 @@ thread_local! {
 /// # Safety
 /// `b` addresses n rows of k elements with stride `ld`; the CPU supports AVX-512F.
 #[cfg(target_arch = "x86_64")]
-unsafe fn transpose(b: *const f32, ld: usize, n: usize, k: usize, out: &mut Vec<f32>) {
-    if out.len() < n * k {
-        out.resize(n * k, 0.0);
-    }
+unsafe fn transpose(b: *const f32, ld: usize, n: usize, k: usize, out: &mut CpuBuf) {
+    out.make_room(n * k);
     for j0 in (0..n).step_by(16) {
         for k0 in (0..k).step_by(16) {
             if j0 + 16 <= n && k0 + 16 <= k {
@@ -227,7 +226,7 @@ pub enum Post<'a> {
 pub fn batched(
     pool: &mut Pool,
     simd: Simd,
-    scratch: &mut Vec<f32>,
+    scratch: &mut CpuBuf,
     mm: &MatMul,
     a: &[f32],
     b: &[f32],
@@ -254,8 +253,8 @@ pub fn batched(
     // stack of any size (a stacked agent trains exactly as a lone run of its seed).
     let half = k / 2;
     let halves = k_split && k > 1;
-    if halves && scratch.len() < groups * c_sz {
-        scratch.resize(groups * c_sz, 0.0);
+    if halves {
+        scratch.make_room(groups * c_sz);
     }
     let (ap, bp) = (a.as_ptr() as usize, b.as_ptr() as usize);
     let cp = SendPtr(c.as_mut_ptr());

@@ -1,14 +1,17 @@
-//! The CPU backend: flat `Vec<f32>` buffers, unpacked SIMD kernels for thin products and
-//! `matrixmultiply` for the rest, Adam on the FMA units, plain loops that the compiler vectorises
-//! for everything else, and the two-part split of [`pool`] over both cores.
+//! The CPU backend: flat buffers that start on a cache line ([`CpuBuf`]), unpacked SIMD kernels
+//! for thin products and `matrixmultiply` for the rest, Adam on the FMA units, plain loops that
+//! the compiler vectorises for everything else, and the two-part split of [`pool`] over both
+//! cores.
 
 mod adam;
+mod buf;
 mod elementwise;
 mod matmul;
 mod peak;
 mod pool;
 mod simd;
 
+pub use buf::CpuBuf;
 pub use peak::{peak_gflops, stream_gbps};
 pub use pool::SplitStats;
 pub use simd::Simd;
@@ -30,7 +33,7 @@ pub struct Cpu {
     pool: pool::Pool,
     simd: Simd,
     /// The second half of a forward product whose k range the split cuts (grown once).
-    scratch: Vec<f32>,
+    scratch: CpuBuf,
 }
 
 impl Default for Cpu {
@@ -57,7 +60,7 @@ impl Cpu {
         Cpu {
             pool: pool::Pool::new(threads),
             simd: Simd::detect(),
-            scratch: Vec::new(),
+            scratch: CpuBuf::new(),
         }
     }
 
@@ -104,7 +107,7 @@ impl Cpu {
 }
 
 impl Backend for Cpu {
-    type Buf = Vec<f32>;
+    type Buf = CpuBuf;
     type Idx = Vec<u32>;
 
     fn name(&self) -> String {
@@ -118,16 +121,16 @@ impl Backend for Cpu {
         crate::memory::available()
     }
 
-    fn zeros(&mut self, len: usize) -> Vec<f32> {
-        vec![0.0; len]
+    fn zeros(&mut self, len: usize) -> CpuBuf {
+        CpuBuf::zeros(len)
     }
 
-    fn upload(&mut self, data: &[f32]) -> Vec<f32> {
-        data.to_vec()
+    fn upload(&mut self, data: &[f32]) -> CpuBuf {
+        CpuBuf::from_slice(data)
     }
 
-    fn upload_vec(&mut self, data: Vec<f32>) -> Vec<f32> {
-        data
+    fn upload_vec(&mut self, data: Vec<f32>) -> CpuBuf {
+        CpuBuf::from_vec(data)
     }
 
     fn upload_vec_moves(&self) -> bool {
@@ -138,23 +141,23 @@ impl Backend for Cpu {
         vec![0; len]
     }
 
-    fn write(&mut self, dst: &mut Vec<f32>, data: &[f32]) {
+    fn write(&mut self, dst: &mut CpuBuf, data: &[f32]) {
         dst.copy_from_slice(data);
     }
 
-    fn read(&mut self, src: &Vec<f32>) -> Vec<f32> {
-        src.clone()
+    fn read(&mut self, src: &CpuBuf) -> Vec<f32> {
+        src.to_vec()
     }
 
     fn read_idx(&mut self, src: &Vec<u32>) -> Vec<u32> {
         src.clone()
     }
 
-    fn len(&self, buf: &Vec<f32>) -> usize {
+    fn len(&self, buf: &CpuBuf) -> usize {
         buf.len()
     }
 
-    fn copy(&mut self, src: &Vec<f32>, dst: &mut Vec<f32>) {
+    fn copy(&mut self, src: &CpuBuf, dst: &mut CpuBuf) {
         assert_eq!(src.len(), dst.len(), "copy: lengths differ");
         let dp = pool::SendPtr(dst.as_mut_ptr());
         self.split(src.len(), 16, &|lo, hi| {
@@ -163,19 +166,19 @@ impl Backend for Cpu {
         });
     }
 
-    fn fill(&mut self, dst: &mut Vec<f32>, value: f32) {
+    fn fill(&mut self, dst: &mut CpuBuf, value: f32) {
         dst.fill(value);
     }
 
-    fn matmul(&mut self, mm: &MatMul, a: &Vec<f32>, b: &Vec<f32>, c: &mut Vec<f32>) {
+    fn matmul(&mut self, mm: &MatMul, a: &CpuBuf, b: &CpuBuf, c: &mut CpuBuf) {
         self.product(mm, (a, b, c), matmul::Post::None);
     }
 
     fn matmul_act_backward(
         &mut self,
         mm: &MatMul,
-        (a, b, c): (&Vec<f32>, &Vec<f32>, &mut Vec<f32>),
-        y: &Vec<f32>,
+        (a, b, c): (&CpuBuf, &CpuBuf, &mut CpuBuf),
+        y: &CpuBuf,
         act: Act,
     ) {
         self.product(mm, (a, b, c), matmul::Post::ActBackward(y, act));
@@ -184,10 +187,10 @@ impl Backend for Cpu {
     fn matmul_bias_act(
         &mut self,
         mm: &MatMul,
-        a: &Vec<f32>,
-        b: &Vec<f32>,
-        c: &mut Vec<f32>,
-        bias: &Vec<f32>,
+        a: &CpuBuf,
+        b: &CpuBuf,
+        c: &mut CpuBuf,
+        bias: &CpuBuf,
         act: Act,
     ) {
         self.product(mm, (a, b, c), matmul::Post::BiasAct(bias, act));
@@ -195,8 +198,8 @@ impl Backend for Cpu {
 
     fn bias_act(
         &mut self,
-        x: &mut Vec<f32>,
-        bias: &Vec<f32>,
+        x: &mut CpuBuf,
+        bias: &CpuBuf,
         groups: usize,
         rows: usize,
         cols: usize,
@@ -212,7 +215,7 @@ impl Backend for Cpu {
         });
     }
 
-    fn act_backward(&mut self, dy: &mut Vec<f32>, y: &Vec<f32>, act: Act) {
+    fn act_backward(&mut self, dy: &mut CpuBuf, y: &CpuBuf, act: Act) {
         let n = dy.len().min(y.len());
         let dp = pool::SendPtr(dy.as_mut_ptr());
         self.split(n, 16, &|lo, hi| {
@@ -221,23 +224,16 @@ impl Backend for Cpu {
         });
     }
 
-    fn bias_grad(
-        &mut self,
-        dy: &Vec<f32>,
-        db: &mut Vec<f32>,
-        groups: usize,
-        rows: usize,
-        cols: usize,
-    ) {
+    fn bias_grad(&mut self, dy: &CpuBuf, db: &mut CpuBuf, groups: usize, rows: usize, cols: usize) {
         elementwise::bias_grad(dy, db, groups, rows, cols);
     }
 
     fn copy_cols(
         &mut self,
-        src: &Vec<f32>,
+        src: &CpuBuf,
         src_cols: usize,
         src_off: usize,
-        dst: &mut Vec<f32>,
+        dst: &mut CpuBuf,
         dst_cols: usize,
         dst_off: usize,
         width: usize,
@@ -250,14 +246,14 @@ impl Backend for Cpu {
         }
     }
 
-    fn gather_rows(&mut self, src: &Vec<f32>, cols: usize, idx: &Vec<u32>, dst: &mut Vec<f32>) {
+    fn gather_rows(&mut self, src: &CpuBuf, cols: usize, idx: &Vec<u32>, dst: &mut CpuBuf) {
         for (i, &row) in idx.iter().enumerate() {
             let s = row as usize * cols;
             dst[i * cols..(i + 1) * cols].copy_from_slice(&src[s..s + cols]);
         }
     }
 
-    fn axpby(&mut self, a: f32, x: &Vec<f32>, b: f32, y: &mut Vec<f32>) {
+    fn axpby(&mut self, a: f32, x: &CpuBuf, b: f32, y: &mut CpuBuf) {
         let yp = pool::SendPtr(y.as_mut_ptr());
         let n = y.len().min(x.len());
         self.split(n, 16, &|lo, hi| {
@@ -266,7 +262,7 @@ impl Backend for Cpu {
         });
     }
 
-    fn clamp(&mut self, x: &mut Vec<f32>, lo: f32, hi: f32) {
+    fn clamp(&mut self, x: &mut CpuBuf, lo: f32, hi: f32) {
         for v in x.iter_mut() {
             *v = v.clamp(lo, hi);
         }
@@ -274,35 +270,35 @@ impl Backend for Cpu {
 
     fn reduce_stack(
         &mut self,
-        x: &Vec<f32>,
+        x: &CpuBuf,
         per: usize,
         len: usize,
         op: StackReduce,
-        out: &mut Vec<f32>,
+        out: &mut CpuBuf,
     ) {
         elementwise::reduce_stack(x, per, len, op, out);
     }
 
     fn sq_err_grad(
         &mut self,
-        x: &Vec<f32>,
-        y: &Vec<f32>,
+        x: &CpuBuf,
+        y: &CpuBuf,
         per: usize,
         len: usize,
         scale: f32,
-        out: &mut Vec<f32>,
-        loss: &mut Vec<f32>,
+        out: &mut CpuBuf,
+        loss: &mut CpuBuf,
     ) {
         elementwise::sq_err_grad(x, y, per, len, scale, out, loss);
     }
 
-    fn td_target(&mut self, q: &mut Vec<f32>, r: &Vec<f32>, term: &Vec<f32>, gamma: f32) {
+    fn td_target(&mut self, q: &mut CpuBuf, r: &CpuBuf, term: &CpuBuf, gamma: f32) {
         for ((q, &r), &d) in q.iter_mut().zip(r).zip(term) {
             *q = r + gamma * (1.0 - d) * *q;
         }
     }
 
-    fn mean_abs(&mut self, x: &Vec<f32>, groups: usize, out: &mut Vec<f32>) {
+    fn mean_abs(&mut self, x: &CpuBuf, groups: usize, out: &mut CpuBuf) {
         let len = x.len() / groups;
         for (k, o) in out.iter_mut().take(groups).enumerate() {
             *o = x[k * len..(k + 1) * len]
@@ -313,14 +309,7 @@ impl Backend for Cpu {
         }
     }
 
-    fn scale_by_inv(
-        &mut self,
-        x: &mut Vec<f32>,
-        s: &Vec<f32>,
-        groups: usize,
-        coef: f32,
-        floor: f32,
-    ) {
+    fn scale_by_inv(&mut self, x: &mut CpuBuf, s: &CpuBuf, groups: usize, coef: f32, floor: f32) {
         let len = x.len() / groups;
         for k in 0..groups {
             let f = coef / s[k].max(floor);
@@ -330,18 +319,18 @@ impl Backend for Cpu {
         }
     }
 
-    fn sum_into(&mut self, x: &Vec<f32>, out: &mut Vec<f32>, slot: usize, accumulate: bool) {
+    fn sum_into(&mut self, x: &CpuBuf, out: &mut CpuBuf, slot: usize, accumulate: bool) {
         let s: f32 = x.iter().sum();
         out[slot] = if accumulate { out[slot] + s } else { s };
     }
 
-    fn fill_normal(&mut self, dst: &mut Vec<f32>, seeds: &[u64], counter: u64, std: f32) {
+    fn fill_normal(&mut self, dst: &mut CpuBuf, seeds: &[u64], counter: u64, std: f32) {
         fill_blocks(dst, seeds, counter, |key, lo| std * rng::normal(key, lo));
     }
 
     fn fill_uniform(
         &mut self,
-        dst: &mut Vec<f32>,
+        dst: &mut CpuBuf,
         seeds: &[u64],
         counter: u64,
         lo_v: f32,
@@ -359,15 +348,15 @@ impl Backend for Cpu {
     fn matmul_adam(
         &mut self,
         mm: &MatMul,
-        a: &Vec<f32>,
-        b: &Vec<f32>,
-        grad: &mut Vec<f32>,
-        (param, m, v): (&mut Vec<f32>, &mut Vec<f32>, &mut Vec<f32>),
+        a: &CpuBuf,
+        b: &CpuBuf,
+        grad: &mut CpuBuf,
+        (param, m, v): (&mut CpuBuf, &mut CpuBuf, &mut CpuBuf),
         st: &AdamStep,
-        soft: Option<(&mut Vec<f32>, f32)>,
+        soft: Option<(&mut CpuBuf, f32)>,
     ) {
         if matmul::fusable_adam(self.simd, mm) {
-            let soft = soft.map(|(t, tau)| (t.as_mut_slice(), tau));
+            let soft = soft.map(|(t, tau)| (&mut **t, tau));
             matmul::batched_adam(&mut self.pool, mm, a, b, (param, m, v), st, soft);
         } else {
             matmul_adam_unfused(self, mm, (a, b, grad), (param, m, v), st, soft);
@@ -376,10 +365,10 @@ impl Backend for Cpu {
 
     fn adam(
         &mut self,
-        param: &mut Vec<f32>,
-        grad: &Vec<f32>,
-        m: &mut Vec<f32>,
-        v: &mut Vec<f32>,
+        param: &mut CpuBuf,
+        grad: &CpuBuf,
+        m: &mut CpuBuf,
+        v: &mut CpuBuf,
         st: &AdamStep,
     ) {
         let n = param.len().min(grad.len()).min(m.len()).min(v.len());
