@@ -67,6 +67,8 @@ fn matmul_matches_reference_in_every_layout() {
         (8, 1, 256),
         (12, 18, 256),
         (96, 48, 40),
+        // Dot-product tiles over whole 16-lane chunks of k and a masked tail.
+        (8, 10, 40),
     ] {
         for a_t in [false, true] {
             for b_t in [false, true] {

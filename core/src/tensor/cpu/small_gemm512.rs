@@ -421,11 +421,10 @@ unsafe fn tile_nt_full(
     acc: bool,
 ) {
     let mut s = [_mm512_setzero_ps(); 16];
-    let mut kk = 0;
-    // SAFETY: 8 rows of A, 2 rows of B, k columns each (the tail chunk is masked).
-    unsafe {
-        while kk < k {
-            let mk = lanes(k - kk);
+    // One chunk of 16 columns of k into the 16 dot products.
+    let chunk = |s: &mut [__m512; 16], kk: usize, mk: __mmask16| {
+        // SAFETY: 8 rows of A and 2 rows of B at columns kk.., lanes past k masked off.
+        unsafe {
             let b0 = _mm512_maskz_loadu_ps(mk, bp.add(kk));
             let b1 = _mm512_maskz_loadu_ps(mk, bp.add(ldb + kk));
             for r in 0..8 {
@@ -433,8 +432,20 @@ unsafe fn tile_nt_full(
                 s[2 * r] = _mm512_fmadd_ps(a, b0, s[2 * r]);
                 s[2 * r + 1] = _mm512_fmadd_ps(a, b1, s[2 * r + 1]);
             }
-            kk += 16;
         }
+    };
+    // Whole chunks with a constant mask (plain loads): working the mask out inside the loop put
+    // a shift-compare-move chain in front of every chunk's loads, and the kernel ran 1.15× faster
+    // at k = 256 without it. Only the tail chunk is masked, as before, so the sums are the same.
+    let whole = k / 16 * 16;
+    for kk in (0..whole).step_by(16) {
+        chunk(&mut s, kk, 0xffff);
+    }
+    if whole < k {
+        chunk(&mut s, whole, lanes(k - whole));
+    }
+    // SAFETY: the 16 outputs of the 8 × 2 tile at cp.
+    unsafe {
         let mut out = [0f32; 16];
         _mm512_storeu_ps(out.as_mut_ptr(), reduce16(&s));
         // Lane L of the network's result holds the sum of s[L / 4 + 4 · (L % 4)].
