@@ -157,10 +157,10 @@ mod tests {
 
     #[test]
     fn made_buffers_start_on_a_cache_line_and_hold_what_was_put_in() {
+        let aligned = |b: &CpuBuf| (b.as_ptr() as usize).is_multiple_of(64);
         for len in [0, 1, 15, 16, 17, 1000, 65_536 + 3] {
             let data: Vec<f32> = (0..len).map(|i| i as f32 * 0.5 - 3.0).collect();
             let b = CpuBuf::from_slice(&data);
-            let aligned = |b: &CpuBuf| (b.as_ptr() as usize).is_multiple_of(64);
             assert!(aligned(&b), "len {len}");
             assert_eq!(b.len(), len);
             assert_eq!(&*b, &data[..]);
@@ -168,11 +168,7 @@ mod tests {
             assert!(aligned(&z));
             assert!(z.iter().all(|&x| x == 0.0) && z.len() == len);
             assert_eq!(b.clone().into_vec(), data);
-            assert_eq!(
-                b.clone().as_ptr() as usize % 64,
-                0,
-                "a clone is aligned too"
-            );
+            assert!(aligned(&b.clone()), "a clone is aligned too");
         }
     }
 
