@@ -145,12 +145,6 @@ impl<'a> IntoIterator for &'a mut CpuBuf {
     }
 }
 
-impl From<Vec<f32>> for CpuBuf {
-    fn from(data: Vec<f32>) -> Self {
-        CpuBuf::from_vec(data)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -49,7 +49,7 @@ unsafe fn transpose(b: *const f32, ld: usize, n: usize, k: usize, out: &mut CpuB
         for k0 in (0..k).step_by(16) {
             if j0 + 16 <= n && k0 + 16 <= k {
                 // SAFETY: rows j0..j0 + 16, columns k0..k0 + 16 of b (as the caller
-                // guarantees) and of out (resized above); this path runs under AVX-512 only.
+                // guarantees) and of out (room made above); this path runs under AVX-512 only.
                 unsafe {
                     super::small_gemm512::transpose16(
                         b.add(j0 * ld + k0),
