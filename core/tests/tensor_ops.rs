@@ -120,6 +120,55 @@ fn matmul_matches_reference_in_every_layout() {
     }
 }
 
+/// Each group of a stacked product has the bits of the same product run alone, at every SIMD
+/// level, layout and thread count: the cut between the two parts falls inside a group of an odd
+/// stack (for 3 groups of 18 columns, after column 9 of the second), and no element's sum may
+/// depend on where the cut puts it. This is what lets a stacked agent train as its lone run.
+#[test]
+fn stacked_products_give_each_group_its_lone_bits() {
+    let mut seed = 500;
+    for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
+        for threads in [1, 2] {
+            let mut be = Cpu::with_threads(threads).with_simd(simd);
+            for &(m, n, k) in &[
+                (8, 18, 256),
+                (8, 256, 18),
+                (32, 18, 32),
+                (5, 19, 7),
+                (9, 13, 40),
+            ] {
+                for a_t in [false, true] {
+                    for b_t in [false, true] {
+                        let batch = 3;
+                        seed += 1;
+                        let mm = MatMul {
+                            a_t,
+                            b_t,
+                            ..MatMul::new(batch, m, n, k)
+                        };
+                        let a = rand_vec(batch * m * k, seed);
+                        let b = rand_vec(batch * k * n, seed + 1000);
+                        let mut c = be.zeros(batch * m * n);
+                        be.matmul(&mm, &a, &b, &mut c);
+                        let one = MatMul { batch: 1, ..mm };
+                        for g in 0..batch {
+                            let part = |x: &CpuBuf, len: usize| {
+                                CpuBuf::from_slice(&x[g * len..(g + 1) * len])
+                            };
+                            let mut alone = be.zeros(m * n);
+                            be.matmul(&one, &part(&a, m * k), &part(&b, k * n), &mut alone);
+                            assert!(
+                                alone[..] == c[g * m * n..(g + 1) * m * n],
+                                "{simd:?}, {threads} threads, {mm:?}: group {g} differs alone"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// The backend's own buffers, a network's weights among them, start on a cache line, so a
 /// 16-lane load of a weight row touches one line, not two.
 #[test]

@@ -13,17 +13,23 @@ use visor_core::{Rig, RigSpec};
 /// States of the puma560 layout; the data's action is a fixed linear function of the state, and
 /// the reward prefers exactly that action, so Q-learning and BC agree.
 fn toy(n: usize) -> Transitions {
+    toy_arm(n, 9, 3)
+}
+
+/// `n` transitions of a `state_dim`-state, `action_dim`-joint arm (9 and 3 for the puma560's
+/// first three joints, 12 and 6 for a 6-DOF arm such as the wpr1).
+fn toy_arm(n: usize, state_dim: usize, action_dim: usize) -> Transitions {
     let mut t = Transitions {
-        state_dim: 9,
-        action_dim: 3,
+        state_dim,
+        action_dim,
         ..Default::default()
     };
     let key = rng::pcg(77);
     for i in 0..n {
-        let s: Vec<f32> = (0..9)
-            .map(|j| rng::unit(rng::words(key, (i * 9 + j) as u32).0) * 2.0 - 1.0)
+        let s: Vec<f32> = (0..state_dim)
+            .map(|j| rng::unit(rng::words(key, (i * state_dim + j) as u32).0) * 2.0 - 1.0)
             .collect();
-        let a: Vec<f32> = (0..3).map(|j| 0.04 * s[j]).collect();
+        let a: Vec<f32> = (0..action_dim).map(|j| 0.04 * s[j]).collect();
         t.observations.extend(&s);
         t.actions.extend(&a);
         t.rewards.push(-0.1);
@@ -209,57 +215,64 @@ fn mean_and_min_targets_follow_the_config() {
 
 /// K stacked agents: agent k starts from, and trains to, the weights a lone run with seed
 /// `seed + k` has, bit for bit, so a sweep may stack its seeds or run each alone (on another
-/// machine) and get the same policies. Every agent is compared, actor and critics, including
-/// stacks whose flat buffers (the output layers' biases: K·M and K·A values) are longer than
-/// one 16-lane block while a lone run's are not.
+/// machine) and get the same policies. Every agent is compared, actor and critics, at every
+/// SIMD level, including stacks whose flat buffers (the output layers' biases: K·M and K·A
+/// values) are longer than one 16-lane block while a lone run's are not, and a 6-DOF arm with
+/// 3 critics, where the cut between the two parts of the critics' input gradient (18 columns
+/// each) falls at an odd column of the second critic in a lone run and between critics in a
+/// stack of two.
 #[test]
 fn stacked_agents_train_like_lone_runs() {
-    let data = toy(300);
     let rig = RigSpec::preset("puma560").unwrap();
     let cases = [
-        (Algo::Td3bc, 1, 2, 3),
-        (Algo::Mnmd3bc, 1, 3, 3),
-        (Algo::Mnmd3bc, 2, 3, 3),
-        (Algo::Mnmd3bc, 1, 10, 3),
-        (Algo::Mnmd3bc, 2, 3, 6),
+        (Algo::Td3bc, 1, 2, 3, 3),
+        (Algo::Mnmd3bc, 1, 3, 3, 3),
+        (Algo::Mnmd3bc, 2, 3, 3, 3),
+        (Algo::Mnmd3bc, 1, 10, 3, 3),
+        (Algo::Mnmd3bc, 2, 3, 6, 3),
+        (Algo::Mnmd3bc, 1, 3, 2, 6),
     ];
-    for (algo, threads, critics, k) in cases {
-        let cfg = TrainConfig {
-            critics,
-            ..small_cfg(algo, 40)
-        };
-        let mut be = Cpu::with_threads(threads);
-        let mut stacked = Trainer::new(&mut be, cfg.clone(), k, &data, 0.05).unwrap();
-        let mut lone: Vec<_> = (0..k)
-            .map(|a| {
-                let seed = TrainConfig {
-                    seed: cfg.seed + a as u64,
-                    ..cfg.clone()
-                };
-                Trainer::new(&mut be, seed, 1, &data, 0.05).unwrap()
-            })
-            .collect();
-        for step in [0, 40] {
-            while stacked.step < step {
-                stacked.step(&mut be);
-            }
-            for (a, l) in lone.iter_mut().enumerate() {
-                while l.step < step {
-                    l.step(&mut be);
+    for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
+        for (algo, threads, critics, k, joints) in cases {
+            let data = toy_arm(300, 2 * 3 + joints, joints);
+            let cfg = TrainConfig {
+                critics,
+                ..small_cfg(algo, 40)
+            };
+            let mut be = Cpu::with_threads(threads).with_simd(simd);
+            let mut stacked = Trainer::new(&mut be, cfg.clone(), k, &data, 0.05).unwrap();
+            let mut lone: Vec<_> = (0..k)
+                .map(|a| {
+                    let seed = TrainConfig {
+                        seed: cfg.seed + a as u64,
+                        ..cfg.clone()
+                    };
+                    Trainer::new(&mut be, seed, 1, &data, 0.05).unwrap()
+                })
+                .collect();
+            for step in [0, 40] {
+                while stacked.step < step {
+                    stacked.step(&mut be);
                 }
-                let what = format!(
-                    "{algo:?}, M = {critics}, K = {k}, {threads} threads, agent {a}, step {step}"
-                );
-                assert_eq!(
-                    stacked.policy(&mut be, a, &rig).layers,
-                    l.policy(&mut be, 0, &rig).layers,
-                    "{what}: actor"
-                );
-                assert_eq!(
-                    stacked.critics_of(&mut be, a),
-                    l.critics_of(&mut be, 0),
-                    "{what}: critics"
-                );
+                for (a, l) in lone.iter_mut().enumerate() {
+                    while l.step < step {
+                        l.step(&mut be);
+                    }
+                    let what = format!(
+                        "{simd:?}, {algo:?}, {joints} joints, M = {critics}, K = {k}, {threads} \
+                         threads, agent {a}, step {step}"
+                    );
+                    assert_eq!(
+                        stacked.policy(&mut be, a, &rig).layers,
+                        l.policy(&mut be, 0, &rig).layers,
+                        "{what}: actor"
+                    );
+                    assert_eq!(
+                        stacked.critics_of(&mut be, a),
+                        l.critics_of(&mut be, 0),
+                        "{what}: critics"
+                    );
+                }
             }
         }
     }

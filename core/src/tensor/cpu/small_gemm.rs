@@ -106,6 +106,13 @@ fn hsum(v: __m256) -> f32 {
 /// `C[m×n] (+)= A · Bᵀ`: A as `a[i·lda + kk]`, B as `b[j·ldb + kk]` (dot products along k), C as
 /// `c[i·ldc + j]`.
 ///
+/// Every element is summed the same way wherever it sits in C: eight lanes over the whole
+/// chunks of k, their horizontal sum, then the k tail in order. Tiles of 4 × 2 cover C, and its
+/// last odd column and last rows go through smaller tiles of the same sums. A part of a split
+/// product may start at an odd column (the cut of a stack of 3 critics with 18 inputs falls in
+/// the middle of the second), and with that column summed by a scalar loop instead, agent 0 of
+/// a stack trained differently from its lone run.
+///
 /// # Safety
 /// As [`gemm_nn`].
 #[target_feature(enable = "avx2,fma")]
@@ -122,44 +129,93 @@ pub unsafe fn gemm_nt(
     ldc: usize,
     acc: bool,
 ) {
-    let k8 = k / 8 * 8;
-    let m4 = m / 4 * 4;
-    let n2 = n / 2 * 2;
-    // SAFETY (whole body): offsets stay inside the extents the caller guarantees.
+    let t = TileNt {
+        k,
+        ap,
+        lda,
+        bp,
+        ldb,
+        cp,
+        ldc,
+        acc,
+    };
+    let (m4, n2) = (m / 4 * 4, n / 2 * 2);
+    // SAFETY: every tile lies inside the m × n block the caller guarantees.
     unsafe {
-        let tail = |i: usize, j: usize, from: usize| {
-            let mut s = 0f32;
-            for kk in from..k {
-                s = (*ap.add(i * lda + kk)).mul_add(*bp.add(j * ldb + kk), s);
-            }
-            s
-        };
-        let put = |i: usize, j: usize, s: f32| {
-            let dst = cp.add(i * ldc + j);
-            *dst = if acc { *dst + s } else { s };
-        };
         for i in (0..m4).step_by(4) {
             for j in (0..n2).step_by(2) {
-                let mut s = [_mm256_setzero_ps(); 8];
-                for kk in (0..k8).step_by(8) {
-                    let b0 = _mm256_loadu_ps(bp.add(j * ldb + kk));
-                    let b1 = _mm256_loadu_ps(bp.add((j + 1) * ldb + kk));
-                    for r in 0..4 {
-                        let av = _mm256_loadu_ps(ap.add((i + r) * lda + kk));
-                        s[2 * r] = _mm256_fmadd_ps(av, b0, s[2 * r]);
-                        s[2 * r + 1] = _mm256_fmadd_ps(av, b1, s[2 * r + 1]);
-                    }
-                }
-                for r in 0..4 {
-                    put(i + r, j, hsum(s[2 * r]) + tail(i + r, j, k8));
-                    put(i + r, j + 1, hsum(s[2 * r + 1]) + tail(i + r, j + 1, k8));
-                }
+                t.tile::<4, 2>(i, j);
+            }
+            if n2 < n {
+                t.tile::<4, 1>(i, n2);
             }
         }
-        for i in 0..m {
-            let from = if i < m4 { n2 } else { 0 };
-            for j in from..n {
-                put(i, j, tail(i, j, 0));
+        for i in m4..m {
+            for j in (0..n2).step_by(2) {
+                t.tile::<1, 2>(i, j);
+            }
+            if n2 < n {
+                t.tile::<1, 1>(i, n2);
+            }
+        }
+    }
+}
+
+/// The operands of one [`gemm_nt`].
+struct TileNt {
+    k: usize,
+    ap: *const f32,
+    lda: usize,
+    bp: *const f32,
+    ldb: usize,
+    cp: *mut f32,
+    ldc: usize,
+    acc: bool,
+}
+
+impl TileNt {
+    /// The R × C dot products at rows `i..`, columns `j..` of C.
+    ///
+    /// # Safety
+    /// The tile lies inside the caller's block; the CPU supports AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn tile<const R: usize, const C: usize>(&self, i: usize, j: usize) {
+        let TileNt {
+            k,
+            ap,
+            lda,
+            bp,
+            ldb,
+            cp,
+            ldc,
+            acc,
+        } = *self;
+        let k8 = k / 8 * 8;
+        // SAFETY: rows i..i + R of A and C, rows j..j + C of B, as the caller guarantees.
+        unsafe {
+            let mut s = [[_mm256_setzero_ps(); C]; R];
+            for kk in (0..k8).step_by(8) {
+                let b: [__m256; C] =
+                    std::array::from_fn(|c| _mm256_loadu_ps(bp.add((j + c) * ldb + kk)));
+                for (r, row) in s.iter_mut().enumerate() {
+                    let av = _mm256_loadu_ps(ap.add((i + r) * lda + kk));
+                    for (sc, bc) in row.iter_mut().zip(&b) {
+                        *sc = _mm256_fmadd_ps(av, *bc, *sc);
+                    }
+                }
+            }
+            for (r, row) in s.iter().enumerate() {
+                for (c, sc) in row.iter().enumerate() {
+                    let (ii, jj) = (i + r, j + c);
+                    let mut v = 0f32;
+                    for kk in k8..k {
+                        v = (*ap.add(ii * lda + kk)).mul_add(*bp.add(jj * ldb + kk), v);
+                    }
+                    let v = hsum(*sc) + v;
+                    let dst = cp.add(ii * ldc + jj);
+                    *dst = if acc { *dst + v } else { v };
+                }
             }
         }
     }
