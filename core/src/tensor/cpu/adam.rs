@@ -247,7 +247,114 @@ unsafe fn adam_avx512(
     n
 }
 
-/// 8 lanes at a time; the hardware estimates have 12 bits, one Newton step brings them to ~22.
+/// Adam's per-step constants in AVX2 registers, for [`step8`].
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Lanes8 {
+    b1: std::arch::x86_64::__m256,
+    c1: std::arch::x86_64::__m256,
+    b2: std::arch::x86_64::__m256,
+    c2: std::arch::x86_64::__m256,
+    tiny: std::arch::x86_64::__m256,
+    eps: std::arch::x86_64::__m256,
+    step: std::arch::x86_64::__m256,
+    inv_bc2: std::arch::x86_64::__m256,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Lanes8 {
+    /// # Safety
+    /// The CPU must support AVX2.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn new(st: &AdamStep) -> Self {
+        use std::arch::x86_64::*;
+        let (b1, b2, eps, step, inv_bc2) = constants(st);
+        Lanes8 {
+            b1: _mm256_set1_ps(b1),
+            c1: _mm256_set1_ps(1.0 - b1),
+            b2: _mm256_set1_ps(b2),
+            c2: _mm256_set1_ps(1.0 - b2),
+            tiny: _mm256_set1_ps(TINY),
+            eps: _mm256_set1_ps(eps),
+            step: _mm256_set1_ps(step),
+            inv_bc2: _mm256_set1_ps(inv_bc2),
+        }
+    }
+}
+
+/// One Adam update of `N` vectors of 8 parameters starting at element `i`, each operation
+/// applied to all `N` before the next, as [`step16`] does and for the same reason: one vector's
+/// chain of ~20 dependent operations leaves the FMA units idle, `N` side by side keep them
+/// busier. A flat pass over 262,144 parameters on one Zen 4 core with the AVX2 kernels forced:
+/// 0.39 ns a parameter one vector at a time, 0.38 two, 0.355 four, 0.363 eight. The hardware
+/// estimates have 12 bits; one Newton step brings them to ~22. Every lane gets the same
+/// operations in the same order whatever `N` is, so the bits are those of one vector at a time.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA; `i + 8 N` is within every slice's length.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn step8<const N: usize>(
+    k: &Lanes8,
+    (pp, gp, mp, vp): (*mut f32, *const f32, *mut f32, *mut f32),
+    i: usize,
+) {
+    use std::arch::x86_64::*;
+    let half = _mm256_set1_ps(0.5);
+    let two = _mm256_set1_ps(2.0);
+    let sign = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+    let at = |j: usize| i + 8 * j;
+    // SAFETY: 8 N floats from i in every slice, as the caller guarantees.
+    unsafe {
+        let g: [__m256; N] = std::array::from_fn(|j| _mm256_loadu_ps(gp.add(at(j))));
+        let mn: [__m256; N] = std::array::from_fn(|j| {
+            _mm256_fmadd_ps(
+                k.b1,
+                _mm256_loadu_ps(mp.add(at(j))),
+                _mm256_mul_ps(k.c1, g[j]),
+            )
+        });
+        let vn: [__m256; N] = std::array::from_fn(|j| {
+            _mm256_fmadd_ps(
+                k.b2,
+                _mm256_loadu_ps(vp.add(at(j))),
+                _mm256_mul_ps(_mm256_mul_ps(k.c2, g[j]), g[j]),
+            )
+        });
+        // Keep where |m| ≥ tiny (andnot of the "small" mask).
+        let mn: [__m256; N] = std::array::from_fn(|j| {
+            let small = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(mn[j], sign), k.tiny);
+            _mm256_andnot_ps(small, mn[j])
+        });
+        let live: [__m256; N] = std::array::from_fn(|j| _mm256_cmp_ps::<_CMP_GE_OQ>(vn[j], k.tiny));
+        let vn: [__m256; N] = std::array::from_fn(|j| _mm256_and_ps(live[j], vn[j]));
+        for j in 0..N {
+            _mm256_storeu_ps(mp.add(at(j)), mn[j]);
+            _mm256_storeu_ps(vp.add(at(j)), vn[j]);
+        }
+        // As `step16`: the Newton step taken on the root.
+        let r: [__m256; N] =
+            std::array::from_fn(|j| _mm256_and_ps(live[j], _mm256_rsqrt_ps(vn[j])));
+        let s0: [__m256; N] = std::array::from_fn(|j| _mm256_mul_ps(vn[j], r[j]));
+        let s: [__m256; N] = std::array::from_fn(|j| {
+            let hr = _mm256_mul_ps(half, r[j]);
+            _mm256_fmadd_ps(s0[j], _mm256_fnmadd_ps(s0[j], hr, half), s0[j])
+        });
+        let denom: [__m256; N] = std::array::from_fn(|j| _mm256_fmadd_ps(s[j], k.inv_bc2, k.eps));
+        let q: [__m256; N] = std::array::from_fn(|j| _mm256_rcp_ps(denom[j]));
+        let q: [__m256; N] =
+            std::array::from_fn(|j| _mm256_mul_ps(q[j], _mm256_fnmadd_ps(denom[j], q[j], two)));
+        for j in 0..N {
+            let upd = _mm256_mul_ps(_mm256_mul_ps(k.step, mn[j]), q[j]);
+            let p = pp.add(at(j));
+            _mm256_storeu_ps(p, _mm256_sub_ps(_mm256_loadu_ps(p), upd));
+        }
+    }
+}
+
+/// 8 lanes at a time, [`step8`] four vectors at once; returns how many elements it did (a
+/// multiple of 8).
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA; all four slices have the same length.
@@ -260,47 +367,22 @@ unsafe fn adam_avx2(
     v: &mut [f32],
     st: &AdamStep,
 ) -> usize {
-    use std::arch::x86_64::*;
-    let (b1, b2, eps, step, inv_bc2) = constants(st);
+    /// Vectors interleaved per call (see `step8`).
+    const N: usize = 4;
     let n = p.len() / 8 * 8;
-    let (pp, gp, mp, vp) = (p.as_mut_ptr(), g.as_ptr(), m.as_mut_ptr(), v.as_mut_ptr());
-    let b1v = _mm256_set1_ps(b1);
-    let c1 = _mm256_set1_ps(1.0 - b1);
-    let b2v = _mm256_set1_ps(b2);
-    let c2 = _mm256_set1_ps(1.0 - b2);
-    let tiny = _mm256_set1_ps(TINY);
-    let epsv = _mm256_set1_ps(eps);
-    let stepv = _mm256_set1_ps(step);
-    let ib = _mm256_set1_ps(inv_bc2);
-    let half = _mm256_set1_ps(0.5);
-    let two = _mm256_set1_ps(2.0);
-    let sign = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
-    // SAFETY: i + 8 <= n <= the length of every slice.
+    let ptrs = (p.as_mut_ptr(), g.as_ptr(), m.as_mut_ptr(), v.as_mut_ptr());
+    // SAFETY: every call covers elements below n <= the length of every slice; AVX2 and FMA as
+    // the caller guarantees.
     unsafe {
-        for i in (0..n).step_by(8) {
-            let gv = _mm256_loadu_ps(gp.add(i));
-            let mn = _mm256_fmadd_ps(b1v, _mm256_loadu_ps(mp.add(i)), _mm256_mul_ps(c1, gv));
-            let vn = _mm256_fmadd_ps(
-                b2v,
-                _mm256_loadu_ps(vp.add(i)),
-                _mm256_mul_ps(_mm256_mul_ps(c2, gv), gv),
-            );
-            // Keep where |m| ≥ tiny (andnot of the "small" mask).
-            let small_m = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(mn, sign), tiny);
-            let mn = _mm256_andnot_ps(small_m, mn);
-            let live = _mm256_cmp_ps::<_CMP_GE_OQ>(vn, tiny);
-            let vn = _mm256_and_ps(live, vn);
-            _mm256_storeu_ps(mp.add(i), mn);
-            _mm256_storeu_ps(vp.add(i), vn);
-            // As `step16`: the Newton step taken on the root.
-            let r = _mm256_and_ps(live, _mm256_rsqrt_ps(vn));
-            let s0 = _mm256_mul_ps(vn, r);
-            let s = _mm256_fmadd_ps(s0, _mm256_fnmadd_ps(s0, _mm256_mul_ps(half, r), half), s0);
-            let denom = _mm256_fmadd_ps(s, ib, epsv);
-            let q = _mm256_rcp_ps(denom);
-            let q = _mm256_mul_ps(q, _mm256_fnmadd_ps(denom, q, two));
-            let upd = _mm256_mul_ps(_mm256_mul_ps(stepv, mn), q);
-            _mm256_storeu_ps(pp.add(i), _mm256_sub_ps(_mm256_loadu_ps(pp.add(i)), upd));
+        let k = Lanes8::new(st);
+        let mut i = 0;
+        while i + 8 * N <= n {
+            step8::<N>(&k, ptrs, i);
+            i += 8 * N;
+        }
+        while i < n {
+            step8::<1>(&k, ptrs, i);
+            i += 8;
         }
     }
     n
