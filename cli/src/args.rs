@@ -284,9 +284,21 @@ pub struct BenchTrainArgs {
     /// core), so that a busy machine is measured the same way everywhere.
     #[arg(long, default_value_t = 0)]
     pub contend: usize,
+    /// CPU kernels: the best this CPU has (auto), or a lower level, to time the path that a
+    /// machine without AVX-512 (avx2) or without x86 SIMD (scalar) runs.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub simd: SimdArg,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SimdArg {
+    Auto,
+    Avx512,
+    Avx2,
+    Scalar,
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]

@@ -420,6 +420,12 @@ fn gpu_backend_trains_stacked_agents_or_explains() {
     );
 }
 
+/// The rows `visor bench train --json` printed.
+fn bench_rows(o: &std::process::Output) -> Vec<serde_json::Value> {
+    let rows: serde_json::Value = serde_json::from_str(&stdout(o)).unwrap();
+    rows.as_array().unwrap().clone()
+}
+
 /// `visor bench train --contend N` runs beside N busy processes of its own, reports what the
 /// two-thread split did, and leaves no busy process behind.
 /// `visor bench train --agents K` times K > 1 both as one stack and as `visor train`'s cohort
@@ -442,8 +448,7 @@ fn bench_times_cohorts_beside_stacks() {
         "20",
         "--json",
     ]);
-    let rows: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    let rows = rows.as_array().unwrap();
+    let rows = bench_rows(&o);
     assert_eq!(rows.len(), 3, "{rows:?}");
     let (stack, cohort) = (&rows[1], &rows[2]);
     assert_eq!(
@@ -471,6 +476,52 @@ fn bench_times_cohorts_beside_stacks() {
     }
 }
 
+/// `visor bench train --simd LEVEL` times the kernels of a lower level than the CPU's best (the
+/// path of a machine without AVX-512, or without x86 SIMD), says which level each row ran, and
+/// refuses an unknown level.
+#[test]
+fn bench_times_a_chosen_simd_level() {
+    for level in ["scalar", "avx2"] {
+        let o = visor(&[
+            "bench",
+            "train",
+            "--simd",
+            level,
+            "--batch",
+            "8",
+            "--critics",
+            "2",
+            "--threads",
+            "1,2",
+            "--agents",
+            "1,2",
+            "--steps",
+            "5",
+            "--json",
+        ]);
+        if level == "avx2" && !o.status.success() {
+            // A CPU without AVX2 refuses it by name.
+            assert!(stderr(&o).contains("--simd avx2"), "{}", stderr(&o));
+            continue;
+        }
+        assert!(o.status.success(), "{}", stderr(&o));
+        let rows = bench_rows(&o);
+        assert_eq!(
+            rows.len(),
+            6,
+            "two stacks and a cohort per thread count: {rows:?}"
+        );
+        for r in rows {
+            assert_eq!(r["simd"], level, "{r}");
+            assert!(r["steps_per_s"].as_f64().unwrap() > 0.0, "{r}");
+        }
+    }
+    visor_err(
+        &["bench", "train", "--simd", "sse", "--steps", "1"],
+        &["--simd", "sse", "avx512, avx2, scalar"],
+    );
+}
+
 #[test]
 fn bench_contend_runs_beside_its_own_busy_processes() {
     let o = visor_ok(&[
@@ -488,8 +539,7 @@ fn bench_contend_runs_beside_its_own_busy_processes() {
         "30",
         "--json",
     ]);
-    let rows: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
-    let rows = rows.as_array().unwrap();
+    let rows = bench_rows(&o);
     assert_eq!(rows.len(), 2);
     assert!(rows.iter().all(|r| r["contend"] == 1));
     assert!(rows[0]["split"].is_null(), "one thread has no split");

@@ -8,14 +8,16 @@ use visor_core::algo::run::Training;
 use visor_core::algo::{Cohort, TrainConfig, Trainer};
 use visor_core::dataset::{self, CollectConfig, Dataset, RecombineConfig};
 use visor_core::env::EnvConfig;
-use visor_core::tensor::{Backend, Cpu, SplitStats, peak_gflops, stream_gbps};
+use visor_core::tensor::{Backend, Cpu, Simd, SplitStats, peak_gflops, stream_gbps};
 
-use crate::args::{BenchCommand, BenchTrainArgs};
+use crate::args::{BenchCommand, BenchTrainArgs, SimdArg};
 use crate::backend::{Chosen, choose};
 
 #[derive(Serialize)]
 struct Row {
     backend: String,
+    /// The CPU kernels' instruction set (`--simd`; none on the GPU).
+    simd: Option<&'static str>,
     /// Busy processes beside the benchmark (`--contend`).
     contend: usize,
     batch: usize,
@@ -57,6 +59,7 @@ impl Row {
     fn new(m: Measured, contend: usize) -> Row {
         Row {
             backend: m.backend,
+            simd: None,
             contend,
             batch: m.batch,
             critics: m.critics,
@@ -146,10 +149,34 @@ impl Drop for Contenders {
     }
 }
 
+/// The kernel level `--simd` asks for on a CPU whose best is `best`, refused where the CPU
+/// does not have it (rather than quietly timing a lower one).
+fn simd_level(arg: SimdArg, best: Simd) -> anyhow::Result<Simd> {
+    let want = match arg {
+        SimdArg::Auto => return Ok(best),
+        SimdArg::Avx512 => Simd::Avx512,
+        SimdArg::Avx2 => Simd::Avx2,
+        SimdArg::Scalar => Simd::Scalar,
+    };
+    if want > best {
+        anyhow::bail!(
+            "--simd {}: this CPU does not have it; its best level is {}",
+            want.name(),
+            best.name()
+        );
+    }
+    Ok(want)
+}
+
 fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
+    let simd = simd_level(a.simd, Simd::detect())?;
+    let chosen = choose(a.backend)?;
+    if matches!(chosen, Chosen::Gpu(_)) && a.simd != SimdArg::Auto {
+        anyhow::bail!("--simd chooses the CPU's kernels; the benchmark runs on the GPU here");
+    }
     let _contenders = Contenders::start(a.contend)?;
     let ds = bench_dataset()?;
-    let rows = match choose(a.backend)? {
+    let rows = match chosen {
         Chosen::Cpu => {
             let threads = match &a.threads {
                 Some(t) => t.clone(),
@@ -158,13 +185,14 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
             let mut rows = Vec::new();
             for &t in &threads {
                 let t = crate::backend::cpu_threads(Some(t))?;
-                let mut be = Cpu::with_threads(t);
+                let mut be = Cpu::with_threads(t).with_simd(simd);
                 let peak = peak_gflops(be.simd(), t, Duration::from_millis(300));
                 let bw = stream_gbps(t, Duration::from_millis(300));
                 let stats = |b: &Cpu| (b.threads() == 2).then(|| b.split_stats());
                 let mut measured = train_on(&mut be, &a, &ds, stats)?;
-                measured.extend(cohorts_on(t, &a, &ds)?);
+                measured.extend(cohorts_on(t, simd, &a, &ds)?);
                 for mut r in measured {
+                    r.simd = Some(simd.name());
                     r.peak_gflops = Some(peak);
                     r.of_peak = Some(r.gflops / peak);
                     r.stream_gbps = Some(bw);
@@ -194,11 +222,17 @@ fn bench_dataset() -> anyhow::Result<Dataset> {
 
 /// Every K > 1 of `--agents` as `visor train` trains it on the CPU: a cohort of lone runs on
 /// `threads` cores.
-fn cohorts_on(threads: usize, a: &BenchTrainArgs, ds: &Dataset) -> anyhow::Result<Vec<Row>> {
+fn cohorts_on(
+    threads: usize,
+    simd: Simd,
+    a: &BenchTrainArgs,
+    ds: &Dataset,
+) -> anyhow::Result<Vec<Row>> {
     let mut rows = Vec::new();
     for (agents, cfg) in configs(a).into_iter().filter(|(k, _)| *k > 1) {
         let (batch, critics) = (cfg.batch, cfg.critics);
-        let mut c = Cohort::new(cfg, agents, threads, ds.transitions.clone(), 0.05)?;
+        let mut c =
+            Cohort::new(cfg, agents, threads, ds.transitions.clone(), 0.05)?.with_simd(simd);
         let warm = (a.steps / 10).max(1);
         c.train_to(warm);
         let t0 = Instant::now();
@@ -269,7 +303,7 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(rows)?);
     } else {
         println!(
-            "backend              agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s  of measured peak  MB/step  GB/s  of measured triad  split: taken back / solo"
+            "backend              simd    agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s  of measured peak  MB/step  GB/s  of measured triad  split: taken back / solo"
         );
         for r in rows {
             let of_peak = match (r.of_peak, r.peak_gflops) {
@@ -289,8 +323,9 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
                 _ => "-".into(),
             };
             println!(
-                "{:<19}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}  {of_peak:<16}  {:>7.1}  {:>4.1}  {of_stream:<17}  {split}",
+                "{:<19}  {:<6}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>11.0}  {:>10.2}  {:>7.1}  {of_peak:<16}  {:>7.1}  {:>4.1}  {of_stream:<17}  {split}",
                 r.backend,
+                r.simd.unwrap_or("-"),
                 r.agents,
                 r.batch,
                 r.critics,
@@ -304,4 +339,26 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn simd_levels_above_the_cpus_are_refused() {
+        assert_eq!(simd_level(SimdArg::Auto, Simd::Avx2).unwrap(), Simd::Avx2);
+        assert_eq!(
+            simd_level(SimdArg::Scalar, Simd::Avx512).unwrap(),
+            Simd::Scalar
+        );
+        assert_eq!(simd_level(SimdArg::Avx2, Simd::Avx2).unwrap(), Simd::Avx2);
+        let e = simd_level(SimdArg::Avx512, Simd::Avx2)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--simd avx512") && e.contains("best level is avx2"),
+            "{e}"
+        );
+    }
 }

@@ -27,7 +27,7 @@ use super::trainer::{StatParts, StepStats, TrainData, Trainer, step_traffic};
 use crate::dataset::Transitions;
 use crate::error::Result;
 use crate::rig::RigSpec;
-use crate::tensor::Cpu;
+use crate::tensor::{Cpu, Simd};
 
 /// A stack of agents trains as one only while its modelled traffic per step
 /// ([`step_traffic`]) stays within this many bytes; a [`Cohort`] (and `study::train_all`) cuts
@@ -132,6 +132,15 @@ impl Cohort {
             members,
             data,
         })
+    }
+
+    /// Runs every stack on the kernels of `simd` (lowered to what the CPU has) instead of the
+    /// best ones, as [`Cpu::with_simd`] does for one backend: to time another machine's path.
+    pub fn with_simd(mut self, simd: Simd) -> Self {
+        for m in &mut self.members {
+            m.be = std::mem::take(&mut m.be).with_simd(simd);
+        }
+        self
     }
 
     /// The stacks it trains as: each one's first agent and size.

@@ -29,6 +29,15 @@ impl Simd {
         Simd::Scalar
     }
 
+    /// The level as `--simd` spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Simd::Scalar => "scalar",
+            Simd::Avx2 => "avx2",
+            Simd::Avx512 => "avx512",
+        }
+    }
+
     /// `self`, lowered to what this CPU supports.
     pub fn capped(self) -> Simd {
         self.min(Simd::detect())
