@@ -2,6 +2,7 @@
 
 use std::path::Path;
 
+use visor_core::tensor::Simd;
 use visor_tests::{scratch, stderr, stdout, visor, visor_err, visor_ok};
 
 fn dataset(dir: &Path) -> String {
@@ -499,9 +500,14 @@ fn bench_times_a_chosen_simd_level() {
             "5",
             "--json",
         ]);
-        if level == "avx2" && !o.status.success() {
+        if level == "avx2" && Simd::detect() < Simd::Avx2 {
             // A CPU without AVX2 refuses it by name.
-            assert!(stderr(&o).contains("--simd avx2"), "{}", stderr(&o));
+            assert!(!o.status.success(), "{}", stdout(&o));
+            assert!(
+                stderr(&o).contains("--simd avx2: this CPU does not have it"),
+                "{}",
+                stderr(&o)
+            );
             continue;
         }
         assert!(o.status.success(), "{}", stderr(&o));
@@ -519,6 +525,19 @@ fn bench_times_a_chosen_simd_level() {
     visor_err(
         &["bench", "train", "--simd", "sse", "--steps", "1"],
         &["--simd", "sse", "avx512, avx2, scalar"],
+    );
+    visor_err(
+        &[
+            "bench",
+            "train",
+            "--backend",
+            "gpu",
+            "--simd",
+            "scalar",
+            "--steps",
+            "1",
+        ],
+        &["--simd chooses the CPU's kernels"],
     );
 }
 

@@ -10,7 +10,7 @@ use visor_core::dataset::{self, CollectConfig, Dataset, RecombineConfig};
 use visor_core::env::EnvConfig;
 use visor_core::tensor::{Backend, Cpu, Simd, SplitStats, peak_gflops, stream_gbps};
 
-use crate::args::{BenchCommand, BenchTrainArgs, SimdArg};
+use crate::args::{BackendArg, BenchCommand, BenchTrainArgs, SimdArg};
 use crate::backend::{Chosen, choose};
 
 #[derive(Serialize)]
@@ -170,9 +170,15 @@ fn simd_level(arg: SimdArg, best: Simd) -> anyhow::Result<Simd> {
 
 fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
     let simd = simd_level(a.simd, Simd::detect())?;
+    let gpu_refused =
+        || anyhow::anyhow!("--simd chooses the CPU's kernels; the benchmark runs on the GPU here");
+    // Refused before a GPU is even opened where the flags alone say so.
+    if a.backend == BackendArg::Gpu && a.simd != SimdArg::Auto {
+        return Err(gpu_refused());
+    }
     let chosen = choose(a.backend)?;
     if matches!(chosen, Chosen::Gpu(_)) && a.simd != SimdArg::Auto {
-        anyhow::bail!("--simd chooses the CPU's kernels; the benchmark runs on the GPU here");
+        return Err(gpu_refused());
     }
     let _contenders = Contenders::start(a.contend)?;
     let ds = bench_dataset()?;
