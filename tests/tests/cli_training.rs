@@ -566,7 +566,11 @@ fn bench_contend_runs_beside_its_own_busy_processes() {
     let runs = split["runs"].as_u64().unwrap();
     assert!(runs > 0, "{split}");
     assert!(split["stolen"].as_u64().unwrap() <= runs);
-    assert!(split["solo"].as_u64().unwrap() <= runs);
+    let (solo, parked) = (
+        split["solo"].as_u64().unwrap(),
+        split["parked"].as_u64().unwrap(),
+    );
+    assert!(solo + parked <= runs, "{split}");
     assert!(stderr(&o).contains("1 busy processes"), "{}", stderr(&o));
     // The busy children were killed and reaped before visor exited.
     let me = visor_tests::visor_bin().to_string_lossy().into_owned();

@@ -39,7 +39,8 @@ struct Row {
     /// CPU, K > 1 agents as a cohort (`visor train`'s way): how many stacks it ran as.
     cohort_stacks: Option<usize>,
     /// CPU, 2 threads: what the split did in the timed steps (runs handed over and taken back
-    /// from a late worker, runs done solo because that measured faster).
+    /// from a late worker, runs done solo, runs handed to a worker that parks when idle: each
+    /// because that measured faster).
     split: Option<SplitStats>,
 }
 
@@ -286,6 +287,7 @@ fn train_on<B: Backend>(
             runs: a.runs - b.runs,
             stolen: a.stolen - b.stolen,
             solo: a.solo - b.solo,
+            parked: a.parked - b.parked,
         });
         let m = Measured {
             backend: be.name(),
@@ -309,7 +311,7 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(rows)?);
     } else {
         println!(
-            "backend              simd    agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s  of measured peak  MB/step  GB/s  of measured triad  split: taken back / solo"
+            "backend              simd    agents  batch  critics  steps/s  agg steps/s  MFLOP/step  GFLOP/s  of measured peak  MB/step  GB/s  of measured triad  split: taken back / solo / parked"
         );
         for r in rows {
             let of_peak = match (r.of_peak, r.peak_gflops) {
@@ -318,9 +320,10 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
             };
             let split = match r.split {
                 Some(s) if s.runs > 0 => format!(
-                    "{:>5.1}% / {:>5.1}%",
+                    "{:>5.1}% / {:>5.1}% / {:>5.1}%",
                     100.0 * s.stolen as f64 / s.runs as f64,
-                    100.0 * s.solo as f64 / s.runs as f64
+                    100.0 * s.solo as f64 / s.runs as f64,
+                    100.0 * s.parked as f64 / s.runs as f64
                 ),
                 _ => "-".into(),
             };

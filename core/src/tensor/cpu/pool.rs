@@ -6,11 +6,13 @@
 //! a core. Every op is split into exactly two parts whatever the thread count, so one thread and
 //! two give the same bits (the single-threaded pool runs both parts in order).
 //!
-//! On a busy machine the worker is often not running when a job is posted. Two things keep the
+//! On a busy machine the worker is often not running when a job is posted. Three things keep the
 //! split from then running slower than one thread: the caller takes part 1 back when the worker
-//! has not claimed it by the time part 0 is done (an atomic claim decides who runs it), and
-//! [`Adapt`] measures both modes now and then and runs solo (the worker parked) while that is
-//! faster, which is what a worker descheduled *inside* part 1 calls for.
+//! has not claimed it by the time part 0 is done (an atomic claim decides who runs it); the
+//! worker can park as soon as it is idle instead of spinning, so that it asks the scheduler for
+//! a core only while it has work ([`Mode::Park`]); and [`Adapt`] measures the three ways of
+//! running now and then and keeps the fastest, solo (the worker parked) among them, which is
+//! what a worker descheduled *inside* part 1 calls for.
 
 use std::cell::UnsafeCell;
 use std::sync::Arc;
@@ -34,6 +36,9 @@ struct Shared {
     done: AtomicU64,
     /// Whether the worker is (about to be) parked and needs an unpark.
     sleeping: AtomicBool,
+    /// Whether the worker parks as soon as it is idle ([`Mode::Park`]) rather than after
+    /// [`SPIN`] polls. Written by the caller only when the mode changes.
+    park: AtomicBool,
     quit: AtomicBool,
     /// Written by the caller before `posted` is bumped, read by the worker after it sees the bump.
     job: UnsafeCell<Option<Job>>,
@@ -82,6 +87,7 @@ impl Pool {
             claimed: AtomicU64::new(0),
             done: AtomicU64::new(0),
             sleeping: AtomicBool::new(false),
+            park: AtomicBool::new(false),
             quit: AtomicBool::new(false),
             job: UnsafeCell::new(None),
             panicked: AtomicBool::new(false),
@@ -128,16 +134,21 @@ impl Pool {
     /// Runs `f(0)` and `f(1)`, concurrently when there is a worker and handing part 1 over
     /// measures faster; returns when both are done.
     pub fn run2(&mut self, f: &(dyn Fn(usize) + Sync)) {
-        if self.shared.is_none() {
+        let Some(sh) = &self.shared else {
             f(0);
             f(1);
             return;
-        }
+        };
         let t0 = Instant::now();
-        if self.adapt.solo {
+        let mode = self.adapt.mode;
+        if mode == Mode::Solo {
             f(0);
             f(1);
         } else {
+            let park = mode == Mode::Park;
+            if sh.park.load(Ordering::Relaxed) != park {
+                sh.park.store(park, Ordering::Relaxed);
+            }
             self.hand_off(f);
         }
         self.adapt.record(t0, Instant::now());
@@ -149,6 +160,7 @@ impl Pool {
             runs: self.adapt.total,
             stolen: self.stolen,
             solo: self.adapt.solo_runs,
+            parked: self.adapt.park_runs,
         }
     }
 
@@ -222,7 +234,7 @@ fn worker_loop(sh: &Shared) {
                 return;
             }
             idle += 1;
-            if idle < SPIN {
+            if idle < SPIN && !sh.park.load(Ordering::Relaxed) {
                 std::hint::spin_loop();
             } else {
                 sh.sleeping.store(true, Ordering::SeqCst);
@@ -273,6 +285,9 @@ pub struct SplitStats {
     pub stolen: u64,
     /// Of those, run solo (both parts here) because that measured faster.
     pub solo: u64,
+    /// Of those, handed to a worker that parks whenever it is idle, because that measured
+    /// faster than one that spins between jobs (a busy machine).
+    pub parked: u64,
 }
 
 /// Parallel runs per window of the chosen mode (about 0.1 s of batch-8 training).
@@ -304,28 +319,51 @@ const EXPLOIT_MAX: u32 = 64;
 /// The hysteresis of a change of mode, and how much slower than its rival a stay may run.
 const MARGIN: f64 = 0.1;
 
+/// How the two parts of a parallel run are run (`mode as usize` indexes [`Adapt`]'s arrays).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Mode {
+    /// Part 1 handed to the worker, which spins between jobs (up to [`SPIN`] polls) and so
+    /// takes the next one within a fraction of a microsecond: a quiet machine's fastest.
+    Spin,
+    /// Part 1 handed to a worker that parks as soon as it is idle and is woken for each job.
+    /// A wake-up costs microseconds (late ones have their part taken back), but a worker that
+    /// holds no core between jobs leaves the caller's core to the caller, and the scheduler
+    /// runs a thread that has slept promptly when it wakes. Beside one busy process on a 2-core
+    /// Zen 4 (`bench train --contend 1`, logs of every window), batch-256 windows ran 0.87–0.91×
+    /// the time per run of solo ones this way, where spinning ones ran 1.3–1.5×; at batch 8–64
+    /// the wake-ups cost more than they bring and solo wins.
+    Park,
+    /// Both parts here, the worker parked.
+    Solo,
+}
+
+/// The order in which a probe times the modes: solo first, so that each hand-off window can
+/// end as soon as it cannot win (see [`Adapt::hopeless`]). On a busy machine a spinning
+/// hand-off is what a probe pays for, and a stalled worker can cost a run a whole time slice.
+const PROBE_ORDER: [Mode; 3] = [Mode::Solo, Mode::Spin, Mode::Park];
+
 /// The measured choice between handing part 1 to the worker and running both parts here.
 ///
-/// On a quiet machine the hand-off wins (two cores). On a busy one the worker may be descheduled
-/// after it claimed part 1, and the caller then waits a whole time slice; meanwhile a spinning
-/// worker takes CPU the caller would have had. Stealing (above) covers a worker that is merely
-/// late; this covers the rest: every so often one window of parallel runs is timed handing
-/// off and one running solo (the worker parks), each of [`PROBE_WINDOW`] runs or
-/// [`PROBE_TIME`], and the mode with the shorter time per run runs for the next windows.
-/// Either mode computes the same two parts, so the choice never changes a result. The time
-/// counted is a window's wall time from its first call to its last, everything between the ops
-/// included (a spinning worker slows the caller there too), less any gap over `GAP` between
-/// two calls (the caller doing something else), so pauses do not bias it.
+/// On a quiet machine the spinning hand-off wins (two cores). On a busy one the worker may be
+/// descheduled after it claimed part 1, and the caller then waits a whole time slice; meanwhile
+/// a spinning worker takes CPU the caller would have had. Stealing (above) covers a worker that
+/// is merely late; this covers the rest: every so often one window of parallel runs is timed in
+/// each [`Mode`] (each of [`PROBE_WINDOW`] runs or [`PROBE_TIME`]), and the mode with the
+/// shortest time per run runs for the next windows. Every mode computes the same two parts, so
+/// the choice never changes a result. The time counted is a window's wall time from its first
+/// call to its last, everything between the ops included (a spinning worker slows the caller
+/// there too), less any gap over `GAP` between two calls (the caller doing something else), so
+/// pauses do not bias it.
 ///
-/// The first choice goes to the faster mode; later ones need a [`MARGIN`] to change mode. With
-/// one busy process, a first probe once timed handing off at 41.6 µs a run and solo at 38.0:
-/// behind the margin the hand-off stayed, and its next three windows ran at 39–50 µs a run
-/// with a quarter to two fifths of the ops taken back from a descheduled worker, so the whole
-/// run came out at 0.86× one thread. So the windows of a stay are checked as well: one that
-/// runs more than the margin slower a run than the other mode did in the probe ends the stay
-/// and probes again.
+/// The first choice goes to the fastest mode; later ones need a [`MARGIN`] to change mode (the
+/// incumbent's time counts `1 − MARGIN` of itself). With one busy process, a first probe once
+/// timed handing off at 41.6 µs a run and solo at 38.0: behind the margin the hand-off stayed,
+/// and its next three windows ran at 39–50 µs a run with a quarter to two fifths of the ops
+/// taken back from a descheduled worker, so the whole run came out at 0.86× one thread. So the
+/// windows of a stay are checked as well: one that runs more than the margin slower a run than
+/// the best other mode did in the probe ends the stay and probes again.
 struct Adapt {
-    solo: bool,
+    mode: Mode,
     runs: u32,
     /// Counted time of the window so far, and when its last call ended.
     spent: Duration,
@@ -333,11 +371,12 @@ struct Adapt {
     phase: Phase,
     exploit: u32,
     /// The previous probe's choice (none before the first).
-    last: Option<bool>,
-    /// The other mode's time per run in that probe.
+    last: Option<Mode>,
+    /// The best other mode's time per run in that probe.
     rival: Duration,
     total: u64,
     solo_runs: u64,
+    park_runs: u64,
 }
 
 #[derive(Clone, Copy)]
@@ -345,10 +384,8 @@ enum Phase {
     /// The first window, handing off and not timed: a run's first ops (cold caches, first
     /// touches of fresh buffers, a parked worker waking) say nothing about the split.
     WarmUp,
-    /// Timing the hand-off.
-    ProbeHandOff,
-    /// Timing solo runs, after the hand-off took this long a run.
-    ProbeSolo(Duration),
+    /// Timing `PROBE_ORDER[i]`, the modes before it having taken `times` a run (by mode).
+    Probe { i: usize, times: [Duration; 3] },
     /// Running the choice for this many more windows.
     Exploit(u32),
 }
@@ -356,7 +393,7 @@ enum Phase {
 impl Adapt {
     fn new() -> Self {
         Adapt {
-            solo: false,
+            mode: Mode::Spin,
             runs: 0,
             spent: Duration::ZERO,
             last_end: None,
@@ -366,13 +403,24 @@ impl Adapt {
             rival: Duration::ZERO,
             total: 0,
             solo_runs: 0,
+            park_runs: 0,
+        }
+    }
+
+    /// Starts a probe: the first mode's window.
+    fn probe(&mut self) -> Phase {
+        self.mode = PROBE_ORDER[0];
+        Phase::Probe {
+            i: 0,
+            times: [Duration::ZERO; 3],
         }
     }
 
     fn record(&mut self, start: Instant, end: Instant) {
         self.runs += 1;
         self.total += 1;
-        self.solo_runs += self.solo as u64;
+        self.solo_runs += (self.mode == Mode::Solo) as u64;
+        self.park_runs += (self.mode == Mode::Park) as u64;
         let from = match self.last_end {
             Some(prev) if start.duration_since(prev) <= GAP => prev,
             _ => start,
@@ -380,54 +428,99 @@ impl Adapt {
         self.spent += end.duration_since(from);
         self.last_end = Some(end);
         let (len, cap) = match self.phase {
-            Phase::WarmUp | Phase::ProbeHandOff | Phase::ProbeSolo(_) => (PROBE_WINDOW, PROBE_TIME),
+            Phase::WarmUp | Phase::Probe { .. } => (PROBE_WINDOW, PROBE_TIME),
             Phase::Exploit(_) => (WINDOW, WINDOW_TIME),
         };
-        if self.runs < len && (self.runs < MIN_RUNS || self.spent < cap) {
+        if self.runs < len && (self.runs < MIN_RUNS || self.spent < cap) && !self.hopeless() {
             return;
         }
         // The probes may end after different numbers of runs: compare time per run.
         let spent = std::mem::take(&mut self.spent) / std::mem::take(&mut self.runs);
         self.phase = match self.phase {
-            Phase::WarmUp => Phase::ProbeHandOff,
-            Phase::ProbeHandOff => {
-                self.solo = true;
-                Phase::ProbeSolo(spent)
-            }
-            Phase::ProbeSolo(hand_off) => {
-                // Hysteresis: a change of mode needs a clear margin, so noise neither takes a
-                // quiet machine's second core away nor hands work to a worker that a busy
-                // machine keeps descheduling. The first choice has no incumbent to favour.
-                let ratio = spent.as_secs_f64() / hand_off.as_secs_f64().max(1e-12);
-                let solo = match self.last {
-                    None => ratio < 1.0,
-                    Some(true) => ratio < 1.0 + MARGIN,
-                    Some(false) => ratio < 1.0 - MARGIN,
-                };
-                self.exploit = if Some(solo) == self.last {
-                    (self.exploit * 2).min(EXPLOIT_MAX)
+            Phase::WarmUp => self.probe(),
+            Phase::Probe { i, mut times } => {
+                times[self.mode as usize] = spent;
+                if i + 1 < PROBE_ORDER.len() {
+                    self.mode = PROBE_ORDER[i + 1];
+                    Phase::Probe { i: i + 1, times }
                 } else {
-                    EXPLOIT_MIN
-                };
-                self.solo = solo;
-                self.last = Some(solo);
-                self.rival = if solo { hand_off } else { spent };
-                Phase::Exploit(self.exploit)
+                    self.choose(times)
+                }
             }
             Phase::Exploit(_)
                 if spent.as_secs_f64() > self.rival.as_secs_f64() * (1.0 + MARGIN) =>
             {
-                // The choice no longer holds: measure both again, as if for the first time.
+                // The choice no longer holds: measure again, as if for the first time.
                 self.last = None;
-                self.solo = false;
-                Phase::ProbeHandOff
+                self.probe()
             }
-            Phase::Exploit(0) => {
-                self.solo = false;
-                Phase::ProbeHandOff
-            }
+            Phase::Exploit(0) => self.probe(),
             Phase::Exploit(n) => Phase::Exploit(n - 1),
         };
+    }
+
+    /// The end of a probe: the fastest mode, the incumbent counting `1 − MARGIN` of its time
+    /// (hysteresis: a change of mode needs a clear margin, so noise neither takes a quiet
+    /// machine's second core away nor hands work to a worker that a busy machine keeps
+    /// descheduling; the first choice has no incumbent to favour). A parking worker must also
+    /// beat a spinning one by the margin: on a quiet machine at batch 256 the two time within
+    /// a few percent in a probe, and a window log of 2,500 steps showed the parking stays they
+    /// won running 19% slower a run than the spinning ones (a sixth of the run, about 3% of
+    /// it), too little slower for a stay's own check to end them. Ties go to the spinning hand-off.
+    fn choose(&mut self, times: [Duration; 3]) -> Phase {
+        let score = |m: Mode| self.score(m, times[m as usize]);
+        let mut mode = if score(Mode::Solo) < score(Mode::Spin) {
+            Mode::Solo
+        } else {
+            Mode::Spin
+        };
+        let park = score(Mode::Park);
+        if park < score(mode) && park * (1.0 + MARGIN) < score(Mode::Spin) {
+            mode = Mode::Park;
+        }
+        let best = mode as usize;
+        self.exploit = if Some(mode) == self.last {
+            (self.exploit * 2).min(EXPLOIT_MAX)
+        } else {
+            EXPLOIT_MIN
+        };
+        self.mode = mode;
+        self.last = Some(mode);
+        self.rival = (0..3)
+            .filter(|&k| k != best)
+            .map(|k| times[k])
+            .min()
+            .unwrap_or(Duration::MAX);
+        Phase::Exploit(self.exploit)
+    }
+
+    /// A mode's time per run as the choice weighs it: the incumbent's counts `1 − MARGIN`.
+    fn score(&self, mode: Mode, per_run: Duration) -> f64 {
+        let t = per_run.as_secs_f64();
+        if self.last == Some(mode) {
+            t * (1.0 - MARGIN)
+        } else {
+            t
+        }
+    }
+
+    /// Whether the probe window under way can no longer win: it has not yet run [`MIN_RUNS`],
+    /// and even if its remaining runs up to that took no time at all, its time per run would
+    /// weigh more than a mode already timed in this probe. Ending it there bounds what a losing
+    /// window costs to about the time the winner took for [`MIN_RUNS`] runs, where it used to
+    /// run [`PROBE_TIME`]: on a busy machine at batch 8 that is ~3 ms of hand-off a probe
+    /// instead of 25, and a worker stalled for a time slice ends the window at once.
+    fn hopeless(&self) -> bool {
+        let Phase::Probe { i, times } = self.phase else {
+            return false;
+        };
+        if i == 0 || self.runs >= MIN_RUNS {
+            return false;
+        }
+        let me = self.score(self.mode, self.spent / MIN_RUNS);
+        PROBE_ORDER[..i]
+            .iter()
+            .any(|&m| self.score(m, times[m as usize]) < me)
     }
 }
 
@@ -461,18 +554,22 @@ mod tests {
     use super::*;
     use std::sync::atomic::AtomicUsize;
 
+    /// Runs `calls` tiny jobs through `pool` and checks that each ran both parts once.
+    fn each_part_runs_once(pool: &mut Pool, calls: usize) {
+        let hits = [AtomicUsize::new(0), AtomicUsize::new(0)];
+        for _ in 0..calls {
+            pool.run2(&|part| {
+                hits[part].fetch_add(1, Ordering::Relaxed);
+            });
+        }
+        assert_eq!(hits[0].load(Ordering::Relaxed), calls);
+        assert_eq!(hits[1].load(Ordering::Relaxed), calls);
+    }
+
     #[test]
     fn both_parts_run_once_per_call() {
         for threads in [1, 2] {
-            let mut pool = Pool::new(threads);
-            let hits = [AtomicUsize::new(0), AtomicUsize::new(0)];
-            for _ in 0..1000 {
-                pool.run2(&|part| {
-                    hits[part].fetch_add(1, Ordering::Relaxed);
-                });
-            }
-            assert_eq!(hits[0].load(Ordering::Relaxed), 1000);
-            assert_eq!(hits[1].load(Ordering::Relaxed), 1000);
+            each_part_runs_once(&mut Pool::new(threads), 1000);
         }
     }
 
@@ -498,50 +595,70 @@ mod tests {
     }
 
     /// Feeds runs to `a` while `go(runs fed, simulated time)` holds, each taking
-    /// `dt(solo, simulated time)`; returns the solo runs and the simulated time spent solo.
+    /// `dt(mode, simulated time)`; returns the runs and the simulated time in each mode
+    /// (indexed by `mode as usize`).
     fn feed(
         a: &mut Adapt,
         go: impl Fn(u32, Duration) -> bool,
-        mut dt: impl FnMut(bool, Duration) -> Duration,
-    ) -> (u64, Duration) {
+        mut dt: impl FnMut(Mode, Duration) -> Duration,
+    ) -> ([u64; 3], [Duration; 3]) {
         let start = Instant::now();
-        let (mut t, mut runs, mut solo_time) = (start, 0, Duration::ZERO);
-        let before = a.solo_runs;
+        let (mut t, mut runs) = (start, 0);
+        let (mut by_mode, mut time) = ([0u64; 3], [Duration::ZERO; 3]);
         while go(runs, t - start) {
-            let d = dt(a.solo, t - start);
-            solo_time += if a.solo { d } else { Duration::ZERO };
+            let d = dt(a.mode, t - start);
+            let k = a.mode as usize;
+            by_mode[k] += 1;
+            time[k] += d;
             a.record(t, t + d);
             t += d;
             runs += 1;
         }
-        (a.solo_runs - before, solo_time)
+        (by_mode, time)
     }
 
-    /// Feeds `windows` windows whose runs take `hand_off` or `solo` each, by mode.
-    fn drive(a: &mut Adapt, windows: u32, hand_off: Duration, solo: Duration) -> u64 {
+    /// Feeds `windows` windows whose runs take `spin`, `park` or `solo` each, by mode; returns
+    /// the runs in each mode.
+    fn drive(a: &mut Adapt, windows: u32, [spin, park, solo]: [Duration; 3]) -> [u64; 3] {
         let go = |runs, _| runs < windows * WINDOW;
-        feed(a, go, |s, _| if s { solo } else { hand_off }).0
+        feed(a, go, |m, _| match m {
+            Mode::Spin => spin,
+            Mode::Park => park,
+            Mode::Solo => solo,
+        })
+        .0
     }
 
     #[test]
-    fn the_split_runs_solo_only_where_that_measures_faster() {
+    fn the_split_runs_each_mode_only_where_that_measures_faster() {
         let us = Duration::from_micros;
-        // Quiet: handing off is faster; solo runs only in its probe windows.
+        let w = WINDOW as u64;
+        // Quiet: the spinning hand-off is faster; the others run only in their probe windows.
         let mut a = Adapt::new();
-        let solo = drive(&mut a, 200, us(10), us(18));
-        assert!(solo <= 8 * WINDOW as u64, "{solo} solo runs");
+        let [_, park, solo] = drive(&mut a, 200, [us(10), us(16), us(18)]);
+        assert!(
+            solo <= 8 * w && park <= 8 * w,
+            "{park} parked, {solo} solo runs"
+        );
         // Busy: solo is faster; it stays solo but for the hand-off probes.
         let mut a = Adapt::new();
-        let solo = drive(&mut a, 200, us(30), us(18));
-        assert!(solo >= 190 * WINDOW as u64, "{solo} solo runs");
+        let [_, _, solo] = drive(&mut a, 200, [us(30), us(24), us(18)]);
+        assert!(solo >= 190 * w, "{solo} solo runs");
         // The machine quiets down: back to handing off at the next probe (at most the longest
         // stay, 64 windows, away).
-        let solo = drive(&mut a, 200, us(10), us(18));
-        assert!(solo <= 70 * WINDOW as u64, "{solo} solo runs");
-        // Noise within the margin does not switch a quiet machine to solo.
+        let [_, _, solo] = drive(&mut a, 200, [us(10), us(16), us(18)]);
+        assert!(solo <= 70 * w, "{solo} solo runs");
+        // Busy, with a parking worker beating solo: it hands off to it but for the probes.
         let mut a = Adapt::new();
-        let solo = drive(&mut a, 200, us(10), us(10));
-        assert!(solo <= 8 * WINDOW as u64, "{solo} solo runs");
+        let [_, park, _] = drive(&mut a, 200, [us(30), us(15), us(18)]);
+        assert!(park >= 190 * w, "{park} parked runs");
+        // Noise within the margin does not switch a quiet machine away from spinning.
+        let mut a = Adapt::new();
+        let [_, park, solo] = drive(&mut a, 200, [us(10), us(10), us(10)]);
+        assert!(
+            solo <= 8 * w && park <= 8 * w,
+            "{park} parked, {solo} solo runs"
+        );
     }
 
     /// A quiet machine where handing off is slow for a moment (here 40 µs a run instead of 10
@@ -552,17 +669,18 @@ mod tests {
         let us = Duration::from_micros;
         let mut a = Adapt::new();
         let go = |runs, _| runs < 100 * WINDOW;
-        feed(&mut a, go, |solo, now| {
-            match (solo, (us(20_000)..us(60_000)).contains(&now)) {
-                (true, _) => us(18),
-                (false, true) => us(40),
-                (false, false) => us(10),
+        let ([_, park, solo], _) = feed(&mut a, go, |mode, now| {
+            match (mode, (us(20_000)..us(60_000)).contains(&now)) {
+                (Mode::Solo, _) => us(18),
+                (_, true) => us(40),
+                (Mode::Spin, false) => us(10),
+                (Mode::Park, false) => us(16),
             }
         });
+        let probes = 8 * PROBE_WINDOW as u64;
         assert!(
-            a.solo_runs <= 2 * WINDOW as u64 + 8 * PROBE_WINDOW as u64,
-            "{}",
-            a.solo_runs
+            solo <= 2 * WINDOW as u64 + probes && park <= probes,
+            "{park} parked, {solo} solo runs"
         );
     }
 
@@ -577,30 +695,29 @@ mod tests {
         let mut a = Adapt::new();
         let go = |_, now| now < turn + Duration::from_secs(3);
         let mut slow_hand_off = Duration::ZERO;
-        let mut dt = |solo: bool, now: Duration| {
-            let d = match (solo, now >= turn) {
-                (true, _) => us(38),
-                (false, false) => us(30),
-                (false, true) => us(60),
+        let mut dt = |mode: Mode, now: Duration| {
+            let d = match (mode, now >= turn) {
+                (Mode::Solo, _) => us(38),
+                (Mode::Spin, false) => us(30),
+                (Mode::Park, false) => us(45),
+                (_, true) => us(60),
             };
-            if !solo && now >= turn {
+            if mode != Mode::Solo && now >= turn {
                 slow_hand_off += d;
             }
             d
         };
         feed(&mut a, go, &mut dt);
         assert!(
-            slow_hand_off < 2 * WINDOW_TIME + 2 * PROBE_TIME,
+            slow_hand_off < 2 * WINDOW_TIME + 4 * PROBE_TIME,
             "handed off for {slow_hand_off:?} after the worker turned slow"
         );
         let mut a = Adapt::new();
         let go = |_, now| now < Duration::from_millis(500);
-        let (_, solo_time) = feed(&mut a, go, |solo, _| {
-            if solo {
-                Duration::from_nanos(38_000)
-            } else {
-                Duration::from_nanos(41_600)
-            }
+        let (_, [_, _, solo_time]) = feed(&mut a, go, |mode, _| match mode {
+            Mode::Solo => Duration::from_nanos(38_000),
+            Mode::Spin => Duration::from_nanos(41_600),
+            Mode::Park => Duration::from_nanos(45_000),
         });
         assert!(
             solo_time > Duration::from_millis(400),
@@ -608,19 +725,74 @@ mod tests {
         );
     }
 
-    /// Slow runs (batch 256 on a busy machine: handing off 150 µs a run, solo 130 µs) settle on
-    /// solo within a small part of the first second, as fast ones do: the windows are capped by
-    /// time as well as by runs.
+    /// Slow runs (batch 256 on a busy machine: handing off 150 or 160 µs a run, solo 130 µs)
+    /// settle on solo within a small part of the first second, as fast ones do: the windows are
+    /// capped by time as well as by runs. (The warm-up's 25 ms and the probes' hand-off
+    /// windows, each ended once it cannot win, are what is left.)
     #[test]
     fn slow_runs_probe_as_quickly_in_wall_time() {
         let us = Duration::from_micros;
         let mut a = Adapt::new();
         let go = |_, now| now < Duration::from_secs(1);
-        let (_, solo_time) = feed(&mut a, go, |solo, _| if solo { us(130) } else { us(150) });
+        let (_, [_, _, solo_time]) = feed(&mut a, go, |mode, _| match mode {
+            Mode::Solo => us(130),
+            Mode::Spin => us(150),
+            Mode::Park => us(160),
+        });
         assert!(
             solo_time > Duration::from_millis(900),
             "solo for {solo_time:?} of 1 s"
         );
+    }
+
+    /// On a busy machine at batch 8 (solo 20 µs a run, either hand-off 30), each probe's
+    /// hand-off windows end once they cannot win, after about 1.1 × 128 solo runs' time: over
+    /// a second, beyond the warm-up's 25 ms, the hand-off runs for a few milliseconds a probe
+    /// where whole windows would have taken 50 ms a probe.
+    #[test]
+    fn a_losing_probe_window_ends_early() {
+        let us = Duration::from_micros;
+        let mut a = Adapt::new();
+        let go = |_, now| now < Duration::from_secs(1);
+        let (_, [spin, park, _]) = feed(&mut a, go, |mode, _| match mode {
+            Mode::Solo => us(20),
+            Mode::Spin | Mode::Park => us(30),
+        });
+        let after_warm_up = spin + park - PROBE_TIME;
+        assert!(
+            after_warm_up < Duration::from_millis(25),
+            "handed off for {after_warm_up:?} after the warm-up"
+        );
+    }
+
+    /// A pool held in one mode for good (no probe ends it).
+    fn pinned(mode: Mode) -> Pool {
+        let mut pool = Pool::new(2);
+        pool.adapt.mode = mode;
+        pool.adapt.phase = Phase::Exploit(u32::MAX);
+        pool.adapt.rival = Duration::MAX;
+        pool
+    }
+
+    /// A worker that parks whenever it is idle still runs each part once, and is woken for the
+    /// next job: with part 0 taking 20 ms, the worker has long woken and claimed part 1.
+    #[test]
+    fn a_parking_worker_is_woken_for_each_job() {
+        let mut pool = pinned(Mode::Park);
+        each_part_runs_once(&mut pool, 1000);
+        let caller = std::thread::current().id();
+        let elsewhere = AtomicUsize::new(0);
+        for _ in 0..10 {
+            pool.run2(&|part| {
+                if part == 0 {
+                    std::thread::sleep(Duration::from_millis(20));
+                } else if std::thread::current().id() != caller {
+                    elsewhere.fetch_add(1, Ordering::Relaxed);
+                }
+            });
+        }
+        assert!(elsewhere.load(Ordering::Relaxed) > 0, "{:?}", pool.stats());
+        assert_eq!(pool.stats().parked, 1010);
     }
 
     #[test]
