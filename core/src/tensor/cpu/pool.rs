@@ -60,6 +60,8 @@ pub struct Pool {
     generation: u64,
     /// Parallel runs whose part 1 the caller took back from a late worker.
     stolen: u64,
+    /// What `Shared::park` was last set to.
+    parking: bool,
     adapt: Adapt,
 }
 
@@ -79,6 +81,7 @@ impl Pool {
                 worker: None,
                 generation: 0,
                 stolen: 0,
+                parking: false,
                 adapt: Adapt::new(),
             };
         }
@@ -103,6 +106,7 @@ impl Pool {
                 worker: Some(w),
                 generation: 0,
                 stolen: 0,
+                parking: false,
                 adapt: Adapt::new(),
             },
             // No thread to be had: run both parts here.
@@ -111,6 +115,7 @@ impl Pool {
                 worker: None,
                 generation: 0,
                 stolen: 0,
+                parking: false,
                 adapt: Adapt::new(),
             },
         }
@@ -145,8 +150,11 @@ impl Pool {
             f(0);
             f(1);
         } else {
+            // Told only on a change (tracked here, not read back), so that a hand-off touches
+            // the shared line no more than before.
             let park = mode == Mode::Park;
-            if sh.park.load(Ordering::Relaxed) != park {
+            if self.parking != park {
+                self.parking = park;
                 sh.park.store(park, Ordering::Relaxed);
             }
             self.hand_off(f);
