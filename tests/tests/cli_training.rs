@@ -427,8 +427,6 @@ fn bench_rows(o: &std::process::Output) -> Vec<serde_json::Value> {
     rows.as_array().unwrap().clone()
 }
 
-/// `visor bench train --contend N` runs beside N busy processes of its own, reports what the
-/// two-thread split did, and leaves no busy process behind.
 /// `visor bench train --agents K` times K > 1 both as one stack and as `visor train`'s cohort
 /// of lone runs: the same work per step (FLOPs, modelled traffic), each row's aggregate rate K
 /// times its per-agent rate.
@@ -541,6 +539,8 @@ fn bench_times_a_chosen_simd_level() {
     );
 }
 
+/// `visor bench train --contend N` runs beside N busy processes of its own, reports what the
+/// two-thread split did, and leaves no busy process behind.
 #[test]
 fn bench_contend_runs_beside_its_own_busy_processes() {
     let o = visor_ok(&[
