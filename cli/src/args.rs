@@ -284,6 +284,12 @@ pub struct BenchTrainArgs {
     /// core), so that a busy machine is measured the same way everywhere.
     #[arg(long, default_value_t = 0)]
     pub contend: usize,
+    /// Time the thread counts of `--threads` side by side in one process instead: N rounds,
+    /// each giving every count one turn of `--steps`/N steps in an order that alternates, and
+    /// each count's rate over the first count's, round by round (the way to compare thread
+    /// counts on a noisy or busy host). Trainer rows only: no `--agents` cohort rows.
+    #[arg(long, value_name = "N")]
+    pub turns: Option<usize>,
     /// CPU kernels: the best this CPU has (auto), or a lower level, to time the path that a
     /// machine without AVX-512 (avx2) or without x86 SIMD (scalar) runs.
     #[arg(long, value_enum, default_value = "auto")]

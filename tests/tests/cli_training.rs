@@ -578,6 +578,115 @@ fn bench_contend_runs_beside_its_own_busy_processes() {
     assert!(left.is_empty(), "left behind: {left:?}");
 }
 
+/// `visor bench train --turns N` times the thread counts of `--threads` in turns in one
+/// process: one row per count and configuration, each with its ratio to the first count's over
+/// all turns and round by round; misuse is refused by flag before anything runs.
+#[test]
+fn bench_turns_times_thread_counts_side_by_side() {
+    let o = visor_ok(&[
+        "bench",
+        "train",
+        "--batch",
+        "8",
+        "--critics",
+        "2,3",
+        "--threads",
+        "1,2",
+        "--turns",
+        "4",
+        "--steps",
+        "42",
+        "--json",
+    ]);
+    let rows = bench_rows(&o);
+    assert_eq!(rows.len(), 4, "two counts per configuration: {rows:?}");
+    for pair in rows.chunks(2) {
+        assert_eq!(pair[0]["critics"], pair[1]["critics"], "{pair:?}");
+        assert_eq!(pair[0]["backend"], "cpu");
+        assert_eq!(pair[1]["backend"], "cpu (2 threads)");
+        assert!(pair[0]["split"].is_null() && pair[1]["split"]["runs"].as_u64() > Some(0));
+        let base = &pair[0]["side_by_side"];
+        assert_eq!(base["rounds"], 4);
+        assert_eq!(
+            base["steps_per_turn"], 10,
+            "--steps / --turns, rounded down"
+        );
+        assert_eq!(base["vs_threads"], 1);
+        assert_eq!(base["ratio"], 1.0, "the first count against itself");
+        let t = &pair[1]["side_by_side"];
+        let ratio = t["ratio"].as_f64().unwrap();
+        let overall =
+            pair[1]["steps_per_s"].as_f64().unwrap() / pair[0]["steps_per_s"].as_f64().unwrap();
+        assert!((ratio - overall).abs() < 1e-9 * overall, "{t} vs {overall}");
+        let q = &t["round_ratio"];
+        let (lo, mid, hi) = (
+            q["min"].as_f64().unwrap(),
+            q["median"].as_f64().unwrap(),
+            q["max"].as_f64().unwrap(),
+        );
+        assert!(
+            0.0 < lo && lo <= mid && mid <= hi && lo <= ratio && ratio <= hi,
+            "{q}"
+        );
+    }
+    // The table prints the side-by-side summary under the rows.
+    let o = visor_ok(&[
+        "bench",
+        "train",
+        "--batch",
+        "8",
+        "--critics",
+        "2",
+        "--threads",
+        "2,1",
+        "--turns",
+        "2",
+        "--steps",
+        "4",
+    ]);
+    assert!(
+        stdout(&o).contains("2 rounds of 2 steps, the order alternating; ratios over 2 thread(s)"),
+        "{}",
+        stdout(&o)
+    );
+    let refused: [(&[&str], &[&str]); 4] = [
+        (
+            &["--turns", "3"],
+            &["--turns 3", "--threads two or more counts"],
+        ),
+        (
+            &["--turns", "3", "--threads", "2"],
+            &["--threads two or more counts"],
+        ),
+        (
+            &["--turns", "0", "--threads", "1,2"],
+            &["--turns 0", "1 to --steps (5)"],
+        ),
+        (
+            &["--turns", "6", "--threads", "1,2"],
+            &["--turns 6", "1 to --steps (5)"],
+        ),
+    ];
+    for (flags, want) in refused {
+        let mut args = vec!["bench", "train", "--steps", "5"];
+        args.extend_from_slice(flags);
+        visor_err(&args, want);
+    }
+    visor_err(
+        &[
+            "bench",
+            "train",
+            "--backend",
+            "gpu",
+            "--turns",
+            "2",
+            "--threads",
+            "1,2",
+        ],
+        &["--turns times CPU thread counts", "--backend gpu"],
+    );
+}
+
 /// The `step` a checkpoint's header records; panics (failing the test) on a torn or foreign file.
 fn checkpoint_step(path: &Path) -> u64 {
     let b = std::fs::read(path).unwrap();

@@ -5,6 +5,7 @@ use std::time::{Duration, Instant};
 use serde::Serialize;
 use visor_core::Rig;
 use visor_core::algo::run::Training;
+use visor_core::algo::side_by_side::{self, Entrant, Spread, Turns};
 use visor_core::algo::{Cohort, TrainConfig, Trainer};
 use visor_core::dataset::{self, CollectConfig, Dataset, RecombineConfig};
 use visor_core::env::EnvConfig;
@@ -42,6 +43,22 @@ struct Row {
     /// from a late worker, runs done solo, runs handed to a worker that parks when idle: each
     /// because that measured faster).
     split: Option<SplitStats>,
+    /// `--turns`: this row was timed in turns beside the other thread counts' rows.
+    side_by_side: Option<SideRow>,
+}
+
+/// A row timed side by side (`--turns`), against the first thread count of `--threads`.
+#[derive(Serialize)]
+struct SideRow {
+    rounds: usize,
+    steps_per_turn: u64,
+    /// The thread count the ratios are over.
+    vs_threads: usize,
+    /// This row's steps/s over that count's, over all turns.
+    ratio: f64,
+    /// The same in each round: the paired figure whose spread says how far `ratio` can be
+    /// trusted on this host.
+    round_ratio: Spread,
 }
 
 /// What one timed configuration gives: `sps` steps/s of `agents` agents whose step takes
@@ -77,6 +94,19 @@ impl Row {
             of_stream: None,
             cohort_stacks: None,
             split: None,
+            side_by_side: None,
+        }
+    }
+
+    /// The CPU figures of the threads this row used: their FMA peak and triad bandwidth.
+    fn on_cpu(self, simd: Simd, peak: f64, bw: f64) -> Row {
+        Row {
+            simd: Some(simd.name()),
+            peak_gflops: Some(peak),
+            of_peak: Some(self.gflops / peak),
+            stream_gbps: Some(bw),
+            of_stream: Some(self.model_gbps / bw),
+            ..self
         }
     }
 }
@@ -177,6 +207,11 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
     if a.backend == BackendArg::Gpu && a.simd != SimdArg::Auto {
         return Err(gpu_refused());
     }
+    if let Some((threads, turns)) = turn_plan(&a)? {
+        let _contenders = Contenders::start(a.contend)?;
+        let rows = side_by_side_on(&threads, turns, simd, &a, &bench_dataset()?)?;
+        return print_rows(&rows, a.json);
+    }
     let chosen = choose(a.backend)?;
     if matches!(chosen, Chosen::Gpu(_)) && a.simd != SimdArg::Auto {
         return Err(gpu_refused());
@@ -198,20 +233,102 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
                 let stats = |b: &Cpu| (b.threads() == 2).then(|| b.split_stats());
                 let mut measured = train_on(&mut be, &a, &ds, stats)?;
                 measured.extend(cohorts_on(t, simd, &a, &ds)?);
-                for mut r in measured {
-                    r.simd = Some(simd.name());
-                    r.peak_gflops = Some(peak);
-                    r.of_peak = Some(r.gflops / peak);
-                    r.stream_gbps = Some(bw);
-                    r.of_stream = Some(r.model_gbps / bw);
-                    rows.push(r);
-                }
+                rows.extend(measured.into_iter().map(|r| r.on_cpu(simd, peak, bw)));
             }
             rows
         }
         Chosen::Gpu(mut g) => train_on(&mut g, &a, &ds, |_| None)?,
     };
     print_rows(&rows, a.json)
+}
+
+/// `--turns N`: the thread counts to time side by side and the turns, checked before anything
+/// is started. `--backend auto` means the CPU here: only its thread counts can take turns.
+fn turn_plan(a: &BenchTrainArgs) -> anyhow::Result<Option<(Vec<usize>, Turns)>> {
+    let Some(n) = a.turns else {
+        return Ok(None);
+    };
+    if a.backend == BackendArg::Gpu {
+        anyhow::bail!("--turns times CPU thread counts side by side; --backend gpu has none");
+    }
+    let threads = match &a.threads {
+        Some(t) if t.len() >= 2 => t
+            .iter()
+            .map(|&t| crate::backend::cpu_threads(Some(t)))
+            .collect::<anyhow::Result<Vec<_>>>()?,
+        _ => anyhow::bail!(
+            "--turns {n}: give --threads two or more counts to time side by side, e.g. --threads 1,2"
+        ),
+    };
+    if n == 0 || a.steps < n as u64 {
+        anyhow::bail!(
+            "--turns {n}: takes 1 to --steps ({}) rounds, each a turn of --steps/N steps",
+            a.steps
+        );
+    }
+    let turns = Turns {
+        rounds: n,
+        steps: a.steps / n as u64,
+    };
+    Ok(Some((threads, turns)))
+}
+
+/// `--turns`: for each configuration, one trainer per thread count, warmed up, then timed in
+/// turns (`side_by_side`); each row's ratios are over the first count's.
+fn side_by_side_on(
+    threads: &[usize],
+    turns: Turns,
+    simd: Simd,
+    a: &BenchTrainArgs,
+    ds: &Dataset,
+) -> anyhow::Result<Vec<Row>> {
+    let gauges: Vec<(f64, f64)> = threads
+        .iter()
+        .map(|&t| {
+            let peak = peak_gflops(simd, t, Duration::from_millis(300));
+            (peak, stream_gbps(t, Duration::from_millis(300)))
+        })
+        .collect();
+    let stats = |be: &Cpu| (be.threads() == 2).then(|| be.split_stats());
+    let mut rows = Vec::new();
+    for (agents, cfg) in configs(a) {
+        let (batch, critics) = (cfg.batch, cfg.critics);
+        let mut es = Vec::new();
+        for &t in threads {
+            let mut be = Cpu::with_threads(t).with_simd(simd);
+            let mut trainer = Trainer::new(&mut be, cfg.clone(), agents, &ds.transitions, 0.05)?;
+            trainer.train_to(&mut be, (a.steps / 10).max(1));
+            es.push(Entrant { be, trainer });
+        }
+        let before: Vec<_> = es.iter().map(|e| stats(&e.be)).collect();
+        let m = side_by_side::side_by_side(&mut es, turns).map_err(|e| {
+            anyhow::anyhow!("benchmark agents {agents} batch {batch} critics {critics}: {e}")
+        })?;
+        for (i, e) in es.iter().enumerate() {
+            let measured = Measured {
+                backend: e.be.name(),
+                agents,
+                batch,
+                critics,
+                sps: m.steps_per_s(i),
+                flops: e.trainer.flops_per_step(),
+                bytes: e.trainer.bytes_per_step(),
+            };
+            let (peak, bw) = gauges[i];
+            rows.push(Row {
+                split: stats(&e.be).zip(before[i]).map(|(a, b)| a.since(b)),
+                side_by_side: Some(SideRow {
+                    rounds: turns.rounds,
+                    steps_per_turn: turns.steps,
+                    vs_threads: threads[0],
+                    ratio: m.ratio(i, 0),
+                    round_ratio: m.spread(i, 0),
+                }),
+                ..Row::new(measured, a.contend).on_cpu(simd, peak, bw)
+            });
+        }
+    }
+    Ok(rows)
 }
 
 /// The benchmark's dataset: a small one, so that it builds in a moment.
@@ -283,12 +400,7 @@ fn train_on<B: Backend>(
             anyhow::bail!("benchmark agents {agents} batch {batch} critics {critics}: {e}");
         }
         let secs = t0.elapsed().as_secs_f64();
-        let split = stats(be).zip(before).map(|(a, b)| SplitStats {
-            runs: a.runs - b.runs,
-            stolen: a.stolen - b.stolen,
-            solo: a.solo - b.solo,
-            parked: a.parked - b.parked,
-        });
+        let split = stats(be).zip(before).map(|(a, b)| a.since(b));
         let m = Measured {
             backend: be.name(),
             agents,
@@ -346,8 +458,41 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
                 r.model_gbps
             );
         }
+        print_side_by_side(rows);
     }
     Ok(())
+}
+
+/// `--turns`: each row's ratio to the first thread count's, overall and round by round.
+fn print_side_by_side(rows: &[Row]) {
+    let Some(first) = rows.iter().find_map(|r| r.side_by_side.as_ref()) else {
+        return;
+    };
+    println!();
+    println!(
+        "side by side in one process: {} rounds of {} steps, the order alternating; ratios over {} thread(s)",
+        first.rounds, first.steps_per_turn, first.vs_threads
+    );
+    println!(
+        "backend              agents  batch  critics  steps/s   ratio  by round: median  [least, most]"
+    );
+    for r in rows {
+        if let Some(t) = &r.side_by_side {
+            let q = t.round_ratio;
+            println!(
+                "{:<19}  {:>6}  {:>5}  {:>7}  {:>7.0}  {:>6.3}  {:>16.3}  [{:.3}, {:.3}]",
+                r.backend,
+                r.agents,
+                r.batch,
+                r.critics,
+                r.steps_per_s,
+                t.ratio,
+                q.median,
+                q.min,
+                q.max
+            );
+        }
+    }
 }
 
 #[cfg(test)]

@@ -6,6 +6,7 @@ mod config;
 mod encoding;
 mod policy;
 pub mod run;
+pub mod side_by_side;
 mod trainer;
 
 pub use checkpoint::{load_policy, policy_from_bytes, policy_to_bytes, save_policy};

@@ -298,6 +298,18 @@ pub struct SplitStats {
     pub parked: u64,
 }
 
+impl SplitStats {
+    /// What the split did since `earlier` was read (of the same backend).
+    pub fn since(self, earlier: SplitStats) -> SplitStats {
+        SplitStats {
+            runs: self.runs - earlier.runs,
+            stolen: self.stolen - earlier.stolen,
+            solo: self.solo - earlier.solo,
+            parked: self.parked - earlier.parked,
+        }
+    }
+}
+
 /// Parallel runs per window of the chosen mode (about 0.1 s of batch-8 training).
 const WINDOW: u32 = 8192;
 /// Parallel runs per probe window (each mode is timed over this many). Shorter than a window:
