@@ -73,6 +73,32 @@ struct Measured {
     bytes: f64,
 }
 
+impl Measured {
+    /// What `tr` gives at `sps` steps/s on the backend named `backend`.
+    fn of<B: Backend>(tr: &Trainer<B>, backend: String, sps: f64) -> Measured {
+        Measured {
+            backend,
+            agents: tr.agents,
+            batch: tr.cfg.batch,
+            critics: tr.cfg.critics,
+            sps,
+            flops: tr.flops_per_step(),
+            bytes: tr.bytes_per_step(),
+        }
+    }
+}
+
+/// The measured FMA peak and triad bandwidth of `threads` CPU threads, for a row's fractions.
+fn cpu_gauges(simd: Simd, threads: usize) -> (f64, f64) {
+    let peak = peak_gflops(simd, threads, Duration::from_millis(300));
+    (peak, stream_gbps(threads, Duration::from_millis(300)))
+}
+
+/// What the two-thread split has done so far (none on one thread).
+fn split_of(be: &Cpu) -> Option<SplitStats> {
+    (be.threads() == 2).then(|| be.split_stats())
+}
+
 impl Row {
     fn new(m: Measured, contend: usize) -> Row {
         Row {
@@ -228,10 +254,8 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
             for &t in &threads {
                 let t = crate::backend::cpu_threads(Some(t))?;
                 let mut be = Cpu::with_threads(t).with_simd(simd);
-                let peak = peak_gflops(be.simd(), t, Duration::from_millis(300));
-                let bw = stream_gbps(t, Duration::from_millis(300));
-                let stats = |b: &Cpu| (b.threads() == 2).then(|| b.split_stats());
-                let mut measured = train_on(&mut be, &a, &ds, stats)?;
+                let (peak, bw) = cpu_gauges(be.simd(), t);
+                let mut measured = train_on(&mut be, &a, &ds, split_of)?;
                 measured.extend(cohorts_on(t, simd, &a, &ds)?);
                 rows.extend(measured.into_iter().map(|r| r.on_cpu(simd, peak, bw)));
             }
@@ -282,14 +306,7 @@ fn side_by_side_on(
     a: &BenchTrainArgs,
     ds: &Dataset,
 ) -> anyhow::Result<Vec<Row>> {
-    let gauges: Vec<(f64, f64)> = threads
-        .iter()
-        .map(|&t| {
-            let peak = peak_gflops(simd, t, Duration::from_millis(300));
-            (peak, stream_gbps(t, Duration::from_millis(300)))
-        })
-        .collect();
-    let stats = |be: &Cpu| (be.threads() == 2).then(|| be.split_stats());
+    let gauges: Vec<(f64, f64)> = threads.iter().map(|&t| cpu_gauges(simd, t)).collect();
     let mut rows = Vec::new();
     for (agents, cfg) in configs(a) {
         let (batch, critics) = (cfg.batch, cfg.critics);
@@ -300,23 +317,15 @@ fn side_by_side_on(
             trainer.train_to(&mut be, (a.steps / 10).max(1));
             es.push(Entrant { be, trainer });
         }
-        let before: Vec<_> = es.iter().map(|e| stats(&e.be)).collect();
+        let before: Vec<_> = es.iter().map(|e| split_of(&e.be)).collect();
         let m = side_by_side::side_by_side(&mut es, turns).map_err(|e| {
             anyhow::anyhow!("benchmark agents {agents} batch {batch} critics {critics}: {e}")
         })?;
         for (i, e) in es.iter().enumerate() {
-            let measured = Measured {
-                backend: e.be.name(),
-                agents,
-                batch,
-                critics,
-                sps: m.steps_per_s(i),
-                flops: e.trainer.flops_per_step(),
-                bytes: e.trainer.bytes_per_step(),
-            };
+            let measured = Measured::of(&e.trainer, e.be.name(), m.steps_per_s(i));
             let (peak, bw) = gauges[i];
             rows.push(Row {
-                split: stats(&e.be).zip(before[i]).map(|(a, b)| a.since(b)),
+                split: split_of(&e.be).zip(before[i]).map(|(a, b)| a.since(b)),
                 side_by_side: Some(SideRow {
                     rounds: turns.rounds,
                     steps_per_turn: turns.steps,
@@ -401,15 +410,7 @@ fn train_on<B: Backend>(
         }
         let secs = t0.elapsed().as_secs_f64();
         let split = stats(be).zip(before).map(|(a, b)| a.since(b));
-        let m = Measured {
-            backend: be.name(),
-            agents,
-            batch,
-            critics,
-            sps: a.steps as f64 / secs,
-            flops: tr.flops_per_step(),
-            bytes: tr.bytes_per_step(),
-        };
+        let m = Measured::of(&tr, be.name(), a.steps as f64 / secs);
         rows.push(Row {
             split,
             ..Row::new(m, a.contend)
