@@ -563,12 +563,13 @@ fn mlp_backward_matches_finite_differences() {
     }
 }
 
-/// `backward_adam` (the weight gradient fed straight into Adam and the soft update, fused on
-/// AVX-512) leaves the same bits in every weight, moment and target weight as `backward`,
-/// `adam` and `soft_update_from`, on every kernel level and
-/// thread count, for layers the fused kernel takes (widths of 16 lanes) and those it does not
-/// (the 1- and 6-wide output layers), with the input shared by the stack (`x_div`) as the
-/// critics share it.
+/// `backward_adam` (the weight gradient fed straight into Adam and the soft update: fused in the
+/// product's tile on AVX-512, a block at a time on AVX2 at thin batches) leaves the same bits in
+/// every weight, moment and target weight as `backward`, `adam` and `soft_update_from`, on every
+/// kernel level and thread count, for layers the fused kernel takes (widths of 16 lanes) and
+/// those it does not (the 1- and 6-wide output layers), with the input shared by the stack
+/// (`x_div`) as the critics share it, and for a layer wider than an AVX2 block (2,100 columns,
+/// cut into runs of one row) above one of 2,100 rows (many blocks of whole rows).
 #[test]
 fn fused_backward_adam_gives_the_same_bits() {
     let st = step_at(3);
@@ -581,6 +582,7 @@ fn fused_backward_adam_gives_the_same_bits() {
                 // 9-row layers over 6 members: the split cuts a member after 3 rows, so the AVX2
                 // kernel has rows left over from its 4-row tiles.
                 (8, vec![9, 32, 16, 6], 1),
+                (8, vec![5, 2100, 24, 3], 1),
             ] {
                 let mut be = Cpu::with_threads(threads).with_simd(simd);
                 let streams: Vec<(u64, u64)> = (0..6).map(|g| (g as u64, 0)).collect();

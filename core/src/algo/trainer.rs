@@ -696,9 +696,9 @@ impl<B: Backend> Trainer<B> {
     /// target actor: `9 P_c + P_a`; every d-th step adds the actor update (actor forward, critics
     /// forward and input gradient, actor input gradient, fused Adam) and both soft updates fused
     /// into the Adam passes (read and write t): `(10 P_a + 4 P_c) / d`. A backend that stores
-    /// the gradient and runs the soft update as its own pass (see [`Backend::matmul_adam`])
-    /// moves 2 P more per update and P more per soft update. Activations (a few KB at batch 8)
-    /// are left out.
+    /// the gradient and runs the soft update as its own pass (see [`Backend::matmul_adam`]: the
+    /// GPU, and the CPU without AVX-512 at batches over 32) moves 2 P more per update and P more
+    /// per soft update. Activations (a few KB at batch 8) are left out.
     ///
     /// [`Backend::matmul_adam`]: crate::tensor::Backend::matmul_adam
     pub fn bytes_per_step(&self) -> f64 {

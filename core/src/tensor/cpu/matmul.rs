@@ -38,6 +38,19 @@ thread_local! {
     static TRANSPOSED: std::cell::RefCell<CpuBuf> = const { std::cell::RefCell::new(CpuBuf::new()) };
 }
 
+#[cfg(target_arch = "x86_64")]
+thread_local! {
+    /// Each thread's block of a weight gradient on its way to Adam ([`block_rows`]).
+    static GRAD_BLOCK: std::cell::RefCell<CpuBuf> = const { std::cell::RefCell::new(CpuBuf::new()) };
+}
+
+/// Elements of a weight gradient computed ahead of its Adam step in [`block_rows`]:
+/// small enough that the block and the product's B (a batch-8 `dY`, 8 KB at 256 wide) stay in
+/// a 32 KB L1 between the product writing the block and Adam reading it. 1,024 to 8,192 measured
+/// alike on a Zen 3.
+#[cfg(target_arch = "x86_64")]
+const GRAD_BLOCK_LEN: usize = 2048;
+
 /// `out[kk·n + j] = b[j·ld + kk]` for j < n, kk < k, in 16 × 16 blocks.
 ///
 /// # Safety
@@ -419,81 +432,194 @@ pub fn batched(
     }
 }
 
-/// Whether [`batched_adam`] takes this weight-gradient product: AVX-512, `op(A)ᵀ`-shaped weight
-/// gradients (`a_t`, B plain, overwriting) whose rows are whole 16-lane blocks, so that the fused
-/// update touches exactly the lanes, in exactly the blocks, that a flat Adam pass would.
-pub fn fusable_adam(simd: Simd, mm: &MatMul) -> bool {
-    cfg!(target_arch = "x86_64")
-        && simd == Simd::Avx512
-        && mm.a_t
-        && !mm.b_t
-        && !mm.accumulate
-        && mm.b_div == 1
-        && mm.n.is_multiple_of(16)
+/// How [`batched_adam`] feeds a weight gradient to Adam.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FusedAdam {
+    /// AVX-512: Adam and the soft update as the product tile's epilogue, while the gradient is in
+    /// registers (`small_gemm512::gemm_nn_adam`, split as the flat pass is).
+    Tile,
+    /// AVX2 at thin batches: [`GRAD_BLOCK_LEN`] elements of the gradient at a time into a block
+    /// of the part's own, then the flat Adam pass and the soft update over the block while it is
+    /// in L1 ([`block_rows`]).
+    Blocks,
 }
 
-/// The weight gradient `op(A)·B` of a stacked layer fed straight to Adam on `param` (see
-/// `small_gemm512::gemm_nn_adam`): split over the weight rows exactly as [`batched`] splits
-/// this product, so each core updates its own half of the parameters and moments, the half a
-/// flat Adam pass would give it. The caller checked [`fusable_adam`].
+/// Which fused update, if any, takes this product. Both take `op(A)ᵀ`-shaped weight gradients
+/// (`a_t`, B plain, overwriting). The tile needs rows of whole 16-lane blocks, so that it touches
+/// exactly the lanes, in exactly the blocks, that a flat Adam pass would; the blocks need a thin
+/// batch (k at most [`SMALL`]), the products the unfused path also gives the unpacked kernel, so
+/// that the gradient's bits are the ones it would store.
+#[cfg(target_arch = "x86_64")]
+pub fn fused_adam(simd: Simd, mm: &MatMul) -> Option<FusedAdam> {
+    let weight_grad = mm.a_t && !mm.b_t && !mm.accumulate && mm.b_div == 1;
+    match simd {
+        Simd::Avx512 if weight_grad && mm.n.is_multiple_of(16) => Some(FusedAdam::Tile),
+        Simd::Avx2 if weight_grad && mm.k <= SMALL => Some(FusedAdam::Blocks),
+        _ => None,
+    }
+}
+
+/// The operands of a weight gradient fed to Adam, checked against the product's shape and
+/// shared by the two parts: A and B, the parameters and moments, and the target with τ (null
+/// without a soft update).
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Update {
+    a: *const f32,
+    b: *const f32,
+    p: SendPtr,
+    m: SendPtr,
+    v: SendPtr,
+    t: SendPtr,
+    tau: f32,
+}
+
+// SAFETY: the parts read A and B and write disjoint rows of the rest; the caller waits for both.
+#[cfg(target_arch = "x86_64")]
+unsafe impl Sync for Update {}
+
+/// The weight gradient `op(A)·B` of a stacked layer fed straight to Adam on `param`, and with
+/// `soft` the soft update of the target from the new weights, `how` the caller chose by
+/// [`fused_adam`]: split over the weight rows exactly as [`batched`] splits this product, so
+/// each core updates its own half of the parameters and moments, the half a flat Adam pass would
+/// give it, and one hand-off does what the unfused ops do in three.
+#[cfg(target_arch = "x86_64")]
 #[allow(clippy::too_many_arguments)]
 pub fn batched_adam(
     pool: &mut Pool,
     mm: &MatMul,
-    a: &[f32],
-    b: &[f32],
+    (a, b): (&[f32], &[f32]),
     (param, m1, m2): (&mut [f32], &mut [f32], &mut [f32]),
     st: &crate::tensor::AdamStep,
     soft: Option<(&mut [f32], f32)>,
+    how: FusedAdam,
 ) {
-    let (m, n, k) = (mm.m, mm.n, mm.k);
-    let (a_sz, b_sz, c_sz) = (m * k, k * n, m * n);
     let groups = mm.batch;
+    let c_len = groups * mm.m * mm.n;
     check_inputs("matmul_adam", mm, a, b);
     assert!(
-        param.len() >= groups * c_sz && m1.len() >= groups * c_sz && m2.len() >= groups * c_sz,
+        param.len() >= c_len && m1.len() >= c_len && m2.len() >= c_len,
         "matmul_adam: parameters or moments too short"
     );
-    let (tp, tau) = match soft {
+    let (t, tau) = match soft {
         Some((t, tau)) => {
-            assert!(t.len() >= groups * c_sz, "matmul_adam: target too short");
+            assert!(t.len() >= c_len, "matmul_adam: target too short");
             (SendPtr(t.as_mut_ptr()), tau)
         }
         None => (SendPtr(std::ptr::null_mut()), 0.0),
     };
-    let (ap, bp) = (a.as_ptr() as usize, b.as_ptr() as usize);
-    let (pp, mp, vp) = (
-        SendPtr(param.as_mut_ptr()),
-        SendPtr(m1.as_mut_ptr()),
-        SendPtr(m2.as_mut_ptr()),
-    );
+    let u = Update {
+        a: a.as_ptr(),
+        b: b.as_ptr(),
+        p: SendPtr(param.as_mut_ptr()),
+        m: SendPtr(m1.as_mut_ptr()),
+        v: SendPtr(m2.as_mut_ptr()),
+        t,
+        tau,
+    };
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
-        let (pp, mp, vp, tp) = (pp, mp, vp, tp);
         for g in 0..groups {
-            let (i0, i1) = part_rows(p, g, groups, m);
+            let (i0, i1) = part_rows(p, g, groups, mm.m);
             if i0 >= i1 {
                 continue;
             }
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: AVX-512F was detected (fusable_adam); rows i0..i1 of group g lie inside
-            // the asserted lengths, and the two parts update disjoint rows.
+            let (m, n, k) = (mm.m, mm.n, mm.k);
+            // SAFETY: `fused_adam` chose `how` for the detected level; rows i0..i1 of group g
+            // lie inside the asserted lengths, and the two parts update disjoint rows.
             unsafe {
-                let ag = (ap as *const f32).add((g / mm.a_div) * a_sz + i0);
-                let bg = (bp as *const f32).add(g * b_sz);
-                let off = g * c_sz + i0 * n;
-                super::small_gemm512::gemm_nn_adam(
-                    i1 - i0,
-                    n,
-                    k,
-                    (ag, 1, m),
-                    (bg, n),
-                    (pp.ptr().add(off), mp.ptr().add(off), vp.ptr().add(off), n),
-                    st,
-                    (!tp.ptr().is_null()).then(|| (tp.ptr().add(off), tau)),
-                );
+                match how {
+                    FusedAdam::Tile => {
+                        let off = g * m * n + i0 * n;
+                        super::small_gemm512::gemm_nn_adam(
+                            i1 - i0,
+                            n,
+                            k,
+                            (u.a.add((g / mm.a_div) * m * k + i0), 1, m),
+                            (u.b.add(g * k * n), n),
+                            (
+                                u.p.ptr().add(off),
+                                u.m.ptr().add(off),
+                                u.v.ptr().add(off),
+                                n,
+                            ),
+                            st,
+                            (!u.t.ptr().is_null()).then(|| (u.t.ptr().add(off), u.tau)),
+                        );
+                    }
+                    FusedAdam::Blocks => block_rows(&u, mm, g, (i0, i1), st),
+                }
             }
-            #[cfg(not(target_arch = "x86_64"))]
-            let _ = (ap, bp, pp, mp, vp, tp, tau, k, i1, st, a_sz, b_sz);
+        }
+    });
+}
+
+/// [`FusedAdam::Blocks`] on rows `i0..i1` of group g. The unfused path writes the whole
+/// gradient, reads it back in a second pass and the new weights again in a third, and hands off
+/// to the worker three times: `2 P` more parameter traffic per update and `P` more per soft
+/// update (`Trainer::bytes_per_step`). AVX2's 16 registers cannot hold Adam's constants beside
+/// the product's accumulators, so an update in the product's tile measured slower on a Zen 3; in
+/// blocks, the product and the update each keep their own kernel. Every element goes through the
+/// same product kernel (its sum over k does not depend on where the element sits), the same
+/// vector Adam (see [`adam::adam`](super::adam::adam)) and the same soft update, so the bits
+/// are the unfused path's.
+///
+/// On a Zen 3 EPYC at batch 8 (in-process A/B, blocks of two steps in ABBA order): even on a
+/// quiet host (0.99–1.02 on one and two threads, A/A 0.99–1.01), 1.04–1.15 while other tenants
+/// loaded the host's memory (triad at 40–70% of its quiet figure).
+///
+/// # Safety
+/// The CPU supports AVX2 and FMA; the rows lie inside `u`'s buffers and no other part touches
+/// them.
+#[cfg(target_arch = "x86_64")]
+unsafe fn block_rows(
+    u: &Update,
+    mm: &MatMul,
+    g: usize,
+    (i0, i1): (usize, usize),
+    st: &crate::tensor::AdamStep,
+) {
+    let (m, n, k) = (mm.m, mm.n, mm.k);
+    // A block is whole rows of C where a row fits, else a run of columns of one row: either way
+    // contiguous in C.
+    let width = n.min(GRAD_BLOCK_LEN);
+    let rows_per = GRAD_BLOCK_LEN / width;
+    GRAD_BLOCK.with(|blk| {
+        let mut blk = blk.borrow_mut();
+        blk.make_room(rows_per * width);
+        for r0 in (i0..i1).step_by(rows_per) {
+            let rows = rows_per.min(i1 - r0);
+            for c0 in (0..n).step_by(width) {
+                let w = width.min(n - c0);
+                let (off, len) = (g * m * n + r0 * n + c0, rows * w);
+                // SAFETY: as the caller guarantees; the block holds rows · w elements.
+                let (pr, mr, vr) = unsafe {
+                    super::small_gemm::gemm_nn(
+                        rows,
+                        w,
+                        k,
+                        u.a.add((g / mm.a_div) * m * k + r0),
+                        1,
+                        m,
+                        u.b.add(g * k * n + c0),
+                        n,
+                        blk.as_mut_ptr(),
+                        w,
+                        false,
+                    );
+                    (
+                        u.p.slice(off, off + len),
+                        u.m.slice(off, off + len),
+                        u.v.slice(off, off + len),
+                    )
+                };
+                super::adam::adam(Simd::Avx2, pr, &blk[..len], mr, vr, st);
+                if !u.t.ptr().is_null() {
+                    // SAFETY: as above, in the target.
+                    let tr = unsafe { u.t.slice(off, off + len) };
+                    elementwise::axpby(u.tau, pr, 1.0 - u.tau, tr);
+                }
+            }
         }
     });
 }

@@ -355,12 +355,13 @@ impl Backend for Cpu {
         st: &AdamStep,
         soft: Option<(&mut CpuBuf, f32)>,
     ) {
-        if matmul::fusable_adam(self.simd, mm) {
+        #[cfg(target_arch = "x86_64")]
+        if let Some(how) = matmul::fused_adam(self.simd, mm) {
             let soft = soft.map(|(t, tau)| (&mut **t, tau));
-            matmul::batched_adam(&mut self.pool, mm, a, b, (param, m, v), st, soft);
-        } else {
-            matmul_adam_unfused(self, mm, (a, b, grad), (param, m, v), st, soft);
+            let params = (&mut **param, &mut **m, &mut **v);
+            return matmul::batched_adam(&mut self.pool, mm, (a, b), params, st, soft, how);
         }
+        matmul_adam_unfused(self, mm, (a, b, grad), (param, m, v), st, soft);
     }
 
     fn adam(
