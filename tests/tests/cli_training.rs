@@ -583,21 +583,11 @@ fn bench_contend_runs_beside_its_own_busy_processes() {
 /// all turns and round by round; misuse is refused by flag before anything runs.
 #[test]
 fn bench_turns_times_thread_counts_side_by_side() {
-    let o = visor_ok(&[
-        "bench",
-        "train",
-        "--batch",
-        "8",
-        "--critics",
-        "2,3",
-        "--threads",
-        "1,2",
-        "--turns",
-        "4",
-        "--steps",
-        "42",
-        "--json",
-    ]);
+    let o = visor_ok(
+        &"bench train --batch 8 --critics 2,3 --threads 1,2 --turns 4 --steps 42 --json"
+            .split_whitespace()
+            .collect::<Vec<_>>(),
+    );
     let rows = bench_rows(&o);
     assert_eq!(rows.len(), 4, "two counts per configuration: {rows:?}");
     for pair in rows.chunks(2) {
@@ -630,20 +620,11 @@ fn bench_turns_times_thread_counts_side_by_side() {
         );
     }
     // The table prints the side-by-side summary under the rows.
-    let o = visor_ok(&[
-        "bench",
-        "train",
-        "--batch",
-        "8",
-        "--critics",
-        "2",
-        "--threads",
-        "2,1",
-        "--turns",
-        "2",
-        "--steps",
-        "4",
-    ]);
+    let o = visor_ok(
+        &"bench train --batch 8 --critics 2 --threads 2,1 --turns 2 --steps 4"
+            .split_whitespace()
+            .collect::<Vec<_>>(),
+    );
     assert!(
         stdout(&o).contains("2 rounds of 2 steps, the order alternating; ratios over 2 thread(s)"),
         "{}",
@@ -673,16 +654,9 @@ fn bench_turns_times_thread_counts_side_by_side() {
         visor_err(&args, want);
     }
     visor_err(
-        &[
-            "bench",
-            "train",
-            "--backend",
-            "gpu",
-            "--turns",
-            "2",
-            "--threads",
-            "1,2",
-        ],
+        &"bench train --backend gpu --turns 2 --threads 1,2"
+            .split_whitespace()
+            .collect::<Vec<_>>(),
         &["--turns times CPU thread counts", "--backend gpu"],
     );
 }

@@ -461,8 +461,8 @@ pub fn fused_adam(simd: Simd, mm: &MatMul) -> Option<FusedAdam> {
 }
 
 /// The operands of a weight gradient fed to Adam, checked against the product's shape and
-/// shared by the two parts: A and B, the parameters and moments, and the target with τ (null
-/// without a soft update).
+/// shared by the two parts: A and B, the parameters and moments, and with a soft update the
+/// target and τ.
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]
 struct Update {
@@ -471,8 +471,7 @@ struct Update {
     p: SendPtr,
     m: SendPtr,
     v: SendPtr,
-    t: SendPtr,
-    tau: f32,
+    soft: Option<(SendPtr, f32)>,
 }
 
 // SAFETY: the parts read A and B and write disjoint rows of the rest; the caller waits for both.
@@ -502,21 +501,17 @@ pub fn batched_adam(
         param.len() >= c_len && m1.len() >= c_len && m2.len() >= c_len,
         "matmul_adam: parameters or moments too short"
     );
-    let (t, tau) = match soft {
-        Some((t, tau)) => {
-            assert!(t.len() >= c_len, "matmul_adam: target too short");
-            (SendPtr(t.as_mut_ptr()), tau)
-        }
-        None => (SendPtr(std::ptr::null_mut()), 0.0),
-    };
+    let soft = soft.map(|(t, tau)| {
+        assert!(t.len() >= c_len, "matmul_adam: target too short");
+        (SendPtr(t.as_mut_ptr()), tau)
+    });
     let u = Update {
         a: a.as_ptr(),
         b: b.as_ptr(),
         p: SendPtr(param.as_mut_ptr()),
         m: SendPtr(m1.as_mut_ptr()),
         v: SendPtr(m2.as_mut_ptr()),
-        t,
-        tau,
+        soft,
     };
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
         for g in 0..groups {
@@ -544,7 +539,7 @@ pub fn batched_adam(
                                 n,
                             ),
                             st,
-                            (!u.t.ptr().is_null()).then(|| (u.t.ptr().add(off), u.tau)),
+                            u.soft.map(|(t, tau)| (t.ptr().add(off), tau)),
                         );
                     }
                     FusedAdam::Blocks => block_rows(&u, mm, g, (i0, i1), st),
@@ -614,10 +609,10 @@ unsafe fn block_rows(
                     )
                 };
                 super::adam::adam(Simd::Avx2, pr, &blk[..len], mr, vr, st);
-                if !u.t.ptr().is_null() {
+                if let Some((t, tau)) = u.soft {
                     // SAFETY: as above, in the target.
-                    let tr = unsafe { u.t.slice(off, off + len) };
-                    elementwise::axpby(u.tau, pr, 1.0 - u.tau, tr);
+                    let tr = unsafe { t.slice(off, off + len) };
+                    elementwise::axpby(tau, pr, 1.0 - tau, tr);
                 }
             }
         }
