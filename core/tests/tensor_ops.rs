@@ -169,6 +169,87 @@ fn stacked_products_give_each_group_its_lone_bits() {
     }
 }
 
+/// On the AVX2 kernels, every element of a thin `op(A)·B` product is one chain of f32 FMAs over
+/// k in order from zero (a forward product's two halves of k each so, then added), then `+ C`
+/// when accumulating: whichever tile computes it. The shapes put elements in the 4 × 16 tiles,
+/// the narrower tiles of the last rows, the row-lane tiles of the last columns (eight rows a
+/// vector, and four vectors a tile for a weight gradient's Aᵀ) and the scalar corner, on one
+/// and two threads. A lane tile that summed in another order would still pass the f64 test
+/// above, and would change what a stacked agent or a different batch trains.
+#[test]
+fn thin_products_sum_every_element_as_one_fma_chain() {
+    if Cpu::new().with_simd(Simd::Avx2).simd() != Simd::Avx2 {
+        return;
+    }
+    let mut seed = 900;
+    for threads in [1, 2] {
+        let mut be = Cpu::with_threads(threads).with_simd(Simd::Avx2);
+        for &(m, n, k, a_t) in &[
+            (8, 1, 256, false),
+            (8, 3, 256, false),
+            (8, 19, 7, false),
+            (13, 21, 20, false),
+            (9, 256, 8, true),
+            (256, 1, 8, true),
+            (40, 3, 8, true),
+            (13, 21, 20, true),
+        ] {
+            for accumulate in [false, true] {
+                seed += 1;
+                let mm = MatMul {
+                    a_t,
+                    accumulate,
+                    ..MatMul::new(2, m, n, k)
+                };
+                let a = rand_vec(2 * m * k, seed);
+                let b = rand_vec(2 * k * n, seed + 1000);
+                let c0 = rand_vec(2 * m * n, seed + 2000);
+                let mut c = CpuBuf::from_slice(&c0);
+                be.matmul(&mm, &a, &b, &mut c);
+                // Forward products with few rows are summed in two halves of k (`matmul`'s
+                // notes on thin forward products).
+                let halves = if a_t {
+                    vec![(0, k)]
+                } else {
+                    vec![(0, k / 2), (k / 2, k)]
+                };
+                for g in 0..2 {
+                    for i in 0..m {
+                        for j in 0..n {
+                            let at = g * m * n + i * n + j;
+                            // C's old value joins the first half's sum, the second is added
+                            // after.
+                            let mut want = None;
+                            for &(k0, k1) in &halves {
+                                let s = (k0..k1).fold(0f32, |s, kk| {
+                                    let av = if a_t {
+                                        a[g * m * k + kk * m + i]
+                                    } else {
+                                        a[g * m * k + i * k + kk]
+                                    };
+                                    av.mul_add(b[g * k * n + kk * n + j], s)
+                                });
+                                want = Some(match want {
+                                    None if accumulate => c0[at] + s,
+                                    None => s,
+                                    Some(w) => w + s,
+                                });
+                            }
+                            let want = want.unwrap_or(0.0);
+                            assert!(
+                                c[at].to_bits() == want.to_bits(),
+                                "{threads} threads, {mm:?}: element ({g}, {i}, {j}) is {} where \
+                                 the FMA chain gives {want}",
+                                c[at]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// The backend's own buffers, a network's weights among them, start on a cache line, so a
 /// 16-lane load of a weight row touches one line, not two.
 #[test]

@@ -26,11 +26,31 @@ use crate::tensor::backend::AdamStep;
 /// Flush threshold for the moments (see the module docs).
 const TINY: f32 = 1e-30;
 
-/// The per-step constants: `(β1, β2, eps, lr / (1 − β1^t), 1 / sqrt(1 − β2^t))`.
-fn constants(st: &AdamStep) -> (f32, f32, f32, f32, f32) {
-    let bc1 = 1.0 - st.beta1.powi(st.t as i32);
-    let bc2_sqrt = (1.0 - st.beta2.powi(st.t as i32)).sqrt();
-    (st.beta1, st.beta2, st.eps, st.lr / bc1, 1.0 / bc2_sqrt)
+/// One step's constants: `β1, β2, eps, lr / (1 − β1^t), 1 / sqrt(1 − β2^t)`. Taken once for a
+/// whole update and handed to every block of it ([`adam_with`]): the two `powi` calls, a loop
+/// over the bits of t, were 2.6% of a batch-8 step when each 2,048-element block of a fused
+/// weight-gradient update took them again.
+#[derive(Clone, Copy, Debug)]
+pub struct Consts {
+    b1: f32,
+    b2: f32,
+    eps: f32,
+    step: f32,
+    inv_bc2: f32,
+}
+
+impl Consts {
+    pub fn of(st: &AdamStep) -> Self {
+        let bc1 = 1.0 - st.beta1.powi(st.t as i32);
+        let bc2_sqrt = (1.0 - st.beta2.powi(st.t as i32)).sqrt();
+        Consts {
+            b1: st.beta1,
+            b2: st.beta2,
+            eps: st.eps,
+            step: st.lr / bc1,
+            inv_bc2: 1.0 / bc2_sqrt,
+        }
+    }
 }
 
 /// Adam over flat buffers. With SIMD, a tail shorter than one vector goes through the same
@@ -39,6 +59,11 @@ fn constants(st: &AdamStep) -> (f32, f32, f32, f32, f32) {
 /// (`K · M` and `K · A` values in a stack of K agents) train in a stack as in a lone run. The
 /// scalar path runs alone at `Simd::Scalar`.
 pub fn adam(simd: Simd, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &AdamStep) {
+    adam_with(simd, p, g, m, v, &Consts::of(st));
+}
+
+/// [`adam`] with the step's constants already taken.
+pub fn adam_with(simd: Simd, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &Consts) {
     let n = p.len().min(g.len()).min(m.len()).min(v.len());
     #[cfg(not(target_arch = "x86_64"))]
     let done = {
@@ -86,8 +111,14 @@ pub fn adam(simd: Simd, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], 
 }
 
 /// The exact path (torch's operation order), for `Simd::Scalar` and targets without SIMD.
-fn adam_scalar(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &AdamStep) {
-    let (b1, b2, eps, step, inv_bc2) = constants(st);
+fn adam_scalar(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &Consts) {
+    let Consts {
+        b1,
+        b2,
+        eps,
+        step,
+        inv_bc2,
+    } = *st;
     for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
         let mn = b1 * *m + (1.0 - b1) * g;
         let vn = b2 * *v + (1.0 - b2) * g * g;
@@ -119,18 +150,18 @@ impl Lanes16 {
     /// # Safety
     /// The CPU must support AVX-512F.
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn new(st: &AdamStep) -> Self {
+    pub unsafe fn new(st: &Consts) -> Self {
         use std::arch::x86_64::*;
-        let (b1, b2, eps, step, inv_bc2) = constants(st);
+        let Consts { b1, b2, .. } = *st;
         Lanes16 {
             b1: _mm512_set1_ps(b1),
             c1: _mm512_set1_ps(1.0 - b1),
             b2: _mm512_set1_ps(b2),
             c2: _mm512_set1_ps(1.0 - b2),
             tiny: _mm512_set1_ps(TINY),
-            eps: _mm512_set1_ps(eps),
-            step: _mm512_set1_ps(step),
-            inv_bc2: _mm512_set1_ps(inv_bc2),
+            eps: _mm512_set1_ps(st.eps),
+            step: _mm512_set1_ps(st.step),
+            inv_bc2: _mm512_set1_ps(st.inv_bc2),
         }
     }
 }
@@ -213,7 +244,7 @@ unsafe fn adam_avx512(
     g: &[f32],
     m: &mut [f32],
     v: &mut [f32],
-    st: &AdamStep,
+    st: &Consts,
 ) -> usize {
     use std::arch::x86_64::*;
     let n = p.len() / 16 * 16;
@@ -266,18 +297,18 @@ impl Lanes8 {
     /// # Safety
     /// The CPU must support AVX2.
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn new(st: &AdamStep) -> Self {
+    unsafe fn new(st: &Consts) -> Self {
         use std::arch::x86_64::*;
-        let (b1, b2, eps, step, inv_bc2) = constants(st);
+        let Consts { b1, b2, .. } = *st;
         Lanes8 {
             b1: _mm256_set1_ps(b1),
             c1: _mm256_set1_ps(1.0 - b1),
             b2: _mm256_set1_ps(b2),
             c2: _mm256_set1_ps(1.0 - b2),
             tiny: _mm256_set1_ps(TINY),
-            eps: _mm256_set1_ps(eps),
-            step: _mm256_set1_ps(step),
-            inv_bc2: _mm256_set1_ps(inv_bc2),
+            eps: _mm256_set1_ps(st.eps),
+            step: _mm256_set1_ps(st.step),
+            inv_bc2: _mm256_set1_ps(st.inv_bc2),
         }
     }
 }
@@ -360,13 +391,7 @@ unsafe fn step8<const N: usize>(
 /// The CPU must support AVX2 and FMA; all four slices have the same length.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn adam_avx2(
-    p: &mut [f32],
-    g: &[f32],
-    m: &mut [f32],
-    v: &mut [f32],
-    st: &AdamStep,
-) -> usize {
+unsafe fn adam_avx2(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], st: &Consts) -> usize {
     /// Vectors interleaved per call (see `step8`).
     const N: usize = 4;
     let n = p.len() / 8 * 8;

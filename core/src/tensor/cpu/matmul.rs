@@ -472,6 +472,8 @@ struct Update {
     m: SendPtr,
     v: SendPtr,
     soft: Option<(SendPtr, f32)>,
+    /// Adam's constants for this step, taken once for every block.
+    consts: super::adam::Consts,
 }
 
 // SAFETY: the parts read A and B and write disjoint rows of the rest; the caller waits for both.
@@ -512,6 +514,7 @@ pub fn batched_adam(
         m: SendPtr(m1.as_mut_ptr()),
         v: SendPtr(m2.as_mut_ptr()),
         soft,
+        consts: super::adam::Consts::of(st),
     };
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
         for g in 0..groups {
@@ -542,7 +545,7 @@ pub fn batched_adam(
                             u.soft.map(|(t, tau)| (t.ptr().add(off), tau)),
                         );
                     }
-                    FusedAdam::Blocks => block_rows(&u, mm, g, (i0, i1), st),
+                    FusedAdam::Blocks => block_rows(&u, mm, g, (i0, i1)),
                 }
             }
         }
@@ -567,13 +570,7 @@ pub fn batched_adam(
 /// The CPU supports AVX2 and FMA; the rows lie inside `u`'s buffers and no other part touches
 /// them.
 #[cfg(target_arch = "x86_64")]
-unsafe fn block_rows(
-    u: &Update,
-    mm: &MatMul,
-    g: usize,
-    (i0, i1): (usize, usize),
-    st: &crate::tensor::AdamStep,
-) {
+unsafe fn block_rows(u: &Update, mm: &MatMul, g: usize, (i0, i1): (usize, usize)) {
     let (m, n, k) = (mm.m, mm.n, mm.k);
     // A block is whole rows of C where a row fits, else a run of columns of one row: either way
     // contiguous in C.
@@ -608,7 +605,7 @@ unsafe fn block_rows(
                         u.v.slice(off, off + len),
                     )
                 };
-                super::adam::adam(Simd::Avx2, pr, &blk[..len], mr, vr, st);
+                super::adam::adam_with(Simd::Avx2, pr, &blk[..len], mr, vr, &u.consts);
                 if let Some((t, tau)) = u.soft {
                     // SAFETY: as above, in the target.
                     let tr = unsafe { t.slice(off, off + len) };

@@ -4,9 +4,11 @@
 //! where a general sgemm spends more time packing its panels than multiplying. These kernels
 //! skip packing: C is blocked 4 × 16 into eight ymm accumulators, A's elements are broadcast
 //! straight from memory (any strides, so Aᵀ costs nothing) and B's rows are streamed from cache.
-//! `A·Bᵀ` products (the input gradient) use a dot-product kernel instead. Remainders fall back
-//! to scalar loops. All pointers address row-major blocks with the given leading dimensions, so
-//! the caller can hand each thread a sub-block.
+//! `A·Bᵀ` products (the input gradient) use a dot-product kernel instead. The last rows of a
+//! product go through narrower tiles of the same kernel, its last columns (a critic's single
+//! output, an actor's few) through tiles that put eight rows in a vector's lanes, and only what
+//! neither covers through scalar loops. All pointers address row-major blocks with the given
+//! leading dimensions, so the caller can hand each thread a sub-block.
 
 use std::arch::x86_64::*;
 
@@ -31,65 +33,248 @@ pub unsafe fn gemm_nn(
     ldc: usize,
     acc: bool,
 ) {
-    let m4 = m / 4 * 4;
-    let n16 = n / 16 * 16;
-    // SAFETY (whole body): every offset is inside the extents the caller guarantees.
+    let t = Nn {
+        k,
+        ap,
+        rsa,
+        csa,
+        bp,
+        ldb,
+        cp,
+        ldc,
+        acc,
+    };
+    let (m4, m8, n16) = (m / 4 * 4, m / 8 * 8, n / 16 * 16);
+    // SAFETY (whole body): every tile lies inside the m × n block the caller guarantees.
     unsafe {
-        for i in (0..m4).step_by(4) {
-            for j in (0..n16).step_by(16) {
-                let mut c00 = _mm256_setzero_ps();
-                let mut c01 = _mm256_setzero_ps();
-                let mut c10 = _mm256_setzero_ps();
-                let mut c11 = _mm256_setzero_ps();
-                let mut c20 = _mm256_setzero_ps();
-                let mut c21 = _mm256_setzero_ps();
-                let mut c30 = _mm256_setzero_ps();
-                let mut c31 = _mm256_setzero_ps();
-                for kk in 0..k {
-                    let b0 = _mm256_loadu_ps(bp.add(kk * ldb + j));
-                    let b1 = _mm256_loadu_ps(bp.add(kk * ldb + j + 8));
-                    let a0 = _mm256_broadcast_ss(&*ap.add(i * rsa + kk * csa));
-                    c00 = _mm256_fmadd_ps(a0, b0, c00);
-                    c01 = _mm256_fmadd_ps(a0, b1, c01);
-                    let a1 = _mm256_broadcast_ss(&*ap.add((i + 1) * rsa + kk * csa));
-                    c10 = _mm256_fmadd_ps(a1, b0, c10);
-                    c11 = _mm256_fmadd_ps(a1, b1, c11);
-                    let a2 = _mm256_broadcast_ss(&*ap.add((i + 2) * rsa + kk * csa));
-                    c20 = _mm256_fmadd_ps(a2, b0, c20);
-                    c21 = _mm256_fmadd_ps(a2, b1, c21);
-                    let a3 = _mm256_broadcast_ss(&*ap.add((i + 3) * rsa + kk * csa));
-                    c30 = _mm256_fmadd_ps(a3, b0, c30);
-                    c31 = _mm256_fmadd_ps(a3, b1, c31);
+        // Column strips outer: the rows' tiles of one strip read the same k × 16 block of B,
+        // from L1 after the first (1.7% of a batch-8 step on a Zen 3, against rows outer).
+        for j in (0..n16).step_by(16) {
+            for i in (0..m4).step_by(4) {
+                t.strip::<4>(i, j);
+            }
+            match m - m4 {
+                1 => t.strip::<1>(m4, j),
+                2 => t.strip::<2>(m4, j),
+                3 => t.strip::<3>(m4, j),
+                _ => {}
+            }
+        }
+        if n16 < n {
+            t.lanes(m8, n16, n);
+            // The last rows of those columns, one element at a time.
+            for i in m8..m {
+                for j in n16..n {
+                    let mut s = 0f32;
+                    for kk in 0..k {
+                        s = (*ap.add(i * rsa + kk * csa)).mul_add(*bp.add(kk * ldb + j), s);
+                    }
+                    let dst = cp.add(i * ldc + j);
+                    *dst = if acc { *dst + s } else { s };
                 }
-                let rows = [(c00, c01), (c10, c11), (c20, c21), (c30, c31)];
-                for (r, (lo, hi)) in rows.into_iter().enumerate() {
-                    let dst = cp.add((i + r) * ldc + j);
-                    if acc {
-                        _mm256_storeu_ps(dst, _mm256_add_ps(lo, _mm256_loadu_ps(dst)));
-                        _mm256_storeu_ps(
-                            dst.add(8),
-                            _mm256_add_ps(hi, _mm256_loadu_ps(dst.add(8))),
-                        );
-                    } else {
-                        _mm256_storeu_ps(dst, lo);
-                        _mm256_storeu_ps(dst.add(8), hi);
+            }
+        }
+    }
+}
+
+/// The operands of one [`gemm_nn`]. Every element of C is one chain of FMAs over k in order
+/// from zero (then `+ C` when accumulating), whichever of the kernels below computes it: a tile
+/// along C's columns ([`Nn::strip`]) or one along its rows ([`Nn::lanes`]). So an element's
+/// bits do not depend on where it sits in the product.
+#[derive(Clone, Copy)]
+struct Nn {
+    k: usize,
+    ap: *const f32,
+    rsa: usize,
+    csa: usize,
+    bp: *const f32,
+    ldb: usize,
+    cp: *mut f32,
+    ldc: usize,
+    acc: bool,
+}
+
+impl Nn {
+    /// Rows `i..i + R` (R ≤ 4), columns `j..j + 16`: A's elements broadcast, B's rows loaded.
+    ///
+    /// # Safety
+    /// As [`gemm_nn`], for this tile; the CPU supports AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn strip<const R: usize>(&self, i: usize, j: usize) {
+        let (k, ap, rsa, csa) = (self.k, self.ap, self.rsa, self.csa);
+        let (bp, ldb, cp, ldc) = (self.bp, self.ldb, self.cp, self.ldc);
+        // SAFETY: rows i..i + R of A and C, columns j..j + 16 of B and C.
+        unsafe {
+            let mut c = [[_mm256_setzero_ps(); 2]; R];
+            for kk in 0..k {
+                let b0 = _mm256_loadu_ps(bp.add(kk * ldb + j));
+                let b1 = _mm256_loadu_ps(bp.add(kk * ldb + j + 8));
+                for (r, row) in c.iter_mut().enumerate() {
+                    let a = _mm256_broadcast_ss(&*ap.add((i + r) * rsa + kk * csa));
+                    row[0] = _mm256_fmadd_ps(a, b0, row[0]);
+                    row[1] = _mm256_fmadd_ps(a, b1, row[1]);
+                }
+            }
+            for (r, [lo, hi]) in c.into_iter().enumerate() {
+                let dst = cp.add((i + r) * ldc + j);
+                if self.acc {
+                    _mm256_storeu_ps(dst, _mm256_add_ps(lo, _mm256_loadu_ps(dst)));
+                    _mm256_storeu_ps(dst.add(8), _mm256_add_ps(hi, _mm256_loadu_ps(dst.add(8))));
+                } else {
+                    _mm256_storeu_ps(dst, lo);
+                    _mm256_storeu_ps(dst.add(8), hi);
+                }
+            }
+        }
+    }
+
+    /// Columns `j0..j1` (fewer than 16: the 1-wide output of a critic, the few of an actor)
+    /// of rows `0..rows` (a multiple of 8), eight rows in the lanes of a vector. A scalar loop
+    /// ran each of these elements as a chain of dependent FMAs, four cycles apiece (the
+    /// critics' last layers took 5 µs for 12 KFLOP at batch 8); here lane `r` runs row `i + r`'s
+    /// chain, and the tile's 8 / R columns and R row vectors run side by side.
+    ///
+    /// # Safety
+    /// As [`gemm_nn`], for these elements; the CPU supports AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn lanes(&self, rows: usize, j0: usize, j1: usize) {
+        // SAFETY (whole body): every tile lies inside the block the caller guarantees.
+        unsafe {
+            let mut i = 0;
+            // Four row vectors a tile where A's columns are contiguous (a weight gradient's
+            // Aᵀ), so that even one column runs four chains side by side.
+            if self.rsa == 1 {
+                while i + 32 <= rows {
+                    self.lanes_over::<4>(i, j0, j1);
+                    i += 32;
+                }
+            }
+            while i < rows {
+                self.lanes_over::<1>(i, j0, j1);
+                i += 8;
+            }
+        }
+    }
+
+    /// `R` row vectors from row `i`, columns `j0..j1` in tiles of up to `8 / R` columns.
+    ///
+    /// # Safety
+    /// As [`Nn::lanes`].
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn lanes_over<const R: usize>(&self, i: usize, j0: usize, j1: usize) {
+        let mut j = j0;
+        while j < j1 {
+            let w = [8, 4, 2, 1]
+                .into_iter()
+                .find(|&w| w * R <= 8 && w <= j1 - j)
+                .unwrap_or(1);
+            // SAFETY: as the caller guarantees, columns j..j + w.
+            unsafe {
+                match w {
+                    8 => self.lanes_tile::<R, 8>(i, j),
+                    4 => self.lanes_tile::<R, 4>(i, j),
+                    2 => self.lanes_tile::<R, 2>(i, j),
+                    _ => self.lanes_tile::<R, 1>(i, j),
+                }
+            }
+            j += w;
+        }
+    }
+
+    /// Rows `i..i + 8 R`, columns `j..j + C`.
+    ///
+    /// # Safety
+    /// As [`Nn::lanes`].
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn lanes_tile<const R: usize, const C: usize>(&self, i: usize, j: usize) {
+        let (k, ap, rsa, csa) = (self.k, self.ap, self.rsa, self.csa);
+        let (bp, ldb, cp, ldc) = (self.bp, self.ldb, self.cp, self.ldc);
+        // SAFETY: rows i..i + 8 R of A and C, columns j..j + C of B and C, as the caller
+        // guarantees.
+        unsafe {
+            let mut s = [[_mm256_setzero_ps(); C]; R];
+            let step = |s: &mut [[__m256; C]; R], kk: usize, a: [__m256; R]| {
+                let b: [__m256; C] =
+                    std::array::from_fn(|c| _mm256_broadcast_ss(&*bp.add(kk * ldb + j + c)));
+                for (row, av) in s.iter_mut().zip(a) {
+                    for (sc, bc) in row.iter_mut().zip(b) {
+                        *sc = _mm256_fmadd_ps(av, bc, *sc);
+                    }
+                }
+            };
+            let mut kk = 0;
+            if rsa == 1 {
+                // A's columns are contiguous: lane r of vector v is row i + 8 v + r.
+                for kk in 0..k {
+                    let a = std::array::from_fn(|v| _mm256_loadu_ps(ap.add(i + 8 * v + kk * csa)));
+                    step(&mut s, kk, a);
+                }
+                kk = k;
+            } else if csa == 1 && R == 1 {
+                // A's rows are contiguous (a forward product's X): eight rows by eight of k at
+                // a time, transposed in registers (a gather costs far more on these cores).
+                while kk + 8 <= k {
+                    let rows: [__m256; 8] =
+                        std::array::from_fn(|r| _mm256_loadu_ps(ap.add((i + r) * rsa + kk)));
+                    let cols = transpose8(rows);
+                    for (c, col) in cols.into_iter().enumerate() {
+                        step(&mut s, kk + c, std::array::from_fn(|_| col));
+                    }
+                    kk += 8;
+                }
+            }
+            for kk in kk..k {
+                let a = std::array::from_fn(|v| {
+                    let at = |r: usize| *ap.add((i + 8 * v + r) * rsa + kk * csa);
+                    _mm256_setr_ps(at(0), at(1), at(2), at(3), at(4), at(5), at(6), at(7))
+                });
+                step(&mut s, kk, a);
+            }
+            for (v, row) in s.iter().enumerate() {
+                for (c, sc) in row.iter().enumerate() {
+                    let mut lanes = [0f32; 8];
+                    _mm256_storeu_ps(lanes.as_mut_ptr(), *sc);
+                    for (r, x) in lanes.into_iter().enumerate() {
+                        let dst = cp.add((i + 8 * v + r) * ldc + j + c);
+                        *dst = if self.acc { *dst + x } else { x };
                     }
                 }
             }
         }
-        // Remainders: rows m4..m over all columns, and columns n16..n over the blocked rows.
-        for i in 0..m {
-            let from = if i < m4 { n16 } else { 0 };
-            for j in from..n {
-                let mut s = 0f32;
-                for kk in 0..k {
-                    s = (*ap.add(i * rsa + kk * csa)).mul_add(*bp.add(kk * ldb + j), s);
-                }
-                let dst = cp.add(i * ldc + j);
-                *dst = if acc { *dst + s } else { s };
-            }
-        }
     }
+}
+
+/// The 8 × 8 transpose of `rows`: lane r of the result's vector c is lane c of `rows[r]`.
+#[target_feature(enable = "avx2,fma")]
+fn transpose8(r: [__m256; 8]) -> [__m256; 8] {
+    let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+    let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+    let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+    let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+    let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+    let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+    let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+    let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+    let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+    let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+    let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+    let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+    let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+    let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+    let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+    let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+    [
+        _mm256_permute2f128_ps::<0x20>(u0, u4),
+        _mm256_permute2f128_ps::<0x20>(u1, u5),
+        _mm256_permute2f128_ps::<0x20>(u2, u6),
+        _mm256_permute2f128_ps::<0x20>(u3, u7),
+        _mm256_permute2f128_ps::<0x31>(u0, u4),
+        _mm256_permute2f128_ps::<0x31>(u1, u5),
+        _mm256_permute2f128_ps::<0x31>(u2, u6),
+        _mm256_permute2f128_ps::<0x31>(u3, u7),
+    ]
 }
 
 /// Horizontal sum of a ymm register.

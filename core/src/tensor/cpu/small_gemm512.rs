@@ -107,7 +107,7 @@ pub unsafe fn gemm_nn_adam(
     debug_assert_eq!(n % 16, 0);
     // SAFETY: AVX-512F as the caller guarantees; column blocks inside the caller's extents.
     unsafe {
-        let consts = Lanes16::new(st);
+        let consts = Lanes16::new(&super::adam::Consts::of(st));
         let (t, tau) = soft.unwrap_or((std::ptr::null_mut(), 0.0));
         let lanes = EpiLanes {
             adam: consts,
