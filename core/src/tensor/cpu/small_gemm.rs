@@ -327,11 +327,16 @@ pub unsafe fn gemm_nt(
     let (m4, n2) = (m / 4 * 4, n / 2 * 2);
     // SAFETY: every tile lies inside the m × n block the caller guarantees.
     unsafe {
-        for i in (0..m4).step_by(4) {
-            for j in (0..n2).step_by(2) {
+        // Column pairs outer, as `gemm_nn` walks its strips: the row tiles of one pair read the
+        // same two rows of B back to back, from L1 after the first (1.3% of a batch-8 step on
+        // one Zen 3 core, even on two).
+        for j in (0..n2).step_by(2) {
+            for i in (0..m4).step_by(4) {
                 t.tile::<4, 2>(i, j);
             }
-            if n2 < n {
+        }
+        if n2 < n {
+            for i in (0..m4).step_by(4) {
                 t.tile::<4, 1>(i, n2);
             }
         }
