@@ -472,7 +472,7 @@ struct Update {
     m: SendPtr,
     v: SendPtr,
     soft: Option<(SendPtr, f32)>,
-    /// Adam's constants for this step, taken once for every block.
+    /// Adam's constants for this step, taken once for every tile or block of the update.
     consts: super::adam::Consts,
 }
 
@@ -541,7 +541,7 @@ pub fn batched_adam(
                                 u.v.ptr().add(off),
                                 n,
                             ),
-                            st,
+                            &u.consts,
                             u.soft.map(|(t, tau)| (t.ptr().add(off), tau)),
                         );
                     }

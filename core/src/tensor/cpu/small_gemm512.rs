@@ -85,9 +85,10 @@ unsafe fn column_blocks<const ADAM: bool>(
 
 /// `P[m×n] -= Adam(A · B)`: the product as [`gemm_nn`] computes it (same FMA order), taken as
 /// the gradient of the parameters `P` (row stride `ldp`, moments `M`, `V` laid out alike) and
-/// applied by Adam as `adam::adam` applies a stored gradient, tile by tile while it is in
-/// registers. A weight-gradient product followed by Adam then reads and writes the parameters
-/// and moments once, and the gradient never reaches memory.
+/// applied by Adam (the step's constants `st`, taken once for the whole update) as `adam::adam`
+/// applies a stored gradient, tile by tile while it is in registers. A weight-gradient product
+/// followed by Adam then reads and writes the parameters and moments once, and the gradient
+/// never reaches memory.
 ///
 /// # Safety
 /// The CPU must support AVX-512F; `n` is a multiple of 16; the pointers address what the
@@ -101,13 +102,13 @@ pub unsafe fn gemm_nn_adam(
     (ap, rsa, csa): (*const f32, usize, usize),
     (bp, ldb): (*const f32, usize),
     (pp, mp, vp, ldp): (*mut f32, *mut f32, *mut f32, usize),
-    st: &crate::tensor::AdamStep,
+    st: &super::adam::Consts,
     soft: Option<(*mut f32, f32)>,
 ) {
     debug_assert_eq!(n % 16, 0);
     // SAFETY: AVX-512F as the caller guarantees; column blocks inside the caller's extents.
     unsafe {
-        let consts = Lanes16::new(&super::adam::Consts::of(st));
+        let consts = Lanes16::new(st);
         let (t, tau) = soft.unwrap_or((std::ptr::null_mut(), 0.0));
         let lanes = EpiLanes {
             adam: consts,
