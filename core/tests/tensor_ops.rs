@@ -4,26 +4,40 @@ use visor_core::nn::StackedMlp;
 use visor_core::tensor::conformance::rand_vec;
 use visor_core::tensor::{Act, AdamStep, Backend, Cpu, CpuBuf, MatMul, Simd, StackReduce};
 
+/// Element (i, kk) of group g's op(A) and element (kk, j) of its op(B), in `mm`'s layouts.
+fn operands(
+    mm: &MatMul,
+    (a, b): (&[f32], &[f32]),
+    g: usize,
+    i: usize,
+    j: usize,
+    kk: usize,
+) -> (f32, f32) {
+    let (m, n, k) = (mm.m, mm.n, mm.k);
+    let ao = (g / mm.a_div) * m * k;
+    let bo = (g / mm.b_div) * k * n;
+    let av = if mm.a_t {
+        a[ao + kk * m + i]
+    } else {
+        a[ao + i * k + kk]
+    };
+    let bv = if mm.b_t {
+        b[bo + j * k + kk]
+    } else {
+        b[bo + kk * n + j]
+    };
+    (av, bv)
+}
+
 fn naive(mm: &MatMul, a: &[f32], b: &[f32], c0: &[f32]) -> Vec<f32> {
     let (m, n, k) = (mm.m, mm.n, mm.k);
     let mut c = c0.to_vec();
     for g in 0..mm.batch {
-        let ao = (g / mm.a_div) * m * k;
-        let bo = (g / mm.b_div) * k * n;
         for i in 0..m {
             for j in 0..n {
                 let mut s = 0f64;
                 for kk in 0..k {
-                    let av = if mm.a_t {
-                        a[ao + kk * m + i]
-                    } else {
-                        a[ao + i * k + kk]
-                    };
-                    let bv = if mm.b_t {
-                        b[bo + j * k + kk]
-                    } else {
-                        b[bo + kk * n + j]
-                    };
+                    let (av, bv) = operands(mm, (a, b), g, i, j, kk);
                     s += av as f64 * bv as f64;
                 }
                 let dst = &mut c[g * m * n + i * n + j];
@@ -136,6 +150,8 @@ fn stacked_products_give_each_group_its_lone_bits() {
                 (32, 18, 32),
                 (5, 19, 7),
                 (9, 13, 40),
+                (40, 21, 36),
+                (70, 40, 50),
             ] {
                 for a_t in [false, true] {
                     for b_t in [false, true] {
@@ -201,11 +217,6 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
                     accumulate,
                     ..MatMul::new(2, m, n, k)
                 };
-                let a = rand_vec(2 * m * k, seed);
-                let b = rand_vec(2 * k * n, seed + 1000);
-                let c0 = rand_vec(2 * m * n, seed + 2000);
-                let mut c = CpuBuf::from_slice(&c0);
-                be.matmul(&mm, &a, &b, &mut c);
                 // Forward products with few rows are summed in two halves of k (`matmul`'s
                 // notes on thin forward products).
                 let halves = if a_t {
@@ -213,38 +224,91 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
                 } else {
                     vec![(0, k / 2), (k / 2, k)]
                 };
-                for g in 0..2 {
-                    for i in 0..m {
-                        for j in 0..n {
-                            let at = g * m * n + i * n + j;
-                            // C's old value joins the first half's sum, the second is added
-                            // after.
-                            let mut want = None;
-                            for &(k0, k1) in &halves {
-                                let s = (k0..k1).fold(0f32, |s, kk| {
-                                    let av = if a_t {
-                                        a[g * m * k + kk * m + i]
-                                    } else {
-                                        a[g * m * k + i * k + kk]
-                                    };
-                                    av.mul_add(b[g * k * n + kk * n + j], s)
-                                });
-                                want = Some(match want {
-                                    None if accumulate => c0[at] + s,
-                                    None => s,
-                                    Some(w) => w + s,
-                                });
-                            }
-                            let want = want.unwrap_or(0.0);
-                            assert!(
-                                c[at].to_bits() == want.to_bits(),
-                                "{threads} threads, {mm:?}: element ({g}, {i}, {j}) is {} where \
-                                 the FMA chain gives {want}",
-                                c[at]
-                            );
-                        }
-                    }
+                assert_fma_chains(&mut be, &mm, seed, &halves);
+            }
+        }
+    }
+}
+
+/// Runs `mm` on random inputs from `seed` and checks every element of C against the chain of f32
+/// FMAs over each of `halves` of k in order from zero: C's old value (when accumulating) joins
+/// the first half's sum, the others are added after.
+fn assert_fma_chains(be: &mut Cpu, mm: &MatMul, seed: u32, halves: &[(usize, usize)]) {
+    let (groups, m, n, k) = (mm.batch, mm.m, mm.n, mm.k);
+    let a = rand_vec(groups * m * k, seed);
+    let b = rand_vec(groups * k * n, seed + 1000);
+    let c0 = rand_vec(groups * m * n, seed + 2000);
+    let mut c = CpuBuf::from_slice(&c0);
+    be.matmul(mm, &a, &b, &mut c);
+    for g in 0..groups {
+        for i in 0..m {
+            for j in 0..n {
+                let at = g * m * n + i * n + j;
+                let mut want = None;
+                for &(k0, k1) in halves {
+                    let s = (k0..k1).fold(0f32, |s, kk| {
+                        let (av, bv) = operands(mm, (&a, &b), g, i, j, kk);
+                        av.mul_add(bv, s)
+                    });
+                    want = Some(match want {
+                        None if mm.accumulate => c0[at] + s,
+                        None => s,
+                        Some(w) => w + s,
+                    });
                 }
+                let want = want.unwrap_or(0.0);
+                assert!(
+                    c[at].to_bits() == want.to_bits(),
+                    "{} threads, {mm:?}: element ({g}, {i}, {j}) is {} where the FMA chain \
+                     gives {want}",
+                    be.threads(),
+                    c[at]
+                );
+            }
+        }
+    }
+}
+
+/// On the AVX2 kernels, every element of a product large in every dimension (the packed strips
+/// of batch 256) is one chain of f32 FMAs over k in order from zero, then `+ C` when
+/// accumulating, as the thin kernels sum it, so a stacked agent whose split falls elsewhere
+/// trains as its lone run. The shapes reach the 6 × 16 tiles and their last 1–5 rows, a
+/// transposed A packed in tiles of 6 (with a last partial tile), a plain B packed whole and a
+/// transposed one strip by strip (with a k tail past the 8 × 8 transposes), masked last columns
+/// (8 to 15, and fewer over rows that are not whole 8-row blocks) and the row-lane tiles of a
+/// few last columns, in stacks of 3 whose split cuts a group, on one and two threads.
+#[test]
+fn large_products_sum_every_element_as_one_fma_chain() {
+    if Cpu::new().with_simd(Simd::Avx2).simd() != Simd::Avx2 {
+        return;
+    }
+    let mut seed = 1900;
+    for threads in [1, 2] {
+        let mut be = Cpu::with_threads(threads).with_simd(Simd::Avx2);
+        // (m, n, k, a_t, b_t): forward products have m ≥ 64, so their rows are split, not k.
+        for &(m, n, k, a_t, b_t) in &[
+            (70, 40, 50, false, false),
+            (80, 21, 37, false, false),
+            (96, 20, 40, false, false),
+            (128, 48, 256, false, false),
+            (40, 19, 33, true, false),
+            (45, 24, 36, true, false),
+            (64, 33, 130, true, false),
+            (50, 40, 35, false, true),
+            (64, 13, 48, false, true),
+            (33, 5, 40, false, true),
+            (72, 6, 34, false, true),
+            (48, 64, 65, false, true),
+        ] {
+            for accumulate in [false, true] {
+                seed += 1;
+                let mm = MatMul {
+                    a_t,
+                    b_t,
+                    accumulate,
+                    ..MatMul::new(3, m, n, k)
+                };
+                assert_fma_chains(&mut be, &mm, seed, &[(0, k)]);
             }
         }
     }

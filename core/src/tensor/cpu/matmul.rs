@@ -11,8 +11,9 @@
 //! number of groups. Large-batch forward products split C's rows instead.
 //!
 //! With AVX-512 every product goes to the unpacked kernels (at batch 256 they run about twice as
-//! fast as `matrixmultiply`'s packed AVX2 sgemm on one core); with AVX2 only thin products do,
-//! and the rest go to `matrixmultiply`, as they do on other targets (wasm32).
+//! fast as `matrixmultiply`'s packed AVX2 sgemm on one core); with AVX2 thin products do, and
+//! the rest go to the packed strips of `small_gemm::gemm_panels`; `matrixmultiply` runs them at
+//! the scalar level and on other targets (wasm32).
 
 use super::buf::CpuBuf;
 use super::elementwise;
@@ -36,6 +37,13 @@ const TRANSPOSE_M: usize = 64;
 thread_local! {
     /// Each thread's transposed copy of B (grown once to the largest block, then reused).
     static TRANSPOSED: std::cell::RefCell<CpuBuf> = const { std::cell::RefCell::new(CpuBuf::new()) };
+}
+
+#[cfg(target_arch = "x86_64")]
+thread_local! {
+    /// Each thread's packing space for `small_gemm::gemm_panels` (grown once, then reused).
+    static PANELS: std::cell::RefCell<super::small_gemm::Panels> =
+        const { std::cell::RefCell::new(super::small_gemm::Panels::new()) };
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -160,6 +168,31 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
                     );
                 }
             }
+        }
+    }
+    #[cfg(target_arch = "x86_64")]
+    if simd == Simd::Avx2 && s.k > 0 && (s.csb == 1 || s.rsb == 1) {
+        // SAFETY: AVX2 detected (`simd` is capped); extents as the caller guarantees.
+        unsafe {
+            if s.csb == 1 && s.n < 16 {
+                // A few columns (a critic's single output): the thin kernel's row-lane tiles
+                // take them straight from B.
+                return super::small_gemm::gemm_nn(
+                    s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
+                );
+            }
+            return PANELS.with(|p| {
+                super::small_gemm::gemm_panels(
+                    s.m,
+                    s.n,
+                    s.k,
+                    (s.a, s.rsa, s.csa),
+                    (s.b, s.rsb, s.csb),
+                    (s.c, s.ldc),
+                    s.acc,
+                    &mut p.borrow_mut(),
+                )
+            });
         }
     }
     if s.k == 0 {

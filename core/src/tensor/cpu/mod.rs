@@ -1,7 +1,7 @@
 //! The CPU backend: flat buffers that start on a cache line ([`CpuBuf`]), unpacked SIMD kernels
-//! for thin products and `matrixmultiply` for the rest, Adam on the FMA units, plain loops that
-//! the compiler vectorises for everything else, and the two-part split of [`pool`] over both
-//! cores.
+//! for thin products (for every product with AVX-512), packed AVX2 strips for the rest
+//! (`matrixmultiply` at the scalar level), Adam on the FMA units, plain loops that the compiler
+//! vectorises for everything else, and the two-part split of [`pool`] over both cores.
 
 mod adam;
 mod buf;

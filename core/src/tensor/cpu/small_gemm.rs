@@ -1,4 +1,5 @@
-//! Register-blocked AVX2/FMA kernels for the thin products of small-batch training.
+//! Register-blocked AVX2/FMA kernels: unpacked for the thin products of small-batch training,
+//! packed strips for the large products of large batches.
 //!
 //! At batch 8 every GEMM has one tiny dimension (m = 8 rows, or k = 8 in the weight gradient),
 //! where a general sgemm spends more time packing its panels than multiplying. These kernels
@@ -7,8 +8,10 @@
 //! `A·Bᵀ` products (the input gradient) use a dot-product kernel instead. The last rows of a
 //! product go through narrower tiles of the same kernel, its last columns (a critic's single
 //! output, an actor's few) through tiles that put eight rows in a vector's lanes, and only what
-//! neither covers through scalar loops. All pointers address row-major blocks with the given
-//! leading dimensions, so the caller can hand each thread a sub-block.
+//! neither covers through scalar loops. Products large in every dimension go through
+//! [`gemm_panels`], which packs B (and a transposed A) once and runs 6 × 16 tiles. All pointers
+//! address row-major blocks with the given leading dimensions, so the caller can hand each
+//! thread a sub-block.
 
 use std::arch::x86_64::*;
 
@@ -62,16 +65,342 @@ pub unsafe fn gemm_nn(
         }
         if n16 < n {
             t.lanes(m8, n16, n);
-            // The last rows of those columns, one element at a time.
-            for i in m8..m {
-                for j in n16..n {
-                    let mut s = 0f32;
-                    for kk in 0..k {
-                        s = (*ap.add(i * rsa + kk * csa)).mul_add(*bp.add(kk * ldb + j), s);
-                    }
-                    let dst = cp.add(i * ldc + j);
-                    *dst = if acc { *dst + s } else { s };
+            t.corner((m8, m), (n16, n));
+        }
+    }
+}
+
+/// Columns of op(B) per [`gemm_panels`] strip.
+const PANEL: usize = 16;
+/// Rows of C per [`gemm_panels`] tile: 6 × 16 takes 12 of AVX2's 16 registers as accumulators,
+/// two for B's row and one for A's broadcast.
+const TILE: usize = 6;
+
+/// One thread's packing space for [`gemm_panels`] (grown once to the largest product, then
+/// reused, so a training step allocates nothing).
+pub struct Panels {
+    /// op(B)'s strips: k rows of 16 each (all of them for a plain B, one for a transposed B).
+    b: super::buf::CpuBuf,
+    /// A transposed A in tiles of 6 rows: tile t's k columns of 6, one after another.
+    a: super::buf::CpuBuf,
+}
+
+impl Panels {
+    pub const fn new() -> Self {
+        Panels {
+            b: super::buf::CpuBuf::new(),
+            a: super::buf::CpuBuf::new(),
+        }
+    }
+}
+
+/// `C[m×n] (+)= A · op(B)` for products large in every dimension (at batch 256, all but a
+/// network's first layer), with A as `a[i·rsa + kk·csa]` and B as `b[kk·rsb + j·csb]`, either
+/// plain (`csb` = 1) or transposed (`rsb` = 1, an input gradient's `Wᵀ`).
+///
+/// `matrixmultiply`'s packed sgemm, which ran these before, spent 12% of a batch-256 step
+/// packing A and B on a Zen 3 and keeps 8 of the 16 registers as accumulators. Here op(B) is
+/// copied into strips of 16 columns (k rows of 16, zero past n; a plain B in one sequential pass
+/// over its rows, a transposed one strip by strip through 8 × 8 register transposes), and C's
+/// rows run over each strip in tiles of 6 × 16, 12 accumulators, the strip staying in L1. A's
+/// rows are broadcast from where they lie when they are contiguous (a forward product's X, an
+/// input gradient's dY). A transposed A (a weight gradient's Xᵀ, whose 6-row tile is a column
+/// of k elements a whole row of X apart, reread from L2 by every strip) is first packed in tiles
+/// of 6 rows, once for all the strips. The last columns go through the same tile with masked
+/// stores, or, when they are fewer than 8 over whole 8-row blocks, through [`Nn::lanes`].
+///
+/// Every element is one chain of FMAs over k in order from zero (then `+ C`), as in
+/// [`gemm_nn`]: the bits of any other tile of this file, and of `matrixmultiply` for k up to its
+/// 256-deep blocks.
+///
+/// # Safety
+/// As [`gemm_nn`]; `csb` = 1 or `rsb` = 1.
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn gemm_panels(
+    m: usize,
+    n: usize,
+    k: usize,
+    (ap, rsa, csa): (*const f32, usize, usize),
+    (bp, rsb, csb): (*const f32, usize, usize),
+    (cp, ldc): (*mut f32, usize),
+    acc: bool,
+    space: &mut Panels,
+) {
+    debug_assert!(
+        csb == 1 || rsb == 1,
+        "gemm_panels: B neither plain nor transposed"
+    );
+    let packed_a = rsa == 1 && csa != 1;
+    // A plain B is packed whole, row by row, before the first strip: one sequential pass over B
+    // instead of a pass per strip down a column of lines a B row apart.
+    let whole_b = csb == 1;
+    let strips = n.div_ceil(PANEL);
+    space
+        .b
+        .make_room(if whole_b { strips } else { 1 } * k * PANEL);
+    let pp = space.b.as_mut_ptr();
+    if whole_b {
+        // SAFETY: B's k × n block as the caller guarantees; the space holds every strip.
+        unsafe { pack_rows(bp, rsb, k, n, pp) };
+    }
+    let pa = if packed_a {
+        space.a.make_room(m.div_ceil(TILE) * TILE * k + 2);
+        // SAFETY: A's m × k block as the caller guarantees; the space holds every tile.
+        unsafe { pack_a(ap, csa, m, k, space.a.as_mut_ptr()) };
+        space.a.as_ptr()
+    } else {
+        ap
+    };
+    let m8 = m / 8 * 8;
+    // SAFETY (whole body): every strip and tile lies inside the m × n block the caller
+    // guarantees, and the panel holds k rows of 16.
+    unsafe {
+        for j in (0..n).step_by(PANEL) {
+            let w = PANEL.min(n - j);
+            let panel = if whole_b {
+                pp.add(j * k)
+            } else {
+                pack_t(bp.add(j * csb), csb, k, w, pp);
+                pp
+            };
+            let t = Nn {
+                k,
+                ap,
+                rsa,
+                csa,
+                bp: panel,
+                ldb: PANEL,
+                cp: cp.add(j),
+                ldc,
+                acc,
+            };
+            if w < PANEL / 2 && m8 == m {
+                // A few last columns of whole 8-row blocks: eight rows in a vector's lanes
+                // waste less than a tile of 16 mostly zero columns (with rows left over, their
+                // scalar corner would cost more than the zeros).
+                t.lanes(m, 0, w);
+            } else if packed_a {
+                t.panel_rows::<true>(m, pa, w);
+            } else {
+                t.panel_rows::<false>(m, ap, w);
+            }
+        }
+    }
+}
+
+/// `out[t·6k + kk·6 + r] = a[(6t + r) + kk·csa]` for rows 6t + r < m, 0 past them.
+///
+/// # Safety
+/// `a` addresses the m × k block of a transposed A; `out` holds `⌈m / 6⌉ · 6k + 2` elements
+/// (each column of 6 is stored as a vector of 8, the next column's first two overwritten after).
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pack_a(a: *const f32, csa: usize, m: usize, k: usize, out: *mut f32) {
+    for t in 0..m.div_ceil(TILE) {
+        let mask = lanes_below(TILE.min(m - t * TILE));
+        // SAFETY: rows 6t..6t + 6 of A where they exist (masked), tile t of out and two
+        // elements past it.
+        unsafe {
+            let (src, dst) = (a.add(t * TILE), out.add(t * TILE * k));
+            for kk in 0..k {
+                let col = _mm256_maskload_ps(src.add(kk * csa), mask);
+                _mm256_storeu_ps(dst.add(kk * TILE), col);
+            }
+        }
+    }
+}
+
+/// The mask of a vector's lanes below `n` (n ≤ 8).
+#[target_feature(enable = "avx2,fma")]
+fn lanes_below(n: usize) -> __m256i {
+    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), lane)
+}
+
+impl Nn {
+    /// Rows `0..m` against a full panel (B is the panel: `ldb` = 16, j = 0), in tiles of 6.
+    /// `PACKED`: `a` holds A in tiles of 6 rows ([`pack_a`]); else `a` is A itself, rows
+    /// contiguous (`csa` = 1).
+    ///
+    /// # Safety
+    /// As [`gemm_panels`].
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn panel_rows<const PACKED: bool>(&self, m: usize, a: *const f32, w: usize) {
+        let m6 = m / TILE * TILE;
+        // Where tile row i's A starts, and its strides over rows and over k.
+        let at = |i: usize| {
+            if PACKED {
+                (a.wrapping_add(i * self.k), 1, TILE)
+            } else {
+                (a.wrapping_add(i * self.rsa), self.rsa, 1)
+            }
+        };
+        // SAFETY: every tile lies inside rows 0..m, as the caller guarantees.
+        unsafe {
+            for i in (0..m6).step_by(TILE) {
+                self.panel_tile::<6>(at(i), i, w);
+            }
+            match m - m6 {
+                1 => self.panel_tile::<1>(at(m6), m6, w),
+                2 => self.panel_tile::<2>(at(m6), m6, w),
+                3 => self.panel_tile::<3>(at(m6), m6, w),
+                4 => self.panel_tile::<4>(at(m6), m6, w),
+                5 => self.panel_tile::<5>(at(m6), m6, w),
+                _ => {}
+            }
+        }
+    }
+
+    /// Rows `i..i + R` (R ≤ 6), columns `0..w` of C against the panel (zero past w), A's
+    /// element (r, kk) at `a0[r·rs + kk·cs]`, k unrolled by four. Inlined into
+    /// [`Nn::panel_rows`], where one of the strides is the constant 1, a step's broadcasts take
+    /// fixed offsets from a few pointers (a generic-stride loop spent as many instructions on
+    /// addresses as on FMAs, and ran at the speed of `matrixmultiply`).
+    ///
+    /// # Safety
+    /// As [`Nn::panel_rows`].
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn panel_tile<const R: usize>(
+        &self,
+        (a0, rs, cs): (*const f32, usize, usize),
+        i: usize,
+        w: usize,
+    ) {
+        let (k, pp, cp, ldc) = (self.k, self.bp, self.cp, self.ldc);
+        // SAFETY: rows i..i + R of A and C, k rows of the panel.
+        unsafe {
+            let mut c = [[_mm256_setzero_ps(); 2]; R];
+            let step = |c: &mut [[__m256; 2]; R], kk: usize| {
+                let b0 = _mm256_load_ps(pp.add(kk * PANEL));
+                let b1 = _mm256_load_ps(pp.add(kk * PANEL + 8));
+                for (r, row) in c.iter_mut().enumerate() {
+                    let a = _mm256_broadcast_ss(&*a0.add(r * rs + kk * cs));
+                    row[0] = _mm256_fmadd_ps(a, b0, row[0]);
+                    row[1] = _mm256_fmadd_ps(a, b1, row[1]);
                 }
+            };
+            let mut kk = 0;
+            while kk + 4 <= k {
+                step(&mut c, kk);
+                step(&mut c, kk + 1);
+                step(&mut c, kk + 2);
+                step(&mut c, kk + 3);
+                kk += 4;
+            }
+            for kk in kk..k {
+                step(&mut c, kk);
+            }
+            store_rows(c, cp.add(i * ldc), ldc, self.acc, w);
+        }
+    }
+}
+
+/// Stores R rows of 16 accumulated columns at `dst` (row stride `ldc`), adding them to what is
+/// there when `acc`; only columns `0..w` when w < 16.
+///
+/// # Safety
+/// The R × w block at `dst` is writable; the CPU supports AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn store_rows<const R: usize>(
+    c: [[__m256; 2]; R],
+    dst: *mut f32,
+    ldc: usize,
+    acc: bool,
+    w: usize,
+) {
+    // SAFETY (whole body): row r's first w columns, as the caller guarantees.
+    unsafe {
+        if w < PANEL {
+            let (mlo, mhi) = (lanes_below(w.min(8)), lanes_below(w.saturating_sub(8)));
+            for (r, [lo, hi]) in c.into_iter().enumerate() {
+                let d = dst.add(r * ldc);
+                let (lo, hi) = if acc {
+                    (
+                        _mm256_add_ps(lo, _mm256_maskload_ps(d, mlo)),
+                        _mm256_add_ps(hi, _mm256_maskload_ps(d.add(8), mhi)),
+                    )
+                } else {
+                    (lo, hi)
+                };
+                _mm256_maskstore_ps(d, mlo, lo);
+                _mm256_maskstore_ps(d.add(8), mhi, hi);
+            }
+            return;
+        }
+        for (r, [lo, hi]) in c.into_iter().enumerate() {
+            let d = dst.add(r * ldc);
+            if acc {
+                _mm256_storeu_ps(d, _mm256_add_ps(lo, _mm256_loadu_ps(d)));
+                _mm256_storeu_ps(d.add(8), _mm256_add_ps(hi, _mm256_loadu_ps(d.add(8))));
+            } else {
+                _mm256_storeu_ps(d, lo);
+                _mm256_storeu_ps(d.add(8), hi);
+            }
+        }
+    }
+}
+
+/// Every strip of a plain B: `out[s·16k + kk·16 + c] = b[kk·ldb + 16 s + c]` for columns
+/// 16 s + c < n, 0 past them.
+///
+/// # Safety
+/// `b` addresses the k × n block; `out` holds `⌈n / 16⌉ · 16k` elements and starts on a 32-byte
+/// boundary; the CPU supports AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pack_rows(b: *const f32, ldb: usize, k: usize, n: usize, out: *mut f32) {
+    let n16 = n / PANEL * PANEL;
+    let w = n - n16;
+    let (lo, hi) = (lanes_below(w.min(8)), lanes_below(w.saturating_sub(8)));
+    // SAFETY (whole body): as the caller guarantees.
+    unsafe {
+        for kk in 0..k {
+            let row = b.add(kk * ldb);
+            for j in (0..n16).step_by(PANEL) {
+                let dst = out.add(j * k + kk * PANEL);
+                _mm256_store_ps(dst, _mm256_loadu_ps(row.add(j)));
+                _mm256_store_ps(dst.add(8), _mm256_loadu_ps(row.add(j + 8)));
+            }
+            if w > 0 {
+                let dst = out.add(n16 * k + kk * PANEL);
+                _mm256_store_ps(dst, _mm256_maskload_ps(row.add(n16), lo));
+                _mm256_store_ps(dst.add(8), _mm256_maskload_ps(row.add(n16 + 8), hi));
+            }
+        }
+    }
+}
+
+/// One strip of a transposed B, `b[j·ldb + kk]` (a weight's rows): `out[kk·16 + c] = b[c·ldb +
+/// kk]` for c < w, 0 for w ≤ c < 16, kk < k, eight rows by eight of k at a time transposed in
+/// registers.
+///
+/// # Safety
+/// `b` addresses the w rows of k; `out` holds k rows of 16 and starts on a 32-byte boundary; the
+/// CPU supports AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pack_t(b: *const f32, ldb: usize, k: usize, w: usize, out: *mut f32) {
+    let k8 = k / 8 * 8;
+    // SAFETY (whole body): as the caller guarantees.
+    unsafe {
+        for h in 0..2 {
+            for kk in (0..k8).step_by(8) {
+                let rows: [__m256; 8] = std::array::from_fn(|r| {
+                    let c = 8 * h + r;
+                    if c < w {
+                        _mm256_loadu_ps(b.add(c * ldb + kk))
+                    } else {
+                        _mm256_setzero_ps()
+                    }
+                });
+                for (c, col) in transpose8(rows).into_iter().enumerate() {
+                    _mm256_store_ps(out.add((kk + c) * PANEL + 8 * h), col);
+                }
+            }
+        }
+        for kk in k8..k {
+            for c in 0..PANEL {
+                *out.add(kk * PANEL + c) = if c < w { *b.add(c * ldb + kk) } else { 0.0 };
             }
         }
     }
@@ -116,16 +445,7 @@ impl Nn {
                     row[1] = _mm256_fmadd_ps(a, b1, row[1]);
                 }
             }
-            for (r, [lo, hi]) in c.into_iter().enumerate() {
-                let dst = cp.add((i + r) * ldc + j);
-                if self.acc {
-                    _mm256_storeu_ps(dst, _mm256_add_ps(lo, _mm256_loadu_ps(dst)));
-                    _mm256_storeu_ps(dst.add(8), _mm256_add_ps(hi, _mm256_loadu_ps(dst.add(8))));
-                } else {
-                    _mm256_storeu_ps(dst, lo);
-                    _mm256_storeu_ps(dst.add(8), hi);
-                }
-            }
+            store_rows(c, cp.add(i * ldc + j), ldc, self.acc, PANEL);
         }
     }
 
@@ -240,6 +560,31 @@ impl Nn {
                         let dst = cp.add((i + 8 * v + r) * ldc + j + c);
                         *dst = if self.acc { *dst + x } else { x };
                     }
+                }
+            }
+        }
+    }
+}
+
+impl Nn {
+    /// Rows `i0..i1`, columns `j0..j1`, one element at a time: what no tile covers.
+    ///
+    /// # Safety
+    /// As [`gemm_nn`], for these elements; the CPU supports AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn corner(&self, (i0, i1): (usize, usize), (j0, j1): (usize, usize)) {
+        let (k, ap, rsa, csa) = (self.k, self.ap, self.rsa, self.csa);
+        let (bp, ldb, cp, ldc) = (self.bp, self.ldb, self.cp, self.ldc);
+        for i in i0..i1 {
+            for j in j0..j1 {
+                // SAFETY: row i of A and C, column j of B and C, as the caller guarantees.
+                unsafe {
+                    let mut s = 0f32;
+                    for kk in 0..k {
+                        s = (*ap.add(i * rsa + kk * csa)).mul_add(*bp.add(kk * ldb + j), s);
+                    }
+                    let dst = cp.add(i * ldc + j);
+                    *dst = if self.acc { *dst + s } else { s };
                 }
             }
         }
