@@ -98,7 +98,7 @@ impl Panels {
 /// network's first layer), with A as `a[i·rsa + kk·csa]` and B as `b[kk·rsb + j·csb]`, either
 /// plain (`csb` = 1) or transposed (`rsb` = 1, an input gradient's `Wᵀ`).
 ///
-/// `matrixmultiply`'s packed sgemm, which ran these before, spent 12% of a batch-256 step
+/// `matrixmultiply`'s packed sgemm, which ran these before, spent 13% of a batch-256 step
 /// packing A and B on a Zen 3 and keeps 8 of the 16 registers as accumulators. Here op(B) is
 /// copied into strips of 16 columns (k rows of 16, zero past n; a plain B in one sequential pass
 /// over its rows, a transposed one strip by strip through 8 × 8 register transposes), and C's
