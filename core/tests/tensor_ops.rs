@@ -276,7 +276,8 @@ fn assert_fma_chains(be: &mut Cpu, mm: &MatMul, seed: u32, halves: &[(usize, usi
 /// transposed A packed in tiles of 6 (with a last partial tile), a plain B packed whole and a
 /// transposed one strip by strip (with a k tail past the 8 × 8 transposes), masked last columns
 /// (8 to 15, and fewer over rows that are not whole 8-row blocks) and the row-lane tiles of a
-/// few last columns, in stacks of 3 whose split cuts a group, on one and two threads.
+/// few last columns, in stacks of 3 whose split cuts a group, and products past the packing
+/// space's limit, on one and two threads.
 #[test]
 fn large_products_sum_every_element_as_one_fma_chain() {
     if Cpu::new().with_simd(Simd::Avx2).simd() != Simd::Avx2 {
@@ -310,6 +311,16 @@ fn large_products_sum_every_element_as_one_fma_chain() {
                 };
                 assert_fma_chains(&mut be, &mm, seed, &[(0, k)]);
             }
+        }
+        // Past the packing limit (2²⁰ elements): a plain B packed strip by strip, and a
+        // transposed A in blocks of 504 rows.
+        for &(m, n, k, a_t) in &[(70, 520, 2050, false), (1200, 20, 2000, true)] {
+            seed += 1;
+            let mm = MatMul {
+                a_t,
+                ..MatMul::new(1, m, n, k)
+            };
+            assert_fma_chains(&mut be, &mm, seed, &[(0, k)]);
         }
     }
 }

@@ -72,6 +72,10 @@ pub unsafe fn gemm_nn(
 
 /// Columns of op(B) per [`gemm_panels`] strip.
 const PANEL: usize = 16;
+/// Elements of packing space a product takes for the whole of a plain B, and for a transposed
+/// A in one block: past them B is packed strip by strip and A in blocks of rows, so a wide layer
+/// at a large batch packs within a few MB per thread (every strip is then packed once per block).
+const PACK_LIMIT: usize = 1 << 20;
 /// Rows of C per [`gemm_panels`] tile: 6 × 16 takes 12 of AVX2's 16 registers as accumulators,
 /// two for B's row and one for A's broadcast.
 const TILE: usize = 6;
@@ -79,9 +83,11 @@ const TILE: usize = 6;
 /// One thread's packing space for [`gemm_panels`] (grown once to the largest product, then
 /// reused, so a training step allocates nothing).
 pub struct Panels {
-    /// op(B)'s strips: k rows of 16 each (all of them for a plain B, one for a transposed B).
+    /// op(B)'s strips: k rows of 16 each (all of them for a plain B within [`PACK_LIMIT`], else
+    /// one).
     b: super::buf::CpuBuf,
-    /// A transposed A in tiles of 6 rows: tile t's k columns of 6, one after another.
+    /// A transposed A (a block of its rows) in tiles of 6 rows: tile t's k columns of 6, one
+    /// after another.
     a: super::buf::CpuBuf,
 }
 
@@ -100,14 +106,15 @@ impl Panels {
 ///
 /// `matrixmultiply`'s packed sgemm, which ran these before, spent 13% of a batch-256 step
 /// packing A and B on a Zen 3 and keeps 8 of the 16 registers as accumulators. Here op(B) is
-/// copied into strips of 16 columns (k rows of 16, zero past n; a plain B in one sequential pass
-/// over its rows, a transposed one strip by strip through 8 × 8 register transposes), and C's
-/// rows run over each strip in tiles of 6 × 16, 12 accumulators, the strip staying in L1. A's
-/// rows are broadcast from where they lie when they are contiguous (a forward product's X, an
-/// input gradient's dY). A transposed A (a weight gradient's Xᵀ, whose 6-row tile is a column
-/// of k elements a whole row of X apart, reread from L2 by every strip) is first packed in tiles
-/// of 6 rows, once for all the strips. The last columns go through the same tile with masked
-/// stores, or, when they are fewer than 8 over whole 8-row blocks, through [`Nn::lanes`].
+/// copied into strips of 16 columns (k rows of 16, zero past n; a plain B of up to 4 MB in one
+/// sequential pass over its rows, a transposed one strip by strip through 8 × 8 register
+/// transposes), and C's rows run over each strip in tiles of 6 × 16, 12 accumulators, the strip
+/// staying in L1. A's rows are broadcast from where they lie when they are contiguous (a
+/// forward product's X, an input gradient's dY). A transposed A (a weight gradient's Xᵀ, whose
+/// 6-row tile is a column of k elements a whole row of X apart, reread from L2 by every strip)
+/// is first packed in tiles of 6 rows, once for all the strips (in blocks of rows past
+/// [`PACK_LIMIT`]). The last columns go through the same tile with masked stores, or, when they
+/// are fewer than 8 over whole 8-row blocks, through [`Nn::lanes`].
 ///
 /// Every element is one chain of FMAs over k in order from zero (then `+ C`), as in
 /// [`gemm_nn`]: the bits of any other tile of this file, and of `matrixmultiply` for k up to its
@@ -133,9 +140,9 @@ pub unsafe fn gemm_panels(
     );
     let packed_a = rsa == 1 && csa != 1;
     // A plain B is packed whole, row by row, before the first strip: one sequential pass over B
-    // instead of a pass per strip down a column of lines a B row apart.
-    let whole_b = csb == 1;
+    // instead of a pass per strip down a column of lines a B row apart (unless it is large).
     let strips = n.div_ceil(PANEL);
+    let whole_b = csb == 1 && strips * k * PANEL <= PACK_LIMIT;
     space
         .b
         .make_room(if whole_b { strips } else { 1 } * k * PANEL);
@@ -144,46 +151,58 @@ pub unsafe fn gemm_panels(
         // SAFETY: B's k × n block as the caller guarantees; the space holds every strip.
         unsafe { pack_rows(bp, rsb, k, n, pp) };
     }
-    let pa = if packed_a {
-        space.a.make_room(m.div_ceil(TILE) * TILE * k + 2);
-        // SAFETY: A's m × k block as the caller guarantees; the space holds every tile.
-        unsafe { pack_a(ap, csa, m, k, space.a.as_mut_ptr()) };
-        space.a.as_ptr()
+    // A packed Aᵀ goes in blocks of rows within the limit (a multiple of 24, so whole 6-row
+    // tiles and, where m is a multiple of 8, whole 8-row blocks for the lane tiles).
+    let block = if packed_a {
+        (PACK_LIMIT / k.max(1) / 24 * 24).max(24).min(m)
     } else {
-        ap
+        m
     };
-    let m8 = m / 8 * 8;
-    // SAFETY (whole body): every strip and tile lies inside the m × n block the caller
-    // guarantees, and the panel holds k rows of 16.
-    unsafe {
-        for j in (0..n).step_by(PANEL) {
-            let w = PANEL.min(n - j);
-            let panel = if whole_b {
-                pp.add(j * k)
-            } else {
-                pack_t(bp.add(j * csb), csb, k, w, pp);
-                pp
-            };
-            let t = Nn {
-                k,
-                ap,
-                rsa,
-                csa,
-                bp: panel,
-                ldb: PANEL,
-                cp: cp.add(j),
-                ldc,
-                acc,
-            };
-            if w < PANEL / 2 && m8 == m {
-                // A few last columns of whole 8-row blocks: eight rows in a vector's lanes
-                // waste less than a tile of 16 mostly zero columns (with rows left over, their
-                // scalar corner would cost more than the zeros).
-                t.lanes(m, 0, w);
-            } else if packed_a {
-                t.panel_rows::<true>(m, pa, w);
-            } else {
-                t.panel_rows::<false>(m, ap, w);
+    if packed_a {
+        space.a.make_room(block.div_ceil(TILE) * TILE * k + 2);
+    }
+    for i0 in (0..m).step_by(block.max(1)) {
+        let rows = block.min(m - i0);
+        let rows8 = rows / 8 * 8;
+        // SAFETY (whole body): every block, strip and tile lies inside the m × n block the
+        // caller guarantees, and the spaces hold what is packed into them.
+        unsafe {
+            let (ab, cb) = (ap.add(i0 * rsa), cp.add(i0 * ldc));
+            if packed_a {
+                pack_a(ab, csa, rows, k, space.a.as_mut_ptr());
+            }
+            for j in (0..n).step_by(PANEL) {
+                let w = PANEL.min(n - j);
+                let panel = if whole_b {
+                    pp.add(j * k)
+                } else if csb == 1 {
+                    pack_rows(bp.add(j), rsb, k, w, pp);
+                    pp
+                } else {
+                    pack_t(bp.add(j * csb), csb, k, w, pp);
+                    pp
+                };
+                let t = Nn {
+                    k,
+                    ap: ab,
+                    rsa,
+                    csa,
+                    bp: panel,
+                    ldb: PANEL,
+                    cp: cb.add(j),
+                    ldc,
+                    acc,
+                };
+                if w < PANEL / 2 && rows8 == rows {
+                    // A few last columns of whole 8-row blocks: eight rows in a vector's lanes
+                    // waste less than a tile of 16 mostly zero columns (with rows left over,
+                    // their scalar corner would cost more than the zeros).
+                    t.lanes(rows, 0, w);
+                } else if packed_a {
+                    t.panel_rows::<true>(rows, space.a.as_ptr(), w);
+                } else {
+                    t.panel_rows::<false>(rows, ab, w);
+                }
             }
         }
     }
