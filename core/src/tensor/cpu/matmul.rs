@@ -119,21 +119,14 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
     #[cfg(not(target_arch = "x86_64"))]
     let _ = simd;
     #[cfg(target_arch = "x86_64")]
-    if s.m.min(s.k) <= SMALL || simd == Simd::Avx512 {
+    if simd == Simd::Avx512 {
         // SAFETY: `simd` is capped at the detected level; extents as the caller guarantees.
         unsafe {
             if s.csb == 1 {
-                if simd == Simd::Avx512 {
-                    return super::small_gemm512::gemm_nn(
-                        s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
-                    );
-                }
-                if simd == Simd::Avx2 {
-                    return super::small_gemm::gemm_nn(
-                        s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
-                    );
-                }
-            } else if s.rsb == 1 && simd == Simd::Avx512 && (s.m >= TRANSPOSE_M || s.k == 1) {
+                return super::small_gemm512::gemm_nn(
+                    s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
+                );
+            } else if s.rsb == 1 && (s.m >= TRANSPOSE_M || s.k == 1) {
                 // Many rows of A against Bᵀ: the broadcast kernel on a transposed copy of B
                 // beats the dot-product kernel by far more than the copy costs. So does k = 1
                 // (the input gradient of a 1-wide output layer, an outer product), where the
@@ -157,42 +150,41 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
                     )
                 });
             } else if s.rsb == 1 && s.csa == 1 {
-                if simd == Simd::Avx512 {
-                    return super::small_gemm512::gemm_nt(
-                        s.m, s.n, s.k, s.a, s.rsa, s.b, s.csb, s.c, s.ldc, s.acc,
-                    );
-                }
-                if simd == Simd::Avx2 {
-                    return super::small_gemm::gemm_nt(
-                        s.m, s.n, s.k, s.a, s.rsa, s.b, s.csb, s.c, s.ldc, s.acc,
-                    );
-                }
+                return super::small_gemm512::gemm_nt(
+                    s.m, s.n, s.k, s.a, s.rsa, s.b, s.csb, s.c, s.ldc, s.acc,
+                );
             }
         }
     }
     #[cfg(target_arch = "x86_64")]
-    if simd == Simd::Avx2 && s.k > 0 && (s.csb == 1 || s.rsb == 1) {
-        // SAFETY: AVX2 detected (`simd` is capped); extents as the caller guarantees.
+    if simd == Simd::Avx2 {
+        let thin = s.m.min(s.k) <= SMALL;
+        // SAFETY: as above.
         unsafe {
-            if s.csb == 1 && s.n < 16 {
-                // A few columns (a critic's single output): the thin kernel's row-lane tiles
-                // take them straight from B.
+            if s.csb == 1 && (thin || s.n < 16) {
+                // Thin products, and a few columns (a critic's single output), whose row-lane
+                // tiles take them straight from B.
                 return super::small_gemm::gemm_nn(
                     s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
                 );
+            } else if thin && s.rsb == 1 && s.csa == 1 {
+                return super::small_gemm::gemm_nt(
+                    s.m, s.n, s.k, s.a, s.rsa, s.b, s.csb, s.c, s.ldc, s.acc,
+                );
+            } else if s.k > 0 && (s.csb == 1 || s.rsb == 1) {
+                return PANELS.with(|p| {
+                    super::small_gemm::gemm_panels(
+                        s.m,
+                        s.n,
+                        s.k,
+                        (s.a, s.rsa, s.csa),
+                        (s.b, s.rsb, s.csb),
+                        (s.c, s.ldc),
+                        s.acc,
+                        &mut p.borrow_mut(),
+                    )
+                });
             }
-            return PANELS.with(|p| {
-                super::small_gemm::gemm_panels(
-                    s.m,
-                    s.n,
-                    s.k,
-                    (s.a, s.rsa, s.csa),
-                    (s.b, s.rsb, s.csb),
-                    (s.c, s.ldc),
-                    s.acc,
-                    &mut p.borrow_mut(),
-                )
-            });
         }
     }
     if s.k == 0 {

@@ -236,6 +236,12 @@ fn lanes_below(n: usize) -> __m256i {
     _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), lane)
 }
 
+/// The masks of a strip's first `w` of 16 columns, in its two vectors.
+#[target_feature(enable = "avx2,fma")]
+fn strip_masks(w: usize) -> (__m256i, __m256i) {
+    (lanes_below(w.min(8)), lanes_below(w.saturating_sub(8)))
+}
+
 impl Nn {
     /// Rows `0..m` against a full panel (B is the panel: `ldb` = 16, j = 0), in tiles of 6.
     /// `PACKED`: `a` holds A in tiles of 6 rows ([`pack_a`]); else `a` is A itself, rows
@@ -246,47 +252,45 @@ impl Nn {
     #[target_feature(enable = "avx2,fma")]
     unsafe fn panel_rows<const PACKED: bool>(&self, m: usize, a: *const f32, w: usize) {
         let m6 = m / TILE * TILE;
-        // Where tile row i's A starts, and its strides over rows and over k.
-        let at = |i: usize| {
-            if PACKED {
-                (a.wrapping_add(i * self.k), 1, TILE)
-            } else {
-                (a.wrapping_add(i * self.rsa), self.rsa, 1)
-            }
-        };
         // SAFETY: every tile lies inside rows 0..m, as the caller guarantees.
         unsafe {
             for i in (0..m6).step_by(TILE) {
-                self.panel_tile::<6>(at(i), i, w);
+                self.panel_tile::<6, PACKED>(a, i, w);
             }
             match m - m6 {
-                1 => self.panel_tile::<1>(at(m6), m6, w),
-                2 => self.panel_tile::<2>(at(m6), m6, w),
-                3 => self.panel_tile::<3>(at(m6), m6, w),
-                4 => self.panel_tile::<4>(at(m6), m6, w),
-                5 => self.panel_tile::<5>(at(m6), m6, w),
+                1 => self.panel_tile::<1, PACKED>(a, m6, w),
+                2 => self.panel_tile::<2, PACKED>(a, m6, w),
+                3 => self.panel_tile::<3, PACKED>(a, m6, w),
+                4 => self.panel_tile::<4, PACKED>(a, m6, w),
+                5 => self.panel_tile::<5, PACKED>(a, m6, w),
                 _ => {}
             }
         }
     }
 
-    /// Rows `i..i + R` (R ≤ 6), columns `0..w` of C against the panel (zero past w), A's
-    /// element (r, kk) at `a0[r·rs + kk·cs]`, k unrolled by four. Inlined into
-    /// [`Nn::panel_rows`], where one of the strides is the constant 1, a step's broadcasts take
-    /// fixed offsets from a few pointers (a generic-stride loop spent as many instructions on
-    /// addresses as on FMAs, and ran at the speed of `matrixmultiply`).
+    /// Rows `i..i + R` (R ≤ 6), columns `0..w` of C against the panel (zero past w), A as
+    /// [`Nn::panel_rows`] takes it, k unrolled by four. One of A's strides is the constant 1 in
+    /// every instance, so a step's broadcasts take fixed offsets from a few pointers (a
+    /// generic-stride loop spent as many instructions on addresses as on FMAs, and ran at the
+    /// speed of `matrixmultiply`).
     ///
     /// # Safety
     /// As [`Nn::panel_rows`].
     #[target_feature(enable = "avx2,fma")]
     #[inline]
-    unsafe fn panel_tile<const R: usize>(
+    unsafe fn panel_tile<const R: usize, const PACKED: bool>(
         &self,
-        (a0, rs, cs): (*const f32, usize, usize),
+        a: *const f32,
         i: usize,
         w: usize,
     ) {
         let (k, pp, cp, ldc) = (self.k, self.bp, self.cp, self.ldc);
+        // Where row i's A starts, and its strides over rows and over k.
+        let (a0, rs, cs) = if PACKED {
+            (a.wrapping_add(i * k), 1, TILE)
+        } else {
+            (a.wrapping_add(i * self.rsa), self.rsa, 1)
+        };
         // SAFETY: rows i..i + R of A and C, k rows of the panel.
         unsafe {
             let mut c = [[_mm256_setzero_ps(); 2]; R];
@@ -332,7 +336,7 @@ unsafe fn store_rows<const R: usize>(
     // SAFETY (whole body): row r's first w columns, as the caller guarantees.
     unsafe {
         if w < PANEL {
-            let (mlo, mhi) = (lanes_below(w.min(8)), lanes_below(w.saturating_sub(8)));
+            let (mlo, mhi) = strip_masks(w);
             for (r, [lo, hi]) in c.into_iter().enumerate() {
                 let d = dst.add(r * ldc);
                 let (lo, hi) = if acc {
@@ -371,7 +375,7 @@ unsafe fn store_rows<const R: usize>(
 unsafe fn pack_rows(b: *const f32, ldb: usize, k: usize, n: usize, out: *mut f32) {
     let n16 = n / PANEL * PANEL;
     let w = n - n16;
-    let (lo, hi) = (lanes_below(w.min(8)), lanes_below(w.saturating_sub(8)));
+    let (lo, hi) = strip_masks(w);
     // SAFETY (whole body): as the caller guarantees.
     unsafe {
         for kk in 0..k {
