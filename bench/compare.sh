@@ -12,14 +12,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 STEPS=${1:-2000}
 ROUNDS=${2:-1}
-if ! [[ "$STEPS" =~ ^[1-9][0-9]*$ ]]; then
-    echo "bench/compare.sh: STEPS must be a positive whole number, got '$STEPS'" >&2
-    exit 2
-fi
-if ! [[ "$ROUNDS" =~ ^[1-9][0-9]*$ ]]; then
-    echo "bench/compare.sh: ROUNDS must be a positive whole number, got '$ROUNDS'" >&2
-    exit 2
-fi
+for arg in STEPS ROUNDS; do
+    if ! [[ "${!arg}" =~ ^[1-9][0-9]*$ ]]; then
+        echo "bench/compare.sh: $arg must be a positive whole number, got '${!arg}'" >&2
+        exit 2
+    fi
+done
 OUT=$(mktemp -d)
 export OUT ROUNDS
 cargo build --release -p visor-cli >/dev/null

@@ -194,12 +194,8 @@ fn stacked_products_give_each_group_its_lone_bits() {
 /// above, and would change what a stacked agent or a different batch trains.
 #[test]
 fn thin_products_sum_every_element_as_one_fma_chain() {
-    if Cpu::new().with_simd(Simd::Avx2).simd() != Simd::Avx2 {
-        return;
-    }
     let mut seed = 900;
-    for threads in [1, 2] {
-        let mut be = Cpu::with_threads(threads).with_simd(Simd::Avx2);
+    on_avx2_threads(|be| {
         for &(m, n, k, a_t) in &[
             (8, 1, 256, false),
             (8, 3, 256, false),
@@ -224,9 +220,19 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
                 } else {
                     vec![(0, k / 2), (k / 2, k)]
                 };
-                assert_fma_chains(&mut be, &mm, seed, &halves);
+                assert_fma_chains(be, &mm, seed, &halves);
             }
         }
+    });
+}
+
+/// Runs `f` on the AVX2 kernels on one and two threads (nothing on a CPU without AVX2).
+fn on_avx2_threads(mut f: impl FnMut(&mut Cpu)) {
+    if Cpu::new().with_simd(Simd::Avx2).simd() != Simd::Avx2 {
+        return;
+    }
+    for threads in [1, 2] {
+        f(&mut Cpu::with_threads(threads).with_simd(Simd::Avx2));
     }
 }
 
@@ -280,12 +286,8 @@ fn assert_fma_chains(be: &mut Cpu, mm: &MatMul, seed: u32, halves: &[(usize, usi
 /// space's limit, on one and two threads.
 #[test]
 fn large_products_sum_every_element_as_one_fma_chain() {
-    if Cpu::new().with_simd(Simd::Avx2).simd() != Simd::Avx2 {
-        return;
-    }
     let mut seed = 1900;
-    for threads in [1, 2] {
-        let mut be = Cpu::with_threads(threads).with_simd(Simd::Avx2);
+    on_avx2_threads(|be| {
         // (m, n, k, a_t, b_t): forward products have m ≥ 64, so their rows are split, not k.
         for &(m, n, k, a_t, b_t) in &[
             (70, 40, 50, false, false),
@@ -309,7 +311,7 @@ fn large_products_sum_every_element_as_one_fma_chain() {
                     accumulate,
                     ..MatMul::new(3, m, n, k)
                 };
-                assert_fma_chains(&mut be, &mm, seed, &[(0, k)]);
+                assert_fma_chains(be, &mm, seed, &[(0, k)]);
             }
         }
         // Past the packing limit (2²⁰ elements): a plain B packed strip by strip, and a
@@ -320,9 +322,9 @@ fn large_products_sum_every_element_as_one_fma_chain() {
                 a_t,
                 ..MatMul::new(1, m, n, k)
             };
-            assert_fma_chains(&mut be, &mm, seed, &[(0, k)]);
+            assert_fma_chains(be, &mm, seed, &[(0, k)]);
         }
-    }
+    });
 }
 
 /// The backend's own buffers, a network's weights among them, start on a cache line, so a

@@ -163,7 +163,6 @@ pub unsafe fn gemm_panels(
     }
     for i0 in (0..m).step_by(block.max(1)) {
         let rows = block.min(m - i0);
-        let rows8 = rows / 8 * 8;
         // SAFETY (whole body): every block, strip and tile lies inside the m × n block the
         // caller guarantees, and the spaces hold what is packed into them.
         unsafe {
@@ -193,7 +192,7 @@ pub unsafe fn gemm_panels(
                     ldc,
                     acc,
                 };
-                if w < PANEL / 2 && rows8 == rows {
+                if w < PANEL / 2 && rows.is_multiple_of(8) {
                     // A few last columns of whole 8-row blocks: eight rows in a vector's lanes
                     // waste less than a tile of 16 mostly zero columns (with rows left over,
                     // their scalar corner would cost more than the zeros).
@@ -587,9 +586,7 @@ impl Nn {
             }
         }
     }
-}
 
-impl Nn {
     /// Rows `i0..i1`, columns `j0..j1`, one element at a time: what no tile covers.
     ///
     /// # Safety
