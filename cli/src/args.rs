@@ -294,6 +294,11 @@ pub struct BenchTrainArgs {
     /// machine without AVX-512 (avx2) or without x86 SIMD (scalar) runs.
     #[arg(long, value_enum, default_value = "auto")]
     pub simd: SimdArg,
+    /// Then run every configuration's steps again with each backend op timed, and print where
+    /// a step's time goes: op by op and shape by shape, with each product's GFLOP/s (the GPU
+    /// waits for every op, so its times are latencies). Trainer rows only; not with --turns.
+    #[arg(long)]
+    pub profile: bool,
     /// Print JSON.
     #[arg(long)]
     pub json: bool,

@@ -7,7 +7,7 @@ use visor_core::algo::{
 use visor_core::dataset::{self, CollectConfig, RecombineConfig, Transitions};
 use visor_core::env::EnvConfig;
 use visor_core::study::{TrainJob, stacks, train_all, train_stack};
-use visor_core::tensor::{Backend, Cpu, Simd, rng};
+use visor_core::tensor::{Backend, Cpu, CpuBuf, Profiled, Simd, StepProfile, rng};
 use visor_core::{Rig, RigSpec};
 
 /// States of the puma560 layout; the data's action is a fixed linear function of the state, and
@@ -49,7 +49,7 @@ fn small_cfg(algo: Algo, steps: u64) -> TrainConfig {
     }
 }
 
-fn weights(tr: &Trainer<Cpu>) -> Vec<Vec<f32>> {
+fn weights<B: Backend<Buf = CpuBuf>>(tr: &Trainer<B>) -> Vec<Vec<f32>> {
     let mut out = Vec::new();
     for net in [&tr.actor, &tr.actor_target, &tr.critic, &tr.critic_target] {
         for l in &net.layers {
@@ -882,4 +882,76 @@ fn sharing_data_needs_the_same_encoding() {
         .expect("refused")
         .to_string();
     assert!(e.contains("normalize"), "{e}");
+}
+
+/// A profiled backend passes every op through as it is: it trains the same bits as the backend
+/// it wraps, on one thread and two, and the products it times add up to the FLOPs the trainer's
+/// model counts (`flops_per_step`, which `visor bench train` reports GFLOP/s from).
+#[test]
+fn a_profiled_backend_trains_the_same_bits_and_times_every_product() {
+    let data = toy(500);
+    for (algo, batch, threads) in [
+        (Algo::Mnmd3bc, 8, 1),
+        (Algo::Td3bc, 8, 2),
+        (Algo::Mnmd3bc, 64, 2),
+    ] {
+        let cfg = TrainConfig {
+            batch,
+            ..small_cfg(algo, 20)
+        };
+        let mut plain_be = Cpu::with_threads(threads);
+        let mut plain = Trainer::new(&mut plain_be, cfg.clone(), 1, &data, 0.05).unwrap();
+        let mut be = Profiled::new(Cpu::with_threads(threads));
+        let mut tr = Trainer::new(&mut be, cfg, 1, &data, 0.05).unwrap();
+        plain.train_to(&mut plain_be, 20);
+        be.reset();
+        let t0 = std::time::Instant::now();
+        tr.train_to(&mut be, 20);
+        let wall = t0.elapsed();
+        let what = format!("{algo:?} batch {batch} threads {threads}");
+        assert_eq!(weights(&tr), weights(&plain), "{what}");
+        let ops = be.ops();
+        let flops: u64 = ops.iter().map(|o| o.flops).sum();
+        let model = tr.flops_per_step() * 20.0;
+        assert!(
+            (flops as f64 - model).abs() <= 1e-9 * model,
+            "{what}: {flops} against {model}"
+        );
+        let draws: u64 = ops
+            .iter()
+            .filter(|o| o.op == "fill_indices")
+            .map(|o| o.calls)
+            .sum();
+        assert_eq!(draws, 20, "{what}: one minibatch a step");
+        // Every weight-gradient product feeds Adam in place, the soft update on every other step.
+        assert!(
+            ops.iter()
+                .any(|o| o.op == "matmul_adam" && o.shape.ends_with("+soft")),
+            "{what}"
+        );
+        assert!(
+            ops.iter()
+                .any(|o| o.op == "matmul_adam" && !o.shape.ends_with("+soft")),
+            "{what}"
+        );
+        let p = StepProfile::of(ops, 20, wall);
+        let inside: f64 = p.ops.iter().map(|o| o.share).sum();
+        assert!(
+            inside <= 1.0 + 1e-9 && inside > 0.5,
+            "{what}: ops take {inside} of the steps"
+        );
+        assert!((inside + p.outside_share - 1.0).abs() < 1e-6, "{what}");
+        assert!(
+            p.ops
+                .windows(2)
+                .all(|w| w[0].us_per_step >= w[1].us_per_step),
+            "{what}"
+        );
+        assert!(
+            p.ops
+                .iter()
+                .filter(|o| o.op.starts_with("matmul"))
+                .all(|o| o.gflops.is_some())
+        );
+    }
 }

@@ -475,6 +475,68 @@ fn bench_times_cohorts_beside_stacks() {
     }
 }
 
+/// `visor bench train --profile` times every configuration's steps again with each op timed:
+/// every trainer row (not the cohort's) gets a profile whose ops and the time outside them make
+/// up its step, whose products' rates are given, and whose table is printed; with `--turns` it
+/// is refused.
+#[test]
+fn bench_profile_says_where_a_step_goes() {
+    let args = [
+        "bench",
+        "train",
+        "--agents",
+        "1,2",
+        "--batch",
+        "8",
+        "--critics",
+        "2",
+        "--threads",
+        "1",
+        "--steps",
+        "20",
+        "--profile",
+    ];
+    let rows = bench_rows(&visor_ok(&[&args[..], &["--json"]].concat()));
+    assert_eq!(
+        rows.len(),
+        3,
+        "one agent, a stack of two, a cohort of two: {rows:?}"
+    );
+    assert!(rows[2]["profile"].is_null(), "a cohort is not profiled");
+    for r in &rows[..2] {
+        let p = &r["profile"];
+        assert_eq!(p["steps"], 20, "{p}");
+        let ops = p["ops"].as_array().unwrap();
+        let share: f64 = ops.iter().map(|o| o["share"].as_f64().unwrap()).sum();
+        let outside = p["outside_share"].as_f64().unwrap();
+        assert!((share + outside - 1.0).abs() < 1e-6, "{p}");
+        let forward = ops
+            .iter()
+            .find(|o| {
+                o["op"] == "matmul_bias_act"
+                    && o["shape"] == format!("{} × 8×256×256", 2 * r["agents"].as_u64().unwrap())
+            })
+            .unwrap_or_else(|| panic!("the critics' hidden layer forward: {p}"));
+        assert_eq!(
+            forward["calls_per_step"], 2.5,
+            "target, update and every other actor step"
+        );
+        assert!(forward["gflops"].as_f64().unwrap() > 0.0);
+        assert!(ops.iter().any(|o| o["op"] == "matmul_adam"), "{p}");
+    }
+    let text = stdout(&visor_ok(&args));
+    assert!(
+        text.contains("profile: cpu agents 1 batch 8 critics 2"),
+        "{text}"
+    );
+    assert!(text.contains("outside the ops"), "{text}");
+    assert!(text.contains("matmul_bias_act"), "{text}");
+    visor_err(
+        &[&args[..], &["--threads", "1,2", "--turns", "2"]].concat(),
+        &["--profile", "--turns"],
+    );
+}
+
 /// `visor bench train --simd LEVEL` times the kernels of a lower level than the CPU's best (the
 /// path of a machine without AVX-512, or without x86 SIMD), says which level each row ran, and
 /// refuses an unknown level.

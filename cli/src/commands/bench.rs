@@ -9,7 +9,9 @@ use visor_core::algo::side_by_side::{self, Entrant, Spread, Turns};
 use visor_core::algo::{Cohort, TrainConfig, Trainer};
 use visor_core::dataset::{self, CollectConfig, Dataset, RecombineConfig};
 use visor_core::env::EnvConfig;
-use visor_core::tensor::{Backend, Cpu, Simd, SplitStats, peak_gflops, stream_gbps};
+use visor_core::tensor::{
+    Backend, Cpu, Profiled, Simd, SplitStats, StepProfile, peak_gflops, stream_gbps,
+};
 
 use crate::args::{BackendArg, BenchCommand, BenchTrainArgs, SimdArg};
 use crate::backend::{Chosen, choose};
@@ -45,6 +47,8 @@ struct Row {
     split: Option<SplitStats>,
     /// `--turns`: this row was timed in turns beside the other thread counts' rows.
     side_by_side: Option<SideRow>,
+    /// `--profile`: where a step's time went, op by op, in a second run of as many steps.
+    profile: Option<StepProfile>,
 }
 
 /// A row timed side by side (`--turns`), against the first thread count of `--threads`.
@@ -121,6 +125,7 @@ impl Row {
             cohort_stacks: None,
             split: None,
             side_by_side: None,
+            profile: None,
         }
     }
 
@@ -256,12 +261,22 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
                 let mut be = Cpu::with_threads(t).with_simd(simd);
                 let (peak, bw) = cpu_gauges(be.simd(), t);
                 let mut measured = train_on(&mut be, &a, &ds, split_of)?;
+                if a.profile {
+                    let mut pb = Profiled::new(Cpu::with_threads(t).with_simd(simd));
+                    with_profiles(&mut measured, profile_on(&mut pb, &a, &ds)?);
+                }
                 measured.extend(cohorts_on(t, simd, &a, &ds)?);
                 rows.extend(measured.into_iter().map(|r| r.on_cpu(simd, peak, bw)));
             }
             rows
         }
-        Chosen::Gpu(mut g) => train_on(&mut g, &a, &ds, |_| None)?,
+        Chosen::Gpu(mut g) => {
+            let mut rows = train_on(&mut g, &a, &ds, |_| None)?;
+            if a.profile {
+                with_profiles(&mut rows, profile_on(&mut Profiled::new(g), &a, &ds)?);
+            }
+            rows
+        }
     };
     print_rows(&rows, a.json)
 }
@@ -274,6 +289,11 @@ fn turn_plan(a: &BenchTrainArgs) -> anyhow::Result<Option<(Vec<usize>, Turns)>> 
     };
     if a.backend == BackendArg::Gpu {
         anyhow::bail!("--turns times CPU thread counts side by side; --backend gpu has none");
+    }
+    if a.profile {
+        anyhow::bail!(
+            "--profile times a run of its own after each configuration's; it does not take turns: drop --turns or --profile"
+        );
     }
     let threads = match &a.threads {
         Some(t) if t.len() >= 2 => t
@@ -394,29 +414,124 @@ fn train_on<B: Backend>(
     ds: &Dataset,
     stats: impl Fn(&B) -> Option<SplitStats>,
 ) -> anyhow::Result<Vec<Row>> {
-    let mut rows = Vec::new();
+    each_config(
+        be,
+        a,
+        ds,
+        "benchmark",
+        |be| stats(be),
+        |be, tr, before, secs| {
+            let split = stats(be).zip(before).map(|(a, b)| a.since(b));
+            let m = Measured::of(tr, be.name(), a.steps as f64 / secs);
+            Row {
+                split,
+                ..Row::new(m, a.contend)
+            }
+        },
+    )
+}
+
+/// `--profile`: every configuration's steps again, through a backend that times each op (a run
+/// of its own, so that the timers' cost stays out of the rates above). One profile per
+/// configuration, in [`configs`] order.
+fn profile_on<B: Backend>(
+    be: &mut Profiled<B>,
+    a: &BenchTrainArgs,
+    ds: &Dataset,
+) -> anyhow::Result<Vec<StepProfile>> {
+    each_config(be, a, ds, "profile", Profiled::reset, |be, _, (), secs| {
+        StepProfile::of(be.ops(), a.steps, Duration::from_secs_f64(secs))
+    })
+}
+
+/// Every configuration of `a` trained on `be`: a tenth of `--steps` to warm up, then `--steps`
+/// timed. `start` runs just before the timed steps and `done` just after, with the trainer,
+/// what `start` gave and the seconds they took; `done` gives the configuration's result. `what`
+/// names the run in a device error.
+fn each_config<B: Backend, S, T>(
+    be: &mut B,
+    a: &BenchTrainArgs,
+    ds: &Dataset,
+    what: &str,
+    mut start: impl FnMut(&mut B) -> S,
+    mut done: impl FnMut(&mut B, &Trainer<B>, S, f64) -> T,
+) -> anyhow::Result<Vec<T>> {
+    let mut out = Vec::new();
     for (agents, cfg) in configs(a) {
         let (batch, critics) = (cfg.batch, cfg.critics);
         let mut tr = Trainer::new(be, cfg, agents, &ds.transitions, 0.05)?;
         let warm = (a.steps / 10).max(1);
         tr.train_to(be, warm);
         be.sync();
-        let before = stats(be);
+        let started = start(be);
         let t0 = Instant::now();
         tr.train_to(be, warm + a.steps);
         be.sync();
         if let Some(e) = be.error() {
-            anyhow::bail!("benchmark agents {agents} batch {batch} critics {critics}: {e}");
+            anyhow::bail!("{what} agents {agents} batch {batch} critics {critics}: {e}");
         }
         let secs = t0.elapsed().as_secs_f64();
-        let split = stats(be).zip(before).map(|(a, b)| a.since(b));
-        let m = Measured::of(&tr, be.name(), a.steps as f64 / secs);
-        rows.push(Row {
-            split,
-            ..Row::new(m, a.contend)
-        });
+        out.push(done(be, &tr, started, secs));
     }
-    Ok(rows)
+    Ok(out)
+}
+
+/// Gives the trainer rows (the first, one per configuration) their profiles.
+fn with_profiles(rows: &mut [Row], profiles: Vec<StepProfile>) {
+    for (r, p) in rows.iter_mut().zip(profiles) {
+        r.profile = Some(p);
+    }
+}
+
+/// Ops under this share of a step are summed into one line of a printed profile.
+const PROFILE_FLOOR: f64 = 0.005;
+
+/// `--profile`: each profiled row's ops, the largest first.
+fn print_profiles(rows: &[Row]) {
+    for r in rows {
+        let Some(p) = &r.profile else { continue };
+        println!(
+            "\nprofile: {} agents {} batch {} critics {}: {:.1} µs a step over {} steps (timed again, each op timed)",
+            r.backend, r.agents, r.batch, r.critics, p.us_per_step, p.steps
+        );
+        println!(
+            "  {:<20} {:<24} {:>10} {:>10} {:>7} {:>8} {:>8}",
+            "op", "shape", "calls/step", "µs/step", "share", "GFLOP/s", "ns/elem"
+        );
+        let (mut small_us, mut small_share, mut small_ops) = (0.0, 0.0, 0);
+        for o in &p.ops {
+            if o.share < PROFILE_FLOOR {
+                small_us += o.us_per_step;
+                small_share += o.share;
+                small_ops += 1;
+                continue;
+            }
+            let gf = o.gflops.map_or("-".into(), |g| format!("{g:.1}"));
+            let ns = o.ns_per_element.map_or("-".into(), |n| format!("{n:.2}"));
+            println!(
+                "  {:<20} {:<24} {:>10.2} {:>10.1} {:>6.1}% {gf:>8} {ns:>8}",
+                o.op,
+                o.shape,
+                o.calls_per_step,
+                o.us_per_step,
+                100.0 * o.share
+            );
+        }
+        if small_ops > 0 {
+            let label = format!("{small_ops} more, each < {:.1}%", 100.0 * PROFILE_FLOOR);
+            println!(
+                "  {label:<45} {:>10.1} {:>6.1}%",
+                small_us,
+                100.0 * small_share
+            );
+        }
+        println!(
+            "  {:<45} {:>10.1} {:>6.1}%",
+            "outside the ops (the trainer's own code)",
+            p.outside_us_per_step,
+            100.0 * p.outside_share
+        );
+    }
 }
 
 fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
@@ -460,6 +575,7 @@ fn print_rows(rows: &[Row], json: bool) -> anyhow::Result<()> {
             );
         }
         print_side_by_side(rows);
+        print_profiles(rows);
     }
     Ok(())
 }

@@ -1,0 +1,465 @@
+//! A backend that times every op of another: where a training step's time goes, op by op and
+//! shape by shape (`visor bench train --profile`).
+//!
+//! Whole-step rates say how fast a step is, not what to make faster. A sampling profiler names
+//! kernels, and one kernel serves a layer's forward product, another's weight gradient and a
+//! third's input gradient alike. [`Profiled`] wraps any [`Backend`] and keeps, for every op and
+//! shape, the calls, the time and the work (FLOPs of a product, elements of a pass), so a
+//! profile reads as "the critics' 8 × 256 × 256 forward took 21% of the step at 78 GFLOP/s".
+//! It changes nothing the inner backend computes (every call is passed through as it is, fused
+//! ops to the inner backend's fused bodies), so a profiled run trains the same bits. After every
+//! op it calls [`Backend::sync`]: free on the CPU; on a GPU it makes each op's time its latency
+//! from submission to completion, which is not what the same ops cost queued back to back.
+
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
+
+use super::backend::{Act, AdamStep, Backend, MatMul, StackReduce};
+
+/// One op at one shape, totalled over every call since the last [`Profiled::reset`].
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct OpTime {
+    /// The backend method (`matmul_bias_act`, `adam`, ...).
+    pub op: &'static str,
+    /// The shape it ran at: for products `G × m×n×k` with the transposes (`ᵀA`, `ᵀB`); for other
+    /// ops the length of the buffer they write.
+    pub shape: String,
+    pub calls: u64,
+    pub seconds: f64,
+    /// A product's FLOPs (2·G·m·n·k a call; for `matmul_adam`, the product's alone).
+    pub flops: u64,
+    /// Elements the op writes (for `matmul_adam`, the parameters it updates).
+    pub elements: u64,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+struct Key {
+    op: &'static str,
+    dims: [usize; 4],
+    flags: u8,
+}
+
+/// One op and shape of a [`StepProfile`], per training step.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct OpShare {
+    pub op: &'static str,
+    pub shape: String,
+    pub calls_per_step: f64,
+    pub us_per_step: f64,
+    /// Of the whole step's wall time.
+    pub share: f64,
+    /// A product's rate (none for other ops).
+    pub gflops: Option<f64>,
+    /// Time per element written (none for products, whose rate is `gflops`; for `matmul_adam`,
+    /// per parameter updated, its product included).
+    pub ns_per_element: Option<f64>,
+}
+
+/// Where the time of `steps` training steps went: every op and shape by time per step, the
+/// largest first, and what the step spent outside the backend's ops (the trainer's own code).
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct StepProfile {
+    pub steps: u64,
+    pub us_per_step: f64,
+    /// Step time not inside any op, and its share of the step.
+    pub outside_us_per_step: f64,
+    pub outside_share: f64,
+    pub ops: Vec<OpShare>,
+}
+
+impl StepProfile {
+    /// The profile of `ops` timed over `steps` steps that took `wall` in all.
+    pub fn of(ops: &[OpTime], steps: u64, wall: Duration) -> Self {
+        let steps = steps.max(1);
+        let per = |x: f64| x / steps as f64;
+        let step_s = per(wall.as_secs_f64());
+        let mut shares: Vec<OpShare> = ops
+            .iter()
+            .map(|o| OpShare {
+                op: o.op,
+                shape: o.shape.clone(),
+                calls_per_step: per(o.calls as f64),
+                us_per_step: per(o.seconds) * 1e6,
+                share: per(o.seconds) / step_s,
+                gflops: (o.flops > 0 && o.seconds > 0.0).then(|| o.flops as f64 / o.seconds / 1e9),
+                ns_per_element: (o.flops == 0 || o.op == "matmul_adam")
+                    .then(|| o.seconds * 1e9 / o.elements.max(1) as f64),
+            })
+            .collect();
+        shares.sort_by(|a, b| b.us_per_step.total_cmp(&a.us_per_step));
+        let inside: f64 = shares.iter().map(|s| s.us_per_step).sum();
+        let outside = (step_s * 1e6 - inside).max(0.0);
+        StepProfile {
+            steps,
+            us_per_step: step_s * 1e6,
+            outside_us_per_step: outside,
+            outside_share: outside / (step_s * 1e6),
+            ops: shares,
+        }
+    }
+}
+
+/// See the module docs.
+pub struct Profiled<B> {
+    inner: B,
+    ops: Vec<OpTime>,
+    index: HashMap<Key, usize>,
+}
+
+impl<B: Backend> Profiled<B> {
+    pub fn new(inner: B) -> Self {
+        Profiled {
+            inner,
+            ops: Vec::new(),
+            index: HashMap::new(),
+        }
+    }
+
+    /// The wrapped backend.
+    pub fn inner(&self) -> &B {
+        &self.inner
+    }
+
+    /// Forgets what was timed so far (after a warm-up, say).
+    pub fn reset(&mut self) {
+        self.ops.clear();
+        self.index.clear();
+    }
+
+    /// Every op and shape timed since the last reset, in the order first seen.
+    pub fn ops(&self) -> &[OpTime] {
+        &self.ops
+    }
+
+    /// Runs `f` on the inner backend, waits for it, and books its time under `op` at `dims`.
+    fn time<R>(
+        &mut self,
+        op: &'static str,
+        (dims, flags): ([usize; 4], u8),
+        (flops, elements): (u64, u64),
+        f: impl FnOnce(&mut B) -> R,
+    ) -> R {
+        let t0 = Instant::now();
+        let out = f(&mut self.inner);
+        self.inner.sync();
+        let took = t0.elapsed();
+        self.book(Key { op, dims, flags }, took, flops, elements);
+        out
+    }
+
+    fn book(&mut self, key: Key, took: Duration, flops: u64, elements: u64) {
+        let at = match self.index.get(&key) {
+            Some(&i) => i,
+            None => {
+                self.ops.push(OpTime {
+                    op: key.op,
+                    shape: shape_label(&key),
+                    calls: 0,
+                    seconds: 0.0,
+                    flops: 0,
+                    elements: 0,
+                });
+                self.index.insert(key, self.ops.len() - 1);
+                self.ops.len() - 1
+            }
+        };
+        let e = &mut self.ops[at];
+        e.calls += 1;
+        e.seconds += took.as_secs_f64();
+        e.flops += flops;
+        e.elements += elements;
+    }
+}
+
+/// The label of a key: products as `G × m×n×k` and their transposes, other ops by length.
+fn shape_label(key: &Key) -> String {
+    let [g, m, n, k] = key.dims;
+    if key.flags & PRODUCT == 0 {
+        return g.to_string();
+    }
+    let mut s = format!("{g} × {m}×{n}×{k}");
+    if key.flags & A_T != 0 {
+        s.push_str(" ᵀA");
+    }
+    if key.flags & B_T != 0 {
+        s.push_str(" ᵀB");
+    }
+    if key.flags & SOFT != 0 {
+        s.push_str(" +soft");
+    }
+    s
+}
+
+const PRODUCT: u8 = 1;
+const A_T: u8 = 2;
+const B_T: u8 = 4;
+const SOFT: u8 = 8;
+
+/// A product's key dimensions and flags.
+fn product(mm: &MatMul) -> ([usize; 4], u8) {
+    let flags = PRODUCT | if mm.a_t { A_T } else { 0 } | if mm.b_t { B_T } else { 0 };
+    ([mm.batch, mm.m, mm.n, mm.k], flags)
+}
+
+/// A pass over `len` elements.
+fn pass(len: usize) -> ([usize; 4], u8) {
+    ([len, 0, 0, 0], 0)
+}
+
+impl<B: Backend> Backend for Profiled<B> {
+    type Buf = B::Buf;
+    type Idx = B::Idx;
+
+    fn name(&self) -> String {
+        format!("{} (profiled)", self.inner.name())
+    }
+    fn memory_available(&self) -> Option<u64> {
+        self.inner.memory_available()
+    }
+    fn max_buffer_len(&self) -> Option<u64> {
+        self.inner.max_buffer_len()
+    }
+    fn zeros(&mut self, len: usize) -> B::Buf {
+        self.inner.zeros(len)
+    }
+    fn upload(&mut self, data: &[f32]) -> B::Buf {
+        self.inner.upload(data)
+    }
+    fn upload_vec(&mut self, data: Vec<f32>) -> B::Buf {
+        self.inner.upload_vec(data)
+    }
+    fn upload_vec_moves(&self) -> bool {
+        self.inner.upload_vec_moves()
+    }
+    fn idx_zeros(&mut self, len: usize) -> B::Idx {
+        self.inner.idx_zeros(len)
+    }
+    fn write(&mut self, dst: &mut B::Buf, data: &[f32]) {
+        self.inner.write(dst, data)
+    }
+    fn read(&mut self, src: &B::Buf) -> Vec<f32> {
+        let n = self.inner.len(src);
+        self.time("read", pass(n), (0, n as u64), |b| b.read(src))
+    }
+    fn read_idx(&mut self, src: &B::Idx) -> Vec<u32> {
+        self.inner.read_idx(src)
+    }
+    fn len(&self, buf: &B::Buf) -> usize {
+        self.inner.len(buf)
+    }
+
+    fn copy(&mut self, src: &B::Buf, dst: &mut B::Buf) {
+        let n = self.inner.len(dst);
+        self.time("copy", pass(n), (0, n as u64), |b| b.copy(src, dst))
+    }
+    fn fill(&mut self, dst: &mut B::Buf, value: f32) {
+        let n = self.inner.len(dst);
+        self.time("fill", pass(n), (0, n as u64), |b| b.fill(dst, value))
+    }
+    fn matmul(&mut self, mm: &MatMul, a: &B::Buf, b: &B::Buf, c: &mut B::Buf) {
+        let out = (mm.batch * mm.m * mm.n) as u64;
+        self.time("matmul", product(mm), (mm.flops(), out), |be| {
+            be.matmul(mm, a, b, c)
+        })
+    }
+    fn bias_act(
+        &mut self,
+        x: &mut B::Buf,
+        bias: &B::Buf,
+        groups: usize,
+        rows: usize,
+        cols: usize,
+        act: Act,
+    ) {
+        let n = groups * rows * cols;
+        self.time("bias_act", pass(n), (0, n as u64), |b| {
+            b.bias_act(x, bias, groups, rows, cols, act)
+        })
+    }
+    fn act_backward(&mut self, dy: &mut B::Buf, y: &B::Buf, act: Act) {
+        let n = self.inner.len(dy);
+        self.time("act_backward", pass(n), (0, n as u64), |b| {
+            b.act_backward(dy, y, act)
+        })
+    }
+    fn bias_grad(&mut self, dy: &B::Buf, db: &mut B::Buf, groups: usize, rows: usize, cols: usize) {
+        let n = groups * cols;
+        self.time("bias_grad", pass(n), (0, n as u64), |b| {
+            b.bias_grad(dy, db, groups, rows, cols)
+        })
+    }
+    #[allow(clippy::too_many_arguments)]
+    fn copy_cols(
+        &mut self,
+        src: &B::Buf,
+        src_cols: usize,
+        src_off: usize,
+        dst: &mut B::Buf,
+        dst_cols: usize,
+        dst_off: usize,
+        width: usize,
+        rows: usize,
+    ) {
+        let n = width * rows;
+        self.time("copy_cols", pass(n), (0, n as u64), |b| {
+            b.copy_cols(src, src_cols, src_off, dst, dst_cols, dst_off, width, rows)
+        })
+    }
+    fn gather_rows(&mut self, src: &B::Buf, cols: usize, idx: &B::Idx, dst: &mut B::Buf) {
+        let n = self.inner.len(dst);
+        self.time("gather_rows", pass(n), (0, n as u64), |b| {
+            b.gather_rows(src, cols, idx, dst)
+        })
+    }
+    fn axpby(&mut self, a: f32, x: &B::Buf, b: f32, y: &mut B::Buf) {
+        let n = self.inner.len(y);
+        self.time("axpby", pass(n), (0, n as u64), |be| be.axpby(a, x, b, y))
+    }
+    fn clamp(&mut self, x: &mut B::Buf, lo: f32, hi: f32) {
+        let n = self.inner.len(x);
+        self.time("clamp", pass(n), (0, n as u64), |b| b.clamp(x, lo, hi))
+    }
+    fn reduce_stack(
+        &mut self,
+        x: &B::Buf,
+        per: usize,
+        len: usize,
+        op: StackReduce,
+        out: &mut B::Buf,
+    ) {
+        let n = self.inner.len(out);
+        self.time("reduce_stack", pass(n), (0, n as u64), |b| {
+            b.reduce_stack(x, per, len, op, out)
+        })
+    }
+    #[allow(clippy::too_many_arguments)]
+    fn sq_err_grad(
+        &mut self,
+        x: &B::Buf,
+        y: &B::Buf,
+        per: usize,
+        len: usize,
+        scale: f32,
+        out: &mut B::Buf,
+        loss: &mut B::Buf,
+    ) {
+        let n = self.inner.len(out);
+        self.time("sq_err_grad", pass(n), (0, n as u64), |b| {
+            b.sq_err_grad(x, y, per, len, scale, out, loss)
+        })
+    }
+    fn td_target(&mut self, q: &mut B::Buf, r: &B::Buf, term: &B::Buf, gamma: f32) {
+        let n = self.inner.len(q);
+        self.time("td_target", pass(n), (0, n as u64), |b| {
+            b.td_target(q, r, term, gamma)
+        })
+    }
+    fn mean_abs(&mut self, x: &B::Buf, groups: usize, out: &mut B::Buf) {
+        self.time("mean_abs", pass(groups), (0, groups as u64), |b| {
+            b.mean_abs(x, groups, out)
+        })
+    }
+    fn scale_by_inv(&mut self, x: &mut B::Buf, s: &B::Buf, groups: usize, coef: f32, floor: f32) {
+        let n = self.inner.len(x);
+        self.time("scale_by_inv", pass(n), (0, n as u64), |b| {
+            b.scale_by_inv(x, s, groups, coef, floor)
+        })
+    }
+    fn sum_into(&mut self, x: &B::Buf, out: &mut B::Buf, slot: usize, accumulate: bool) {
+        self.time("sum_into", pass(1), (0, 1), |b| {
+            b.sum_into(x, out, slot, accumulate)
+        })
+    }
+    fn fill_normal(&mut self, dst: &mut B::Buf, seeds: &[u64], counter: u64, std: f32) {
+        let n = self.inner.len(dst);
+        self.time("fill_normal", pass(n), (0, n as u64), |b| {
+            b.fill_normal(dst, seeds, counter, std)
+        })
+    }
+    fn fill_uniform(&mut self, dst: &mut B::Buf, seeds: &[u64], counter: u64, lo: f32, hi: f32) {
+        let n = self.inner.len(dst);
+        self.time("fill_uniform", pass(n), (0, n as u64), |b| {
+            b.fill_uniform(dst, seeds, counter, lo, hi)
+        })
+    }
+    fn fill_indices(&mut self, dst: &mut B::Idx, seeds: &[u64], counter: u64, n: u32) {
+        let len = seeds.len();
+        self.time("fill_indices", pass(len), (0, len as u64), |b| {
+            b.fill_indices(dst, seeds, counter, n)
+        })
+    }
+    fn adam(
+        &mut self,
+        param: &mut B::Buf,
+        grad: &B::Buf,
+        m: &mut B::Buf,
+        v: &mut B::Buf,
+        step: &AdamStep,
+    ) {
+        let n = self.inner.len(param);
+        self.time("adam", pass(n), (0, n as u64), |b| {
+            b.adam(param, grad, m, v, step)
+        })
+    }
+    fn matmul_bias_act(
+        &mut self,
+        mm: &MatMul,
+        a: &B::Buf,
+        b: &B::Buf,
+        c: &mut B::Buf,
+        bias: &B::Buf,
+        act: Act,
+    ) {
+        let out = (mm.batch * mm.m * mm.n) as u64;
+        self.time("matmul_bias_act", product(mm), (mm.flops(), out), |be| {
+            be.matmul_bias_act(mm, a, b, c, bias, act)
+        })
+    }
+    fn matmul_act_backward(
+        &mut self,
+        mm: &MatMul,
+        abc: (&B::Buf, &B::Buf, &mut B::Buf),
+        y: &B::Buf,
+        act: Act,
+    ) {
+        let out = (mm.batch * mm.m * mm.n) as u64;
+        self.time(
+            "matmul_act_backward",
+            product(mm),
+            (mm.flops(), out),
+            |be| be.matmul_act_backward(mm, abc, y, act),
+        )
+    }
+    #[allow(clippy::too_many_arguments)]
+    fn matmul_adam(
+        &mut self,
+        mm: &MatMul,
+        a: &B::Buf,
+        b: &B::Buf,
+        grad: &mut B::Buf,
+        pmv: (&mut B::Buf, &mut B::Buf, &mut B::Buf),
+        step: &AdamStep,
+        soft: Option<(&mut B::Buf, f32)>,
+    ) {
+        let (dims, mut flags) = product(mm);
+        if soft.is_some() {
+            flags |= SOFT;
+        }
+        let params = (mm.batch * mm.m * mm.n) as u64;
+        self.time("matmul_adam", (dims, flags), (mm.flops(), params), |be| {
+            be.matmul_adam(mm, a, b, grad, pmv, step, soft)
+        })
+    }
+    fn soft_update(&mut self, src: &B::Buf, target: &mut B::Buf, tau: f32) {
+        let n = self.inner.len(target);
+        self.time("soft_update", pass(n), (0, n as u64), |b| {
+            b.soft_update(src, target, tau)
+        })
+    }
+    fn sync(&mut self) {
+        self.inner.sync()
+    }
+    fn error(&mut self) -> Option<String> {
+        self.inner.error()
+    }
+}
