@@ -201,6 +201,12 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
             (8, 3, 256, false),
             (8, 19, 7, false),
             (13, 21, 20, false),
+            // From 64 rows on, forward products are summed whole and split by rows (a batch-256
+            // critic's 1-wide output, an actor's 3-wide one, through the row-lane tiles).
+            (256, 1, 256, false),
+            (256, 3, 256, false),
+            (72, 3, 20, false),
+            (100, 5, 9, false),
             (9, 256, 8, true),
             (256, 1, 8, true),
             (40, 3, 8, true),
@@ -213,9 +219,9 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
                     accumulate,
                     ..MatMul::new(2, m, n, k)
                 };
-                // Forward products with few rows are summed in two halves of k (`matmul`'s
-                // notes on thin forward products).
-                let halves = if a_t {
+                // Forward products with few rows (under 64) are summed in two halves of k
+                // (`matmul`'s notes on thin forward products).
+                let halves = if a_t || m >= 64 {
                     vec![(0, k)]
                 } else {
                     vec![(0, k / 2), (k / 2, k)]
@@ -224,6 +230,33 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
             }
         }
     });
+}
+
+/// The bias gradient sums each column over the rows in order from zero, bit for bit, however
+/// the biases are cut between the cores (here inside a group, past the two-thread threshold)
+/// and at every SIMD level.
+#[test]
+fn bias_gradients_sum_each_column_in_order_on_any_split() {
+    for (g, r, c) in [(3, 300, 37), (2, 256, 256), (1, 5, 3), (4, 0, 8)] {
+        let dy = rand_vec(g * r * c, 77);
+        for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
+            for threads in [1, 2] {
+                let mut be = Cpu::with_threads(threads).with_simd(simd);
+                let mut db = CpuBuf::from_slice(&vec![7.0; g * c]);
+                be.bias_grad(&dy, &mut db, g, r, c);
+                for gg in 0..g {
+                    for cc in 0..c {
+                        let want = (0..r).fold(0f32, |s, rr| s + dy[(gg * r + rr) * c + cc]);
+                        assert_eq!(
+                            db[gg * c + cc].to_bits(),
+                            want.to_bits(),
+                            "[{g}, {r}, {c}] bias {gg}·{cc}, {simd:?}, {threads} threads"
+                        );
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Runs `f` on the AVX2 kernels on one and two threads (nothing on a CPU without AVX2).

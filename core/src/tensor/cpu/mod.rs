@@ -225,7 +225,20 @@ impl Backend for Cpu {
     }
 
     fn bias_grad(&mut self, dy: &CpuBuf, db: &mut CpuBuf, groups: usize, rows: usize, cols: usize) {
-        elementwise::bias_grad(dy, db, groups, rows, cols);
+        let n = groups * cols;
+        assert!(
+            dy.len() >= n * rows && db.len() >= n,
+            "bias_grad: buffers too short"
+        );
+        let dp = pool::SendPtr(db.as_mut_ptr());
+        // Split by biases: each part reads its columns of dY and writes its own biases.
+        let mid = n / 2;
+        self.pool.run(n * rows >= PARALLEL_LEN, &|p| {
+            let (lo, hi) = if p == 0 { (0, mid) } else { (mid, n) };
+            // SAFETY: each part takes its own range of db.
+            let out = unsafe { dp.slice(lo, hi) };
+            elementwise::bias_grad_range(dy, out, lo, rows, cols);
+        });
     }
 
     fn copy_cols(
