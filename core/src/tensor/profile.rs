@@ -21,8 +21,9 @@ use super::backend::{Act, AdamStep, Backend, MatMul, StackReduce};
 pub struct OpTime {
     /// The backend method (`matmul_bias_act`, `adam`, ...).
     pub op: &'static str,
-    /// The shape it ran at: for products `G × m×n×k` with the transposes (`ᵀA`, `ᵀB`); for other
-    /// ops the length of the buffer they write.
+    /// The shape it ran at: for products `G × m×n×k` with the transposes (`ᵀA`, `ᵀB`) and
+    /// `+soft` where a soft update rode along; for other ops the length of the buffer they
+    /// write (`fill_indices`: its number of streams, one per agent).
     pub shape: String,
     pub calls: u64,
     pub seconds: f64,
@@ -50,8 +51,8 @@ pub struct OpShare {
     pub share: f64,
     /// A product's rate (none for other ops).
     pub gflops: Option<f64>,
-    /// Time per element written (none for products, whose rate is `gflops`; for `matmul_adam`,
-    /// per parameter updated, its product included).
+    /// Time per element written (none for products, whose rate is `gflops`, and for
+    /// `fill_indices`; for `matmul_adam`, per parameter updated, its product included).
     pub ns_per_element: Option<f64>,
 }
 
@@ -82,8 +83,8 @@ impl StepProfile {
                 us_per_step: per(o.seconds) * 1e6,
                 share: per(o.seconds) / step_s,
                 gflops: (o.flops > 0 && o.seconds > 0.0).then(|| o.flops as f64 / o.seconds / 1e9),
-                ns_per_element: (o.flops == 0 || o.op == "matmul_adam")
-                    .then(|| o.seconds * 1e9 / o.elements.max(1) as f64),
+                ns_per_element: ((o.flops == 0 || o.op == "matmul_adam") && o.elements > 0)
+                    .then(|| o.seconds * 1e9 / o.elements as f64),
             })
             .collect();
         shares.sort_by(|a, b| b.us_per_step.total_cmp(&a.us_per_step));
@@ -383,8 +384,8 @@ impl<B: Backend> Backend for Profiled<B> {
         })
     }
     fn fill_indices(&mut self, dst: &mut B::Idx, seeds: &[u64], counter: u64, n: u32) {
-        let len = seeds.len();
-        self.time("fill_indices", pass(len), (0, len as u64), |b| {
+        // An index buffer's length is not known here: keyed by its streams, no element count.
+        self.time("fill_indices", pass(seeds.len()), (0, 0), |b| {
             b.fill_indices(dst, seeds, counter, n)
         })
     }
