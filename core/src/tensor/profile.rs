@@ -5,7 +5,8 @@
 //! kernels, and one kernel serves a layer's forward product, another's weight gradient and a
 //! third's input gradient alike. [`Profiled`] wraps any [`Backend`] and keeps, for every op and
 //! shape, the calls, the time and the work (FLOPs of a product, elements of a pass), so a
-//! profile reads as "the critics' 8 × 256 × 256 forward took 21% of the step at 78 GFLOP/s".
+//! profile reads as "the critics' 8 × 256 × 256 forward took 26% of the step at 96 GFLOP/s"
+//! (two threads of a Zen 3, batch 8: README, Benchmarks).
 //! It changes nothing the inner backend computes (every call is passed through as it is, fused
 //! ops to the inner backend's fused bodies), so a profiled run trains the same bits. After every
 //! op it calls [`Backend::sync`]: free on the CPU; on a GPU it makes each op's time its latency
@@ -73,7 +74,8 @@ impl StepProfile {
     pub fn of(ops: &[OpTime], steps: u64, wall: Duration) -> Self {
         let steps = steps.max(1);
         let per = |x: f64| x / steps as f64;
-        let step_s = per(wall.as_secs_f64());
+        // A positive step time, so that shares stay finite however short the run.
+        let step_s = per(wall.as_secs_f64()).max(1e-12);
         let mut shares: Vec<OpShare> = ops
             .iter()
             .map(|o| OpShare {
