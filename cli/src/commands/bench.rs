@@ -262,8 +262,7 @@ fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
                 let (peak, bw) = cpu_gauges(be.simd(), t);
                 let mut measured = train_on(&mut be, &a, &ds, split_of)?;
                 if a.profile {
-                    let mut pb = Profiled::new(Cpu::with_threads(t).with_simd(simd));
-                    with_profiles(&mut measured, profile_on(&mut pb, &a, &ds)?);
+                    with_profiles(&mut measured, profile_on(&mut Profiled::new(be), &a, &ds)?);
                 }
                 measured.extend(cohorts_on(t, simd, &a, &ds)?);
                 rows.extend(measured.into_iter().map(|r| r.on_cpu(simd, peak, bw)));

@@ -118,11 +118,6 @@ impl<B: Backend> Profiled<B> {
         }
     }
 
-    /// The wrapped backend.
-    pub fn inner(&self) -> &B {
-        &self.inner
-    }
-
     /// Forgets what was timed so far (after a warm-up, say).
     pub fn reset(&mut self) {
         self.ops.clear();
@@ -134,19 +129,19 @@ impl<B: Backend> Profiled<B> {
         &self.ops
     }
 
-    /// Runs `f` on the inner backend, waits for it, and books its time under `op` at `dims`.
-    fn time<R>(
-        &mut self,
-        op: &'static str,
-        (dims, flags): ([usize; 4], u8),
-        (flops, elements): (u64, u64),
-        f: impl FnOnce(&mut B) -> R,
-    ) -> R {
+    /// Runs `f` on the inner backend, waits for it, and books its time under `op` at `work`'s
+    /// shape.
+    fn time<R>(&mut self, op: &'static str, work: Work, f: impl FnOnce(&mut B) -> R) -> R {
         let t0 = Instant::now();
         let out = f(&mut self.inner);
         self.inner.sync();
         let took = t0.elapsed();
-        self.book(Key { op, dims, flags }, took, flops, elements);
+        let key = Key {
+            op,
+            dims: work.dims,
+            flags: work.flags,
+        };
+        self.book(key, took, work.flops, work.elements);
         out
     }
 
@@ -198,15 +193,34 @@ const A_T: u8 = 2;
 const B_T: u8 = 4;
 const SOFT: u8 = 8;
 
-/// A product's key dimensions and flags.
-fn product(mm: &MatMul) -> ([usize; 4], u8) {
-    let flags = PRODUCT | if mm.a_t { A_T } else { 0 } | if mm.b_t { B_T } else { 0 };
-    ([mm.batch, mm.m, mm.n, mm.k], flags)
+/// What one call did: the shape it is keyed by, and its FLOPs and elements written.
+#[derive(Clone, Copy)]
+struct Work {
+    dims: [usize; 4],
+    flags: u8,
+    flops: u64,
+    elements: u64,
 }
 
-/// A pass over `len` elements.
-fn pass(len: usize) -> ([usize; 4], u8) {
-    ([len, 0, 0, 0], 0)
+/// A product: keyed by its dimensions and transposes; its FLOPs, and C's elements.
+fn product(mm: &MatMul) -> Work {
+    let flags = PRODUCT | if mm.a_t { A_T } else { 0 } | if mm.b_t { B_T } else { 0 };
+    Work {
+        dims: [mm.batch, mm.m, mm.n, mm.k],
+        flags,
+        flops: mm.flops(),
+        elements: (mm.batch * mm.m * mm.n) as u64,
+    }
+}
+
+/// A pass writing `len` elements.
+fn pass(len: usize) -> Work {
+    Work {
+        dims: [len, 0, 0, 0],
+        flags: 0,
+        flops: 0,
+        elements: len as u64,
+    }
 }
 
 impl<B: Backend> Backend for Profiled<B> {
@@ -242,7 +256,7 @@ impl<B: Backend> Backend for Profiled<B> {
     }
     fn read(&mut self, src: &B::Buf) -> Vec<f32> {
         let n = self.inner.len(src);
-        self.time("read", pass(n), (0, n as u64), |b| b.read(src))
+        self.time("read", pass(n), |b| b.read(src))
     }
     fn read_idx(&mut self, src: &B::Idx) -> Vec<u32> {
         self.inner.read_idx(src)
@@ -253,17 +267,14 @@ impl<B: Backend> Backend for Profiled<B> {
 
     fn copy(&mut self, src: &B::Buf, dst: &mut B::Buf) {
         let n = self.inner.len(dst);
-        self.time("copy", pass(n), (0, n as u64), |b| b.copy(src, dst))
+        self.time("copy", pass(n), |b| b.copy(src, dst))
     }
     fn fill(&mut self, dst: &mut B::Buf, value: f32) {
         let n = self.inner.len(dst);
-        self.time("fill", pass(n), (0, n as u64), |b| b.fill(dst, value))
+        self.time("fill", pass(n), |b| b.fill(dst, value))
     }
     fn matmul(&mut self, mm: &MatMul, a: &B::Buf, b: &B::Buf, c: &mut B::Buf) {
-        let out = (mm.batch * mm.m * mm.n) as u64;
-        self.time("matmul", product(mm), (mm.flops(), out), |be| {
-            be.matmul(mm, a, b, c)
-        })
+        self.time("matmul", product(mm), |be| be.matmul(mm, a, b, c))
     }
     fn bias_act(
         &mut self,
@@ -275,19 +286,17 @@ impl<B: Backend> Backend for Profiled<B> {
         act: Act,
     ) {
         let n = groups * rows * cols;
-        self.time("bias_act", pass(n), (0, n as u64), |b| {
+        self.time("bias_act", pass(n), |b| {
             b.bias_act(x, bias, groups, rows, cols, act)
         })
     }
     fn act_backward(&mut self, dy: &mut B::Buf, y: &B::Buf, act: Act) {
         let n = self.inner.len(dy);
-        self.time("act_backward", pass(n), (0, n as u64), |b| {
-            b.act_backward(dy, y, act)
-        })
+        self.time("act_backward", pass(n), |b| b.act_backward(dy, y, act))
     }
     fn bias_grad(&mut self, dy: &B::Buf, db: &mut B::Buf, groups: usize, rows: usize, cols: usize) {
         let n = groups * cols;
-        self.time("bias_grad", pass(n), (0, n as u64), |b| {
+        self.time("bias_grad", pass(n), |b| {
             b.bias_grad(dy, db, groups, rows, cols)
         })
     }
@@ -304,23 +313,23 @@ impl<B: Backend> Backend for Profiled<B> {
         rows: usize,
     ) {
         let n = width * rows;
-        self.time("copy_cols", pass(n), (0, n as u64), |b| {
+        self.time("copy_cols", pass(n), |b| {
             b.copy_cols(src, src_cols, src_off, dst, dst_cols, dst_off, width, rows)
         })
     }
     fn gather_rows(&mut self, src: &B::Buf, cols: usize, idx: &B::Idx, dst: &mut B::Buf) {
         let n = self.inner.len(dst);
-        self.time("gather_rows", pass(n), (0, n as u64), |b| {
+        self.time("gather_rows", pass(n), |b| {
             b.gather_rows(src, cols, idx, dst)
         })
     }
     fn axpby(&mut self, a: f32, x: &B::Buf, b: f32, y: &mut B::Buf) {
         let n = self.inner.len(y);
-        self.time("axpby", pass(n), (0, n as u64), |be| be.axpby(a, x, b, y))
+        self.time("axpby", pass(n), |be| be.axpby(a, x, b, y))
     }
     fn clamp(&mut self, x: &mut B::Buf, lo: f32, hi: f32) {
         let n = self.inner.len(x);
-        self.time("clamp", pass(n), (0, n as u64), |b| b.clamp(x, lo, hi))
+        self.time("clamp", pass(n), |b| b.clamp(x, lo, hi))
     }
     fn reduce_stack(
         &mut self,
@@ -331,7 +340,7 @@ impl<B: Backend> Backend for Profiled<B> {
         out: &mut B::Buf,
     ) {
         let n = self.inner.len(out);
-        self.time("reduce_stack", pass(n), (0, n as u64), |b| {
+        self.time("reduce_stack", pass(n), |b| {
             b.reduce_stack(x, per, len, op, out)
         })
     }
@@ -347,47 +356,47 @@ impl<B: Backend> Backend for Profiled<B> {
         loss: &mut B::Buf,
     ) {
         let n = self.inner.len(out);
-        self.time("sq_err_grad", pass(n), (0, n as u64), |b| {
+        self.time("sq_err_grad", pass(n), |b| {
             b.sq_err_grad(x, y, per, len, scale, out, loss)
         })
     }
     fn td_target(&mut self, q: &mut B::Buf, r: &B::Buf, term: &B::Buf, gamma: f32) {
         let n = self.inner.len(q);
-        self.time("td_target", pass(n), (0, n as u64), |b| {
-            b.td_target(q, r, term, gamma)
-        })
+        self.time("td_target", pass(n), |b| b.td_target(q, r, term, gamma))
     }
     fn mean_abs(&mut self, x: &B::Buf, groups: usize, out: &mut B::Buf) {
-        self.time("mean_abs", pass(groups), (0, groups as u64), |b| {
-            b.mean_abs(x, groups, out)
-        })
+        self.time("mean_abs", pass(groups), |b| b.mean_abs(x, groups, out))
     }
     fn scale_by_inv(&mut self, x: &mut B::Buf, s: &B::Buf, groups: usize, coef: f32, floor: f32) {
         let n = self.inner.len(x);
-        self.time("scale_by_inv", pass(n), (0, n as u64), |b| {
+        self.time("scale_by_inv", pass(n), |b| {
             b.scale_by_inv(x, s, groups, coef, floor)
         })
     }
     fn sum_into(&mut self, x: &B::Buf, out: &mut B::Buf, slot: usize, accumulate: bool) {
-        self.time("sum_into", pass(1), (0, 1), |b| {
+        self.time("sum_into", pass(1), |b| {
             b.sum_into(x, out, slot, accumulate)
         })
     }
     fn fill_normal(&mut self, dst: &mut B::Buf, seeds: &[u64], counter: u64, std: f32) {
         let n = self.inner.len(dst);
-        self.time("fill_normal", pass(n), (0, n as u64), |b| {
+        self.time("fill_normal", pass(n), |b| {
             b.fill_normal(dst, seeds, counter, std)
         })
     }
     fn fill_uniform(&mut self, dst: &mut B::Buf, seeds: &[u64], counter: u64, lo: f32, hi: f32) {
         let n = self.inner.len(dst);
-        self.time("fill_uniform", pass(n), (0, n as u64), |b| {
+        self.time("fill_uniform", pass(n), |b| {
             b.fill_uniform(dst, seeds, counter, lo, hi)
         })
     }
     fn fill_indices(&mut self, dst: &mut B::Idx, seeds: &[u64], counter: u64, n: u32) {
         // An index buffer's length is not known here: keyed by its streams, no element count.
-        self.time("fill_indices", pass(seeds.len()), (0, 0), |b| {
+        let work = Work {
+            elements: 0,
+            ..pass(seeds.len())
+        };
+        self.time("fill_indices", work, |b| {
             b.fill_indices(dst, seeds, counter, n)
         })
     }
@@ -400,9 +409,7 @@ impl<B: Backend> Backend for Profiled<B> {
         step: &AdamStep,
     ) {
         let n = self.inner.len(param);
-        self.time("adam", pass(n), (0, n as u64), |b| {
-            b.adam(param, grad, m, v, step)
-        })
+        self.time("adam", pass(n), |b| b.adam(param, grad, m, v, step))
     }
     fn matmul_bias_act(
         &mut self,
@@ -413,8 +420,7 @@ impl<B: Backend> Backend for Profiled<B> {
         bias: &B::Buf,
         act: Act,
     ) {
-        let out = (mm.batch * mm.m * mm.n) as u64;
-        self.time("matmul_bias_act", product(mm), (mm.flops(), out), |be| {
+        self.time("matmul_bias_act", product(mm), |be| {
             be.matmul_bias_act(mm, a, b, c, bias, act)
         })
     }
@@ -425,13 +431,9 @@ impl<B: Backend> Backend for Profiled<B> {
         y: &B::Buf,
         act: Act,
     ) {
-        let out = (mm.batch * mm.m * mm.n) as u64;
-        self.time(
-            "matmul_act_backward",
-            product(mm),
-            (mm.flops(), out),
-            |be| be.matmul_act_backward(mm, abc, y, act),
-        )
+        self.time("matmul_act_backward", product(mm), |be| {
+            be.matmul_act_backward(mm, abc, y, act)
+        })
     }
     #[allow(clippy::too_many_arguments)]
     fn matmul_adam(
@@ -444,20 +446,18 @@ impl<B: Backend> Backend for Profiled<B> {
         step: &AdamStep,
         soft: Option<(&mut B::Buf, f32)>,
     ) {
-        let (dims, mut flags) = product(mm);
+        // C's elements are the parameters it updates.
+        let mut work = product(mm);
         if soft.is_some() {
-            flags |= SOFT;
+            work.flags |= SOFT;
         }
-        let params = (mm.batch * mm.m * mm.n) as u64;
-        self.time("matmul_adam", (dims, flags), (mm.flops(), params), |be| {
+        self.time("matmul_adam", work, |be| {
             be.matmul_adam(mm, a, b, grad, pmv, step, soft)
         })
     }
     fn soft_update(&mut self, src: &B::Buf, target: &mut B::Buf, tau: f32) {
         let n = self.inner.len(target);
-        self.time("soft_update", pass(n), (0, n as u64), |b| {
-            b.soft_update(src, target, tau)
-        })
+        self.time("soft_update", pass(n), |b| b.soft_update(src, target, tau))
     }
     fn sync(&mut self) {
         self.inner.sync()

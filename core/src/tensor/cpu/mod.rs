@@ -99,10 +99,22 @@ impl Cpu {
     /// flat ops, so SIMD kernels see the same blocks whatever the thread count; a row length for
     /// row-wise ops), on both cores when `len` is large.
     fn split(&mut self, len: usize, align: usize, f: &(dyn Fn(usize, usize) + Sync)) {
+        self.split_if(len >= PARALLEL_LEN, len, align, f);
+    }
+
+    /// [`Cpu::split`], on both cores when `parallel`: for ops whose work is not their output's
+    /// length (a bias gradient reads `rows` elements of dY for each bias it writes).
+    fn split_if(
+        &mut self,
+        parallel: bool,
+        len: usize,
+        align: usize,
+        f: &(dyn Fn(usize, usize) + Sync),
+    ) {
         let align = align.max(1);
         let mid = (len / 2) / align * align;
         let part = |p: usize| if p == 0 { f(0, mid) } else { f(mid, len) };
-        self.pool.run(len >= PARALLEL_LEN, &part);
+        self.pool.run(parallel, &part);
     }
 }
 
@@ -232,9 +244,7 @@ impl Backend for Cpu {
         );
         let dp = pool::SendPtr(db.as_mut_ptr());
         // Split by biases: each part reads its columns of dY and writes its own biases.
-        let mid = n / 2;
-        self.pool.run(n * rows >= PARALLEL_LEN, &|p| {
-            let (lo, hi) = if p == 0 { (0, mid) } else { (mid, n) };
+        self.split_if(n * rows >= PARALLEL_LEN, n, 1, &|lo, hi| {
             // SAFETY: each part takes its own range of db.
             let out = unsafe { dp.slice(lo, hi) };
             elementwise::bias_grad_range(dy, out, lo, rows, cols);
