@@ -199,6 +199,12 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
         for &(m, n, k, a_t) in &[
             (8, 1, 256, false),
             (8, 3, 256, false),
+            // 4 × 24 tiles (the assembly one and its 1–3-row tails) beside 4 × 16 strips:
+            // 64 columns are two 24-wide strips and one 16-wide, 112 four and one.
+            (8, 256, 256, false),
+            (8, 64, 20, false),
+            (7, 112, 9, false),
+            (3, 50, 5, false),
             (8, 19, 7, false),
             (13, 21, 20, false),
             // From 64 rows on, forward products are summed whole and split by rows (a batch-256
@@ -208,6 +214,7 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
             (72, 3, 20, false),
             (100, 5, 9, false),
             (9, 256, 8, true),
+            (6, 48, 3, true),
             (256, 1, 8, true),
             (40, 3, 8, true),
             (13, 21, 20, true),

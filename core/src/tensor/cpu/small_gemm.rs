@@ -3,8 +3,9 @@
 //!
 //! At batch 8 every GEMM has one tiny dimension (m = 8 rows, or k = 8 in the weight gradient),
 //! where a general sgemm spends more time packing its panels than multiplying. These kernels
-//! skip packing: C is blocked 4 × 16 into eight ymm accumulators, A's elements are broadcast
-//! straight from memory (any strides, so Aᵀ costs nothing) and B's rows are streamed from cache.
+//! skip packing: C is blocked 4 × 24 into twelve ymm accumulators (4 × 16 for the last one or
+//! two strips), A's elements are broadcast straight from memory (any strides, so Aᵀ costs
+//! nothing) and B's rows are streamed from cache.
 //! `A·Bᵀ` products (the input gradient) use a dot-product kernel instead. The last rows of a
 //! product go through narrower tiles of the same kernel, its last columns (a critic's single
 //! output, an actor's few) through tiles that put eight rows in a vector's lanes, and only what
@@ -47,21 +48,19 @@ pub unsafe fn gemm_nn(
         ldc,
         acc,
     };
-    let (m4, m8, n16) = (m / 4 * 4, m / 8 * 8, n / 16 * 16);
+    let (m8, n16) = (m / 8 * 8, n / 16 * 16);
     // SAFETY (whole body): every tile lies inside the m × n block the caller guarantees.
     unsafe {
-        // Column strips outer: the rows' tiles of one strip read the same k × 16 block of B,
-        // from L1 after the first (1.7% of a batch-8 step on a Zen 3, against rows outer).
-        for j in (0..n16).step_by(16) {
-            for i in (0..m4).step_by(4) {
-                t.strip::<4>(i, j);
-            }
-            match m - m4 {
-                1 => t.strip::<1>(m4, j),
-                2 => t.strip::<2>(m4, j),
-                3 => t.strip::<3>(m4, j),
-                _ => {}
-            }
+        // Column strips outer: the rows' tiles of one strip read the same block of B, from L1
+        // after the first (1.7% of a batch-8 step on a Zen 3, against rows outer). The first
+        // 16-column strips go in pairs of three vectors (4 × 24 tiles, twelve accumulators),
+        // the rest (at most two) as two-vector strips, so the same columns are covered.
+        let n24 = n16 / 48 * 48;
+        for j in (0..n24).step_by(24) {
+            t.strip_rows::<3>(m, j);
+        }
+        for j in (n24..n16).step_by(16) {
+            t.strip_rows::<2>(m, j);
         }
         if n16 < n {
             t.lanes(m8, n16, n);
@@ -446,28 +445,166 @@ struct Nn {
 }
 
 impl Nn {
-    /// Rows `i..i + R` (R ≤ 4), columns `j..j + 16`: A's elements broadcast, B's rows loaded.
+    /// Rows `0..m`, columns `j..j + 8V`, in tiles of four rows and the last one to three.
+    ///
+    /// # Safety
+    /// As [`gemm_nn`], for these columns; the CPU supports AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn strip_rows<const V: usize>(&self, m: usize, j: usize) {
+        let m4 = m / 4 * 4;
+        // SAFETY: every tile lies inside rows 0..m, as the caller guarantees.
+        unsafe {
+            for i in (0..m4).step_by(4) {
+                if V == 3 {
+                    self.tile4x24(i, j);
+                } else {
+                    self.strip::<4, V>(i, j);
+                }
+            }
+            match m - m4 {
+                1 => self.strip::<1, V>(m4, j),
+                2 => self.strip::<2, V>(m4, j),
+                3 => self.strip::<3, V>(m4, j),
+                _ => {}
+            }
+        }
+    }
+
+    /// Rows `i..i + R` (R ≤ 4), columns `j..j + 8V` (V ≤ 3): A's elements broadcast, B's rows
+    /// loaded.
     ///
     /// # Safety
     /// As [`gemm_nn`], for this tile; the CPU supports AVX2 and FMA.
     #[target_feature(enable = "avx2,fma")]
     #[inline]
-    unsafe fn strip<const R: usize>(&self, i: usize, j: usize) {
-        let (k, ap, rsa, csa) = (self.k, self.ap, self.rsa, self.csa);
-        let (bp, ldb, cp, ldc) = (self.bp, self.ldb, self.cp, self.ldc);
-        // SAFETY: rows i..i + R of A and C, columns j..j + 16 of B and C.
+    unsafe fn strip<const R: usize, const V: usize>(&self, i: usize, j: usize) {
+        let (k, ap, rsa, csa, bp, ldb) = (self.k, self.ap, self.rsa, self.csa, self.bp, self.ldb);
+        // SAFETY: rows i..i + R of A and C, columns j..j + 8V of B and C.
         unsafe {
-            let mut c = [[_mm256_setzero_ps(); 2]; R];
+            let mut c = [[_mm256_setzero_ps(); V]; R];
             for kk in 0..k {
-                let b0 = _mm256_loadu_ps(bp.add(kk * ldb + j));
-                let b1 = _mm256_loadu_ps(bp.add(kk * ldb + j + 8));
+                let b: [__m256; V] =
+                    std::array::from_fn(|v| _mm256_loadu_ps(bp.add(kk * ldb + j + 8 * v)));
                 for (r, row) in c.iter_mut().enumerate() {
                     let a = _mm256_broadcast_ss(&*ap.add((i + r) * rsa + kk * csa));
-                    row[0] = _mm256_fmadd_ps(a, b0, row[0]);
-                    row[1] = _mm256_fmadd_ps(a, b1, row[1]);
+                    for (cv, bv) in row.iter_mut().zip(&b) {
+                        *cv = _mm256_fmadd_ps(a, *bv, *cv);
+                    }
                 }
             }
-            store_rows(c, cp.add(i * ldc + j), ldc, self.acc, PANEL);
+            self.store(c, i, j);
+        }
+    }
+
+    /// [`Nn::strip`] for R = 4, V = 3, in assembly. With two vectors a row, a 4-row tile keeps
+    /// eight FMA chains in flight, which two FMA pipes of four cycles' latency need all of, so
+    /// any late load stalls them: a batch-8 critic forward ran at 64% of the measured FMA peak.
+    /// Three vectors keep twelve chains, but twelve accumulators, B's three vectors and A's
+    /// broadcast take all sixteen ymm registers, and LLVM's allocator, given the intrinsics
+    /// loop, spilled an accumulator to the stack every step: a store and a reload on that chain,
+    /// 0.6× the 4 × 16 tile's rate. Here every lane is the same FMA chain over k in order from
+    /// zero, so the bits are those of any other tile.
+    ///
+    /// # Safety
+    /// As [`Nn::strip`], for rows `i..i + 4` and columns `j..j + 24`.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn tile4x24(&self, i: usize, j: usize) {
+        let [mut c00, mut c01, mut c02, mut c10, mut c11, mut c12] = [_mm256_setzero_ps(); 6];
+        let [mut c20, mut c21, mut c22, mut c30, mut c31, mut c32] = [_mm256_setzero_ps(); 6];
+        if self.k > 0 {
+            // SAFETY: reads rows i..i + 4 of A (k elements each) and k rows of 24 columns of B,
+            // as the caller guarantees; writes only the registers named; AVX2 and FMA as the
+            // caller guarantees.
+            unsafe {
+                std::arch::asm!(
+                    "2:",
+                    "vmovups {b0}, ymmword ptr [{bp}]",
+                    "vmovups {b1}, ymmword ptr [{bp} + 32]",
+                    "vmovups {b2}, ymmword ptr [{bp} + 64]",
+                    "vbroadcastss {t}, dword ptr [{ap}]",
+                    "vfmadd231ps {c00}, {t}, {b0}",
+                    "vfmadd231ps {c01}, {t}, {b1}",
+                    "vfmadd231ps {c02}, {t}, {b2}",
+                    "vbroadcastss {t}, dword ptr [{ap} + {rs}]",
+                    "vfmadd231ps {c10}, {t}, {b0}",
+                    "vfmadd231ps {c11}, {t}, {b1}",
+                    "vfmadd231ps {c12}, {t}, {b2}",
+                    "vbroadcastss {t}, dword ptr [{ap} + {rs}*2]",
+                    "vfmadd231ps {c20}, {t}, {b0}",
+                    "vfmadd231ps {c21}, {t}, {b1}",
+                    "vfmadd231ps {c22}, {t}, {b2}",
+                    "vbroadcastss {t}, dword ptr [{ap} + {rs3}]",
+                    "vfmadd231ps {c30}, {t}, {b0}",
+                    "vfmadd231ps {c31}, {t}, {b1}",
+                    "vfmadd231ps {c32}, {t}, {b2}",
+                    "add {ap}, {cs}",
+                    "add {bp}, {ldb}",
+                    "dec {n}",
+                    "jnz 2b",
+                    ap = inout(reg) self.ap.add(i * self.rsa) => _,
+                    bp = inout(reg) self.bp.add(j) => _,
+                    n = inout(reg) self.k => _,
+                    rs = in(reg) self.rsa * 4,
+                    rs3 = in(reg) self.rsa * 12,
+                    cs = in(reg) self.csa * 4,
+                    ldb = in(reg) self.ldb * 4,
+                    b0 = out(ymm_reg) _,
+                    b1 = out(ymm_reg) _,
+                    b2 = out(ymm_reg) _,
+                    t = out(ymm_reg) _,
+                    c00 = inout(ymm_reg) c00,
+                    c01 = inout(ymm_reg) c01,
+                    c02 = inout(ymm_reg) c02,
+                    c10 = inout(ymm_reg) c10,
+                    c11 = inout(ymm_reg) c11,
+                    c12 = inout(ymm_reg) c12,
+                    c20 = inout(ymm_reg) c20,
+                    c21 = inout(ymm_reg) c21,
+                    c22 = inout(ymm_reg) c22,
+                    c30 = inout(ymm_reg) c30,
+                    c31 = inout(ymm_reg) c31,
+                    c32 = inout(ymm_reg) c32,
+                    options(nostack, readonly),
+                );
+            }
+        }
+        let c = [
+            [c00, c01, c02],
+            [c10, c11, c12],
+            [c20, c21, c22],
+            [c30, c31, c32],
+        ];
+        // SAFETY: rows i..i + 4, columns j..j + 24 of C, as the caller guarantees.
+        unsafe { self.store(c, i, j) };
+    }
+
+    /// Writes (or, with `acc`, adds) a finished R × 8V tile at rows `i..`, columns `j..` of C.
+    ///
+    /// # Safety
+    /// The tile lies inside C; the CPU supports AVX2.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn store<const R: usize, const V: usize>(
+        &self,
+        c: [[__m256; V]; R],
+        i: usize,
+        j: usize,
+    ) {
+        for (r, row) in c.iter().enumerate() {
+            for (v, cv) in row.iter().enumerate() {
+                // SAFETY: inside the tile, as the caller guarantees.
+                unsafe {
+                    let d = self.cp.add((i + r) * self.ldc + j + 8 * v);
+                    let sum = if self.acc {
+                        _mm256_add_ps(*cv, _mm256_loadu_ps(d))
+                    } else {
+                        *cv
+                    };
+                    _mm256_storeu_ps(d, sum);
+                }
+            }
         }
     }
 
