@@ -239,6 +239,79 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
     });
 }
 
+/// On the AVX2 kernels, every element of a thin input gradient (`A·Bᵀ`, the dot-product kernel)
+/// is summed as eight lanes over k's whole chunks of 8 (lane l an f32 FMA chain over elements
+/// l, l + 8, ... in order), those lanes added as `((l0 + l4) + (l2 + l6)) + ((l1 + l5) + (l3 +
+/// l7))`, then the k tail's chain, then `+ C` when accumulating, whichever tile it falls in. The
+/// shapes reach the 4 × 3 tiles (the assembly one), the 4 × 2 and 4 × 1 tiles of the last
+/// columns, the last rows, and k with and without a tail, in stacks of 2 and 3 whose split
+/// between the cores cuts a group at a column that is not a multiple of 3.
+#[test]
+fn input_gradients_sum_every_element_as_lanes_then_tail() {
+    let mut seed = 2900;
+    on_avx2_threads(|be| {
+        for &(groups, m, n, k) in &[
+            (3, 8, 256, 256),
+            (2, 8, 14, 20),
+            (3, 7, 13, 33),
+            (2, 5, 3, 8),
+            (3, 9, 12, 7),
+        ] {
+            for accumulate in [false, true] {
+                seed += 1;
+                let mm = MatMul {
+                    b_t: true,
+                    accumulate,
+                    ..MatMul::new(groups, m, n, k)
+                };
+                let a = rand_vec(groups * m * k, seed);
+                let b = rand_vec(groups * k * n, seed + 1000);
+                let c0 = rand_vec(groups * m * n, seed + 2000);
+                let mut c = CpuBuf::from_slice(&c0);
+                be.matmul(&mm, &a, &b, &mut c);
+                let k8 = k / 8 * 8;
+                for g in 0..groups {
+                    for i in 0..m {
+                        for j in 0..n {
+                            let prod = |kk| {
+                                let (av, bv) = operands(&mm, (&a, &b), g, i, j, kk);
+                                (av, bv)
+                            };
+                            let l: Vec<f32> = (0..8)
+                                .map(|lane| {
+                                    (lane..k8).step_by(8).fold(0f32, |s, kk| {
+                                        let (av, bv) = prod(kk);
+                                        av.mul_add(bv, s)
+                                    })
+                                })
+                                .collect();
+                            let lanes =
+                                ((l[0] + l[4]) + (l[2] + l[6])) + ((l[1] + l[5]) + (l[3] + l[7]));
+                            let tail = (k8..k).fold(0f32, |s, kk| {
+                                let (av, bv) = prod(kk);
+                                av.mul_add(bv, s)
+                            });
+                            let at = g * m * n + i * n + j;
+                            let want = if accumulate {
+                                c0[at] + (lanes + tail)
+                            } else {
+                                lanes + tail
+                            };
+                            assert!(
+                                c[at].to_bits() == want.to_bits(),
+                                "{} threads, {mm:?}: element ({g}, {i}, {j}) is {} where the \
+                                 lanes and the tail give {want}",
+                                be.threads(),
+                                c[at]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    });
+}
+
 /// The bias gradient sums each column over the rows in order from zero, bit for bit, however
 /// the biases are cut between the cores (here inside a group, past the two-thread threshold)
 /// and at every SIMD level.

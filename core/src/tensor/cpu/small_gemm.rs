@@ -794,11 +794,11 @@ fn hsum(v: __m256) -> f32 {
 /// `c[i·ldc + j]`.
 ///
 /// Every element is summed the same way wherever it sits in C: eight lanes over the whole
-/// chunks of k, their horizontal sum, then the k tail in order. Tiles of 4 × 2 cover C, and its
-/// last odd column and last rows go through smaller tiles of the same sums. A part of a split
-/// product may start at an odd column (the cut of a stack of 3 critics with 18 inputs falls in
-/// the middle of the second), and with that column summed by a scalar loop instead, agent 0 of
-/// a stack trained differently from its lone run.
+/// chunks of k, their horizontal sum, then the k tail in order. Tiles of 4 × 3 cover C, and its
+/// last one or two columns and last rows go through smaller tiles of the same sums. A part of a
+/// split product may start at any column (the cut of a stack of 3 critics with 18 inputs falls
+/// in the middle of the second), and with a last column summed by a scalar loop instead, agent
+/// 0 of a stack trained differently from its lone run.
 ///
 /// # Safety
 /// As [`gemm_nn`].
@@ -826,20 +826,22 @@ pub unsafe fn gemm_nt(
         ldc,
         acc,
     };
-    let (m4, n2) = (m / 4 * 4, n / 2 * 2);
+    let (m4, n2, n3) = (m / 4 * 4, n / 2 * 2, n / 3 * 3);
     // SAFETY: every tile lies inside the m × n block the caller guarantees.
     unsafe {
-        // Column pairs outer, as `gemm_nn` walks its strips: the row tiles of one pair read the
-        // same two rows of B back to back, from L1 after the first (1.3% of a batch-8 step on
-        // one Zen 3 core, even on two).
-        for j in (0..n2).step_by(2) {
+        // Column triples outer, as `gemm_nn` walks its strips: the row tiles of one triple read
+        // the same three rows of B back to back, from L1 after the first (1.3% of a batch-8
+        // step on one Zen 3 core, even on two, with pairs).
+        for j in (0..n3).step_by(3) {
             for i in (0..m4).step_by(4) {
-                t.tile::<4, 2>(i, j);
+                t.tile4x3(i, j);
             }
         }
-        if n2 < n {
-            for i in (0..m4).step_by(4) {
-                t.tile::<4, 1>(i, n2);
+        for i in (0..m4).step_by(4) {
+            match n - n3 {
+                2 => t.tile::<4, 2>(i, n3),
+                1 => t.tile::<4, 1>(i, n3),
+                _ => {}
             }
         }
         for i in m4..m {
@@ -879,15 +881,12 @@ impl TileNt {
             lda,
             bp,
             ldb,
-            cp,
-            ldc,
-            acc,
+            ..
         } = *self;
-        let k8 = k / 8 * 8;
-        // SAFETY: rows i..i + R of A and C, rows j..j + C of B, as the caller guarantees.
+        // SAFETY: rows i..i + R of A, rows j..j + C of B, as the caller guarantees.
         unsafe {
             let mut s = [[_mm256_setzero_ps(); C]; R];
-            for kk in (0..k8).step_by(8) {
+            for kk in (0..k / 8 * 8).step_by(8) {
                 let b: [__m256; C] =
                     std::array::from_fn(|c| _mm256_loadu_ps(bp.add((j + c) * ldb + kk)));
                 for (r, row) in s.iter_mut().enumerate() {
@@ -897,11 +896,119 @@ impl TileNt {
                     }
                 }
             }
-            for (r, row) in s.iter().enumerate() {
-                for (c, sc) in row.iter().enumerate() {
-                    let (ii, jj) = (i + r, j + c);
-                    let mut v = 0f32;
-                    for kk in k8..k {
+            self.finish(s, i, j);
+        }
+    }
+
+    /// [`TileNt::tile`] for R = 4, C = 3, in assembly, for the reason [`Nn::tile4x24`] gives:
+    /// 4 × 2 tiles keep eight FMA chains in flight, no more than the FMA pipes' latency takes,
+    /// and twelve accumulators with B's three vectors and A's one fill all sixteen registers,
+    /// where LLVM's allocator would spill. Every lane is the same chain as in `tile`.
+    ///
+    /// # Safety
+    /// As [`TileNt::tile`], for rows `i..i + 4` and columns `j..j + 3`.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn tile4x3(&self, i: usize, j: usize) {
+        let [mut s00, mut s01, mut s02, mut s10, mut s11, mut s12] = [_mm256_setzero_ps(); 6];
+        let [mut s20, mut s21, mut s22, mut s30, mut s31, mut s32] = [_mm256_setzero_ps(); 6];
+        let chunks = self.k / 8;
+        if chunks > 0 {
+            // SAFETY: reads the first 8 · chunks elements of rows i..i + 4 of A and of rows
+            // j..j + 3 of B, as the caller guarantees; writes only the registers named; AVX2
+            // and FMA as the caller guarantees.
+            unsafe {
+                std::arch::asm!(
+                    "2:",
+                    "vmovups {b0}, ymmword ptr [{bp}]",
+                    "vmovups {b1}, ymmword ptr [{bp} + {ldb}]",
+                    "vmovups {b2}, ymmword ptr [{bp} + {ldb}*2]",
+                    "vmovups {t}, ymmword ptr [{ap}]",
+                    "vfmadd231ps {s00}, {t}, {b0}",
+                    "vfmadd231ps {s01}, {t}, {b1}",
+                    "vfmadd231ps {s02}, {t}, {b2}",
+                    "vmovups {t}, ymmword ptr [{ap} + {lda}]",
+                    "vfmadd231ps {s10}, {t}, {b0}",
+                    "vfmadd231ps {s11}, {t}, {b1}",
+                    "vfmadd231ps {s12}, {t}, {b2}",
+                    "vmovups {t}, ymmword ptr [{ap} + {lda}*2]",
+                    "vfmadd231ps {s20}, {t}, {b0}",
+                    "vfmadd231ps {s21}, {t}, {b1}",
+                    "vfmadd231ps {s22}, {t}, {b2}",
+                    "vmovups {t}, ymmword ptr [{ap} + {lda3}]",
+                    "vfmadd231ps {s30}, {t}, {b0}",
+                    "vfmadd231ps {s31}, {t}, {b1}",
+                    "vfmadd231ps {s32}, {t}, {b2}",
+                    "add {ap}, 32",
+                    "add {bp}, 32",
+                    "dec {n}",
+                    "jnz 2b",
+                    ap = inout(reg) self.ap.add(i * self.lda) => _,
+                    bp = inout(reg) self.bp.add(j * self.ldb) => _,
+                    n = inout(reg) chunks => _,
+                    lda = in(reg) self.lda * 4,
+                    lda3 = in(reg) self.lda * 12,
+                    ldb = in(reg) self.ldb * 4,
+                    b0 = out(ymm_reg) _,
+                    b1 = out(ymm_reg) _,
+                    b2 = out(ymm_reg) _,
+                    t = out(ymm_reg) _,
+                    s00 = inout(ymm_reg) s00,
+                    s01 = inout(ymm_reg) s01,
+                    s02 = inout(ymm_reg) s02,
+                    s10 = inout(ymm_reg) s10,
+                    s11 = inout(ymm_reg) s11,
+                    s12 = inout(ymm_reg) s12,
+                    s20 = inout(ymm_reg) s20,
+                    s21 = inout(ymm_reg) s21,
+                    s22 = inout(ymm_reg) s22,
+                    s30 = inout(ymm_reg) s30,
+                    s31 = inout(ymm_reg) s31,
+                    s32 = inout(ymm_reg) s32,
+                    options(nostack, readonly),
+                );
+            }
+        }
+        let s = [
+            [s00, s01, s02],
+            [s10, s11, s12],
+            [s20, s21, s22],
+            [s30, s31, s32],
+        ];
+        // SAFETY: as the caller guarantees.
+        unsafe { self.finish(s, i, j) };
+    }
+
+    /// Each lane-summed dot product of a tile: its horizontal sum plus the k tail in order,
+    /// written (or, with `acc`, added) at rows `i..`, columns `j..` of C.
+    ///
+    /// # Safety
+    /// The tile lies inside the caller's block; the CPU supports AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn finish<const R: usize, const C: usize>(
+        &self,
+        s: [[__m256; C]; R],
+        i: usize,
+        j: usize,
+    ) {
+        let TileNt {
+            k,
+            ap,
+            lda,
+            bp,
+            ldb,
+            cp,
+            ldc,
+            acc,
+        } = *self;
+        for (r, row) in s.iter().enumerate() {
+            for (c, sc) in row.iter().enumerate() {
+                let (ii, jj) = (i + r, j + c);
+                let mut v = 0f32;
+                // SAFETY: row ii of A and C, row jj of B, inside the tile.
+                unsafe {
+                    for kk in k / 8 * 8..k {
                         v = (*ap.add(ii * lda + kk)).mul_add(*bp.add(jj * ldb + kk), v);
                     }
                     let v = hsum(*sc) + v;
