@@ -328,6 +328,16 @@ const WINDOW_TIME: Duration = Duration::from_millis(250);
 const MIN_RUNS: u32 = 128;
 /// A longer pause between two runs is not counted.
 const GAP: Duration = Duration::from_millis(1);
+/// A probe window that moves the work between the cores (solo after a hand-off, or a hand-off
+/// after solo) leaves its first runs uncounted, up to this many or this much time, whichever
+/// comes first. The other core's half of every weight, gradient and moment is in the wrong L2
+/// then and has to move over: logs of every window at batch 8 on a quiet 2-core Zen 3 had a
+/// spinning hand-off after solo run its first 40–50 runs (3–4 steps) at 1.5–2× its later time
+/// a run, and its window, ended early by [`Adapt::hopeless`] against solo, left five of 16
+/// benchmark runs solo or parked for most of their ops: 2,500–2,800 steps/s where handing off
+/// gave 4,200. A switch pays that once, not once a run, so it does not belong in a mode's rate.
+const SETTLE_RUNS: u32 = 64;
+const SETTLE_TIME: Duration = Duration::from_millis(4);
 /// Windows spent on the chosen mode before measuring both again: from `EXPLOIT_MIN`, doubled
 /// each time a probe confirms the choice, up to `EXPLOIT_MAX`. A change of mode stays one window
 /// only, so a probe that noise misled (a quiet machine's hand-off timed slower than solo) costs
@@ -389,6 +399,8 @@ struct Adapt {
     spent: Duration,
     last_end: Option<Instant>,
     phase: Phase,
+    /// Whether the window under way is still in its uncounted first runs ([`SETTLE_RUNS`]).
+    settling: bool,
     exploit: u32,
     /// The previous probe's choice (none before the first).
     last: Option<Mode>,
@@ -418,6 +430,7 @@ impl Adapt {
             spent: Duration::ZERO,
             last_end: None,
             phase: Phase::WarmUp,
+            settling: false,
             exploit: EXPLOIT_MIN,
             last: None,
             rival: Duration::ZERO,
@@ -447,6 +460,14 @@ impl Adapt {
         };
         self.spent += end.duration_since(from);
         self.last_end = Some(end);
+        if self.settling {
+            if self.runs >= SETTLE_RUNS || self.spent >= SETTLE_TIME {
+                self.settling = false;
+                self.runs = 0;
+                self.spent = Duration::ZERO;
+            }
+            return;
+        }
         let (len, cap) = match self.phase {
             Phase::WarmUp | Phase::Probe { .. } => (PROBE_WINDOW, PROBE_TIME),
             Phase::Exploit(_) => (WINDOW, WINDOW_TIME),
@@ -456,6 +477,7 @@ impl Adapt {
         }
         // The probes may end after different numbers of runs: compare time per run.
         let spent = std::mem::take(&mut self.spent) / std::mem::take(&mut self.runs);
+        let before = self.mode;
         self.phase = match self.phase {
             Phase::WarmUp => self.probe(),
             Phase::Probe { i, mut times } => {
@@ -477,6 +499,8 @@ impl Adapt {
             Phase::Exploit(0) => self.probe(),
             Phase::Exploit(n) => Phase::Exploit(n - 1),
         };
+        self.settling = matches!(self.phase, Phase::Probe { .. })
+            && (before == Mode::Solo) != (self.mode == Mode::Solo);
     }
 
     /// The end of a probe: the fastest mode, the incumbent counting `1 − MARGIN` of its time
@@ -701,6 +725,38 @@ mod tests {
         assert!(
             solo <= 2 * WINDOW as u64 + probes && park <= probes,
             "{park} parked, {solo} solo runs"
+        );
+    }
+
+    /// The first runs after the work moves between the cores (solo after a hand-off, or the
+    /// reverse) are slow while each core's half of the weights moves back into its L2: here
+    /// the first 48 runs take three times as long. A hand-off window that counted them, ended
+    /// early against solo, would lose to solo; uncounted, the quiet machine hands off but for
+    /// the probes.
+    #[test]
+    fn moving_the_work_between_the_cores_does_not_decide_a_probe() {
+        let us = Duration::from_micros;
+        let mut a = Adapt::new();
+        let go = |runs, _| runs < 100 * WINDOW;
+        let mut last = Mode::Spin;
+        let mut since = 0u32;
+        let ([spin, park, solo], _) = feed(&mut a, go, |mode, _| {
+            if (mode == Mode::Solo) != (last == Mode::Solo) {
+                since = 0;
+            }
+            last = mode;
+            since += 1;
+            let base = match mode {
+                Mode::Spin => us(20),
+                Mode::Park => us(26),
+                Mode::Solo => us(30),
+            };
+            if since <= 48 { 3 * base } else { base }
+        });
+        let probes = 8 * PROBE_WINDOW as u64;
+        assert!(
+            solo <= probes && park <= probes,
+            "{spin} spinning, {park} parked, {solo} solo runs"
         );
     }
 
