@@ -245,7 +245,9 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
 /// l7))`, then the k tail's chain, then `+ C` when accumulating, whichever tile it falls in. The
 /// shapes reach the 4 × 3 tiles (the assembly one), the 4 × 2 and 4 × 1 tiles of the last
 /// columns, the last rows, and k with and without a tail, in stacks of 2 and 3 whose split
-/// between the cores cuts a group at a column that is not a multiple of 3.
+/// between the cores cuts a group at a column that is not a multiple of 3; and k under 8 (the
+/// output layers' input gradients, k = 1 and 3), which the broadcast kernel takes (on a
+/// transposed B where k > 1) and must sum as the same chain.
 #[test]
 fn input_gradients_sum_every_element_as_lanes_then_tail() {
     let mut seed = 2900;
@@ -256,6 +258,10 @@ fn input_gradients_sum_every_element_as_lanes_then_tail() {
             (3, 7, 13, 33),
             (2, 5, 3, 8),
             (3, 9, 12, 7),
+            (3, 8, 256, 1),
+            (1, 8, 256, 3),
+            (2, 5, 19, 1),
+            (3, 6, 27, 5),
         ] {
             for accumulate in [false, true] {
                 seed += 1;

@@ -62,7 +62,8 @@ const GRAD_BLOCK_LEN: usize = 2048;
 /// `out[kk·n + j] = b[j·ld + kk]` for j < n, kk < k, in 16 × 16 blocks.
 ///
 /// # Safety
-/// `b` addresses n rows of k elements with stride `ld`; the CPU supports AVX-512F.
+/// `b` addresses n rows of k elements with stride `ld`; the CPU supports AVX-512F where k ≥ 16
+/// (narrower B goes through the scalar copy alone).
 #[cfg(target_arch = "x86_64")]
 unsafe fn transpose(b: *const f32, ld: usize, n: usize, k: usize, out: &mut CpuBuf) {
     out.make_room(n * k);
@@ -108,6 +109,51 @@ struct Sub {
     acc: bool,
 }
 
+/// A broadcast kernel's signature (`small_gemm::gemm_nn`, `small_gemm512::gemm_nn`).
+#[cfg(target_arch = "x86_64")]
+type NnKernel = unsafe fn(
+    usize,
+    usize,
+    usize,
+    *const f32,
+    usize,
+    usize,
+    *const f32,
+    usize,
+    *mut f32,
+    usize,
+    bool,
+);
+
+/// `s` (an `A·Bᵀ`, `s.rsb == 1`) through the broadcast kernel `nn` on this thread's transposed
+/// copy of B.
+///
+/// # Safety
+/// As [`run_sub`]; the CPU supports what `nn` and [`transpose`] need.
+#[cfg(target_arch = "x86_64")]
+unsafe fn on_transposed_b(s: &Sub, nn: NnKernel) {
+    TRANSPOSED.with(|t| {
+        let mut t = t.borrow_mut();
+        // SAFETY: as the caller guarantees.
+        unsafe {
+            transpose(s.b, s.csb, s.n, s.k, &mut t);
+            nn(
+                s.m,
+                s.n,
+                s.k,
+                s.a,
+                s.rsa,
+                s.csa,
+                t.as_ptr(),
+                s.n,
+                s.c,
+                s.ldc,
+                s.acc,
+            )
+        }
+    })
+}
+
 /// Runs one sub-product with the fastest kernel for its shape.
 ///
 /// # Safety
@@ -132,23 +178,7 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
                 // (the input gradient of a 1-wide output layer, an outer product), where the
                 // dot-product kernel spends a 16-way reduction on every single product; both
                 // kernels round each product once there, so the bits are the same.
-                return TRANSPOSED.with(|t| {
-                    let mut t = t.borrow_mut();
-                    transpose(s.b, s.csb, s.n, s.k, &mut t);
-                    super::small_gemm512::gemm_nn(
-                        s.m,
-                        s.n,
-                        s.k,
-                        s.a,
-                        s.rsa,
-                        s.csa,
-                        t.as_ptr(),
-                        s.n,
-                        s.c,
-                        s.ldc,
-                        s.acc,
-                    )
-                });
+                return on_transposed_b(s, super::small_gemm512::gemm_nn);
             } else if s.rsb == 1 && s.csa == 1 {
                 return super::small_gemm512::gemm_nt(
                     s.m, s.n, s.k, s.a, s.rsa, s.b, s.csb, s.c, s.ldc, s.acc,
@@ -167,6 +197,14 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
                 return super::small_gemm::gemm_nn(
                     s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
                 );
+            } else if thin && s.rsb == 1 && s.csa == 1 && s.k < 8 {
+                // Under one vector of k (the input gradient of the actor's 3-wide output layer;
+                // k = 1 took the branch above) the dot-product kernel has no lanes to fill and
+                // sums every element in a scalar loop. The broadcast kernel on a transposed copy
+                // of B computes the same chain (FMAs over k in order from zero, then `+ C`; the
+                // dot-product kernel's zero lanes add +0.0 to a chain that cannot be −0.0) eight
+                // columns at a time.
+                return on_transposed_b(s, super::small_gemm::gemm_nn);
             } else if thin && s.rsb == 1 && s.csa == 1 {
                 return super::small_gemm::gemm_nt(
                     s.m, s.n, s.k, s.a, s.rsa, s.b, s.csb, s.c, s.ldc, s.acc,
