@@ -197,7 +197,7 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
                 return super::small_gemm::gemm_nn(
                     s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
                 );
-            } else if thin && s.rsb == 1 && s.csa == 1 && s.k < 8 {
+            } else if s.rsb == 1 && s.csa == 1 && s.k < 8 {
                 // Under one vector of k (the input gradient of the actor's 3-wide output layer;
                 // k = 1 took the branch above) the dot-product kernel has no lanes to fill and
                 // sums every element in a scalar loop. The broadcast kernel on a transposed copy

@@ -16,6 +16,84 @@
 
 use std::arch::x86_64::*;
 
+/// Twelve FMA chains, four rows of A × three vectors of B, in assembly (see [`Nn::tile4x24`]
+/// for why not intrinsics): `$n` steps, each loading B's three vectors at `[{bp}]`, `$b1` and
+/// `$b2`, then each row's A operand with `$a_load` at `ap + r·a_row` and three FMAs into that
+/// row's accumulators, then advancing `ap` by `a_step` and `bp` by `b_step` (strides in
+/// bytes). The B addresses are the caller's so that a fixed stride stays an immediate offset
+/// (a register index cost the forward tile 3% on a Zen 3); operands they name follow the rest.
+/// Evaluates to the accumulators, `[row][vector]`, zero when `$n` is 0. The caller guarantees
+/// that every address read lies inside its operands and that AVX2 and FMA exist.
+macro_rules! fma_tile_4x3 {
+    ($a_load:literal, b1: $b1:literal, b2: $b2:literal, n: $n:expr, ap: $ap:expr,
+     a_row: $a_row:expr, a_step: $a_step:expr, bp: $bp:expr, b_step: $b_step:expr
+     $(, $extra:ident = $extra_val:expr)*) => {{
+        let [mut c00, mut c01, mut c02, mut c10, mut c11, mut c12] = [_mm256_setzero_ps(); 6];
+        let [mut c20, mut c21, mut c22, mut c30, mut c31, mut c32] = [_mm256_setzero_ps(); 6];
+        let n: usize = $n;
+        if n > 0 {
+            let a_row: usize = $a_row;
+            std::arch::asm!(
+                "2:",
+                "vmovups {b0}, ymmword ptr [{bp}]",
+                concat!("vmovups {b1}, ymmword ptr ", $b1),
+                concat!("vmovups {b2}, ymmword ptr ", $b2),
+                concat!($a_load, " {t}, [{ap}]"),
+                "vfmadd231ps {c00}, {t}, {b0}",
+                "vfmadd231ps {c01}, {t}, {b1}",
+                "vfmadd231ps {c02}, {t}, {b2}",
+                concat!($a_load, " {t}, [{ap} + {rs}]"),
+                "vfmadd231ps {c10}, {t}, {b0}",
+                "vfmadd231ps {c11}, {t}, {b1}",
+                "vfmadd231ps {c12}, {t}, {b2}",
+                concat!($a_load, " {t}, [{ap} + {rs}*2]"),
+                "vfmadd231ps {c20}, {t}, {b0}",
+                "vfmadd231ps {c21}, {t}, {b1}",
+                "vfmadd231ps {c22}, {t}, {b2}",
+                concat!($a_load, " {t}, [{ap} + {rs3}]"),
+                "vfmadd231ps {c30}, {t}, {b0}",
+                "vfmadd231ps {c31}, {t}, {b1}",
+                "vfmadd231ps {c32}, {t}, {b2}",
+                "add {ap}, {astep}",
+                "add {bp}, {bstep}",
+                "dec {n}",
+                "jnz 2b",
+                ap = inout(reg) $ap => _,
+                bp = inout(reg) $bp => _,
+                n = inout(reg) n => _,
+                rs = in(reg) a_row,
+                rs3 = in(reg) 3 * a_row,
+                astep = in(reg) $a_step,
+                bstep = in(reg) $b_step,
+                $($extra = in(reg) $extra_val,)*
+                b0 = out(ymm_reg) _,
+                b1 = out(ymm_reg) _,
+                b2 = out(ymm_reg) _,
+                t = out(ymm_reg) _,
+                c00 = inout(ymm_reg) c00,
+                c01 = inout(ymm_reg) c01,
+                c02 = inout(ymm_reg) c02,
+                c10 = inout(ymm_reg) c10,
+                c11 = inout(ymm_reg) c11,
+                c12 = inout(ymm_reg) c12,
+                c20 = inout(ymm_reg) c20,
+                c21 = inout(ymm_reg) c21,
+                c22 = inout(ymm_reg) c22,
+                c30 = inout(ymm_reg) c30,
+                c31 = inout(ymm_reg) c31,
+                c32 = inout(ymm_reg) c32,
+                options(nostack, readonly),
+            );
+        }
+        [
+            [c00, c01, c02],
+            [c10, c11, c12],
+            [c20, c21, c22],
+            [c30, c31, c32],
+        ]
+    }};
+}
+
 /// `C[m×n] (+)= A · B`, A addressed as `a[i·rsa + kk·csa]`, B as `b[kk·ldb + j]`, C as
 /// `c[i·ldc + j]`.
 ///
@@ -511,71 +589,22 @@ impl Nn {
     #[target_feature(enable = "avx2,fma")]
     #[inline]
     unsafe fn tile4x24(&self, i: usize, j: usize) {
-        let [mut c00, mut c01, mut c02, mut c10, mut c11, mut c12] = [_mm256_setzero_ps(); 6];
-        let [mut c20, mut c21, mut c22, mut c30, mut c31, mut c32] = [_mm256_setzero_ps(); 6];
-        if self.k > 0 {
-            // SAFETY: reads rows i..i + 4 of A (k elements each) and k rows of 24 columns of B,
-            // as the caller guarantees; writes only the registers named; AVX2 and FMA as the
-            // caller guarantees.
-            unsafe {
-                std::arch::asm!(
-                    "2:",
-                    "vmovups {b0}, ymmword ptr [{bp}]",
-                    "vmovups {b1}, ymmword ptr [{bp} + 32]",
-                    "vmovups {b2}, ymmword ptr [{bp} + 64]",
-                    "vbroadcastss {t}, dword ptr [{ap}]",
-                    "vfmadd231ps {c00}, {t}, {b0}",
-                    "vfmadd231ps {c01}, {t}, {b1}",
-                    "vfmadd231ps {c02}, {t}, {b2}",
-                    "vbroadcastss {t}, dword ptr [{ap} + {rs}]",
-                    "vfmadd231ps {c10}, {t}, {b0}",
-                    "vfmadd231ps {c11}, {t}, {b1}",
-                    "vfmadd231ps {c12}, {t}, {b2}",
-                    "vbroadcastss {t}, dword ptr [{ap} + {rs}*2]",
-                    "vfmadd231ps {c20}, {t}, {b0}",
-                    "vfmadd231ps {c21}, {t}, {b1}",
-                    "vfmadd231ps {c22}, {t}, {b2}",
-                    "vbroadcastss {t}, dword ptr [{ap} + {rs3}]",
-                    "vfmadd231ps {c30}, {t}, {b0}",
-                    "vfmadd231ps {c31}, {t}, {b1}",
-                    "vfmadd231ps {c32}, {t}, {b2}",
-                    "add {ap}, {cs}",
-                    "add {bp}, {ldb}",
-                    "dec {n}",
-                    "jnz 2b",
-                    ap = inout(reg) self.ap.add(i * self.rsa) => _,
-                    bp = inout(reg) self.bp.add(j) => _,
-                    n = inout(reg) self.k => _,
-                    rs = in(reg) self.rsa * 4,
-                    rs3 = in(reg) self.rsa * 12,
-                    cs = in(reg) self.csa * 4,
-                    ldb = in(reg) self.ldb * 4,
-                    b0 = out(ymm_reg) _,
-                    b1 = out(ymm_reg) _,
-                    b2 = out(ymm_reg) _,
-                    t = out(ymm_reg) _,
-                    c00 = inout(ymm_reg) c00,
-                    c01 = inout(ymm_reg) c01,
-                    c02 = inout(ymm_reg) c02,
-                    c10 = inout(ymm_reg) c10,
-                    c11 = inout(ymm_reg) c11,
-                    c12 = inout(ymm_reg) c12,
-                    c20 = inout(ymm_reg) c20,
-                    c21 = inout(ymm_reg) c21,
-                    c22 = inout(ymm_reg) c22,
-                    c30 = inout(ymm_reg) c30,
-                    c31 = inout(ymm_reg) c31,
-                    c32 = inout(ymm_reg) c32,
-                    options(nostack, readonly),
-                );
-            }
-        }
-        let c = [
-            [c00, c01, c02],
-            [c10, c11, c12],
-            [c20, c21, c22],
-            [c30, c31, c32],
-        ];
+        // SAFETY: reads rows i..i + 4 of A (k elements each, `csa` apart) and k rows of 24
+        // columns of B from column j, as the caller guarantees; AVX2 and FMA as the caller
+        // guarantees.
+        let c = unsafe {
+            fma_tile_4x3!(
+                "vbroadcastss",
+                b1: "[{bp} + 32]",
+                b2: "[{bp} + 64]",
+                n: self.k,
+                ap: self.ap.add(i * self.rsa),
+                a_row: self.rsa * 4,
+                a_step: self.csa * 4,
+                bp: self.bp.add(j),
+                b_step: self.ldb * 4
+            )
+        };
         // SAFETY: rows i..i + 4, columns j..j + 24 of C, as the caller guarantees.
         unsafe { self.store(c, i, j) };
     }
@@ -910,71 +939,22 @@ impl TileNt {
     #[target_feature(enable = "avx2,fma")]
     #[inline]
     unsafe fn tile4x3(&self, i: usize, j: usize) {
-        let [mut s00, mut s01, mut s02, mut s10, mut s11, mut s12] = [_mm256_setzero_ps(); 6];
-        let [mut s20, mut s21, mut s22, mut s30, mut s31, mut s32] = [_mm256_setzero_ps(); 6];
-        let chunks = self.k / 8;
-        if chunks > 0 {
-            // SAFETY: reads the first 8 · chunks elements of rows i..i + 4 of A and of rows
-            // j..j + 3 of B, as the caller guarantees; writes only the registers named; AVX2
-            // and FMA as the caller guarantees.
-            unsafe {
-                std::arch::asm!(
-                    "2:",
-                    "vmovups {b0}, ymmword ptr [{bp}]",
-                    "vmovups {b1}, ymmword ptr [{bp} + {ldb}]",
-                    "vmovups {b2}, ymmword ptr [{bp} + {ldb}*2]",
-                    "vmovups {t}, ymmword ptr [{ap}]",
-                    "vfmadd231ps {s00}, {t}, {b0}",
-                    "vfmadd231ps {s01}, {t}, {b1}",
-                    "vfmadd231ps {s02}, {t}, {b2}",
-                    "vmovups {t}, ymmword ptr [{ap} + {lda}]",
-                    "vfmadd231ps {s10}, {t}, {b0}",
-                    "vfmadd231ps {s11}, {t}, {b1}",
-                    "vfmadd231ps {s12}, {t}, {b2}",
-                    "vmovups {t}, ymmword ptr [{ap} + {lda}*2]",
-                    "vfmadd231ps {s20}, {t}, {b0}",
-                    "vfmadd231ps {s21}, {t}, {b1}",
-                    "vfmadd231ps {s22}, {t}, {b2}",
-                    "vmovups {t}, ymmword ptr [{ap} + {lda3}]",
-                    "vfmadd231ps {s30}, {t}, {b0}",
-                    "vfmadd231ps {s31}, {t}, {b1}",
-                    "vfmadd231ps {s32}, {t}, {b2}",
-                    "add {ap}, 32",
-                    "add {bp}, 32",
-                    "dec {n}",
-                    "jnz 2b",
-                    ap = inout(reg) self.ap.add(i * self.lda) => _,
-                    bp = inout(reg) self.bp.add(j * self.ldb) => _,
-                    n = inout(reg) chunks => _,
-                    lda = in(reg) self.lda * 4,
-                    lda3 = in(reg) self.lda * 12,
-                    ldb = in(reg) self.ldb * 4,
-                    b0 = out(ymm_reg) _,
-                    b1 = out(ymm_reg) _,
-                    b2 = out(ymm_reg) _,
-                    t = out(ymm_reg) _,
-                    s00 = inout(ymm_reg) s00,
-                    s01 = inout(ymm_reg) s01,
-                    s02 = inout(ymm_reg) s02,
-                    s10 = inout(ymm_reg) s10,
-                    s11 = inout(ymm_reg) s11,
-                    s12 = inout(ymm_reg) s12,
-                    s20 = inout(ymm_reg) s20,
-                    s21 = inout(ymm_reg) s21,
-                    s22 = inout(ymm_reg) s22,
-                    s30 = inout(ymm_reg) s30,
-                    s31 = inout(ymm_reg) s31,
-                    s32 = inout(ymm_reg) s32,
-                    options(nostack, readonly),
-                );
-            }
-        }
-        let s = [
-            [s00, s01, s02],
-            [s10, s11, s12],
-            [s20, s21, s22],
-            [s30, s31, s32],
-        ];
+        // SAFETY: reads the first 8 · (k / 8) elements of rows i..i + 4 of A and of rows
+        // j..j + 3 of B, as the caller guarantees; AVX2 and FMA as the caller guarantees.
+        let s = unsafe {
+            fma_tile_4x3!(
+                "vmovups",
+                b1: "[{bp} + {bv}]",
+                b2: "[{bp} + {bv}*2]",
+                n: self.k / 8,
+                ap: self.ap.add(i * self.lda),
+                a_row: self.lda * 4,
+                a_step: 32usize,
+                bp: self.bp.add(j * self.ldb),
+                b_step: 32usize,
+                bv = self.ldb * 4
+            )
+        };
         // SAFETY: as the caller guarantees.
         unsafe { self.finish(s, i, j) };
     }
