@@ -279,10 +279,7 @@ fn input_gradients_sum_every_element_as_lanes_then_tail() {
                 for g in 0..groups {
                     for i in 0..m {
                         for j in 0..n {
-                            let prod = |kk| {
-                                let (av, bv) = operands(&mm, (&a, &b), g, i, j, kk);
-                                (av, bv)
-                            };
+                            let prod = |kk| operands(&mm, (&a, &b), g, i, j, kk);
                             let l: Vec<f32> = (0..8)
                                 .map(|lane| {
                                     (lane..k8).step_by(8).fold(0f32, |s, kk| {
