@@ -206,6 +206,8 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
             (7, 112, 9, false),
             (3, 50, 5, false),
             (8, 19, 7, false),
+            // Row-lane tiles of 4 and 3 columns side by side.
+            (8, 7, 30, false),
             (13, 21, 20, false),
             // From 64 rows on, forward products are summed whole and split by rows (a batch-256
             // critic's 1-wide output, an actor's 3-wide one, through the row-lane tiles).

@@ -665,7 +665,10 @@ impl Nn {
         }
     }
 
-    /// `R` row vectors from row `i`, columns `j0..j1` in tiles of up to `8 / R` columns.
+    /// `R` row vectors from row `i`, columns `j0..j1` in tiles of up to `8 / R` columns. An
+    /// actor's 3-wide output is one tile of three: as tiles of two and one, each pass re-read and
+    /// re-transposed A and ran its chains 256 FMAs deep alone (1.5–2.0 µs a batch-8 call on a
+    /// Zen 3, 1.1–1.3 as one tile).
     ///
     /// # Safety
     /// As [`Nn::lanes`].
@@ -673,7 +676,7 @@ impl Nn {
     unsafe fn lanes_over<const R: usize>(&self, i: usize, j0: usize, j1: usize) {
         let mut j = j0;
         while j < j1 {
-            let w = [8, 4, 2, 1]
+            let w = [8, 4, 3, 2, 1]
                 .into_iter()
                 .find(|&w| w * R <= 8 && w <= j1 - j)
                 .unwrap_or(1);
@@ -682,6 +685,7 @@ impl Nn {
                 match w {
                     8 => self.lanes_tile::<R, 8>(i, j),
                     4 => self.lanes_tile::<R, 4>(i, j),
+                    3 => self.lanes_tile::<R, 3>(i, j),
                     2 => self.lanes_tile::<R, 2>(i, j),
                     _ => self.lanes_tile::<R, 1>(i, j),
                 }
