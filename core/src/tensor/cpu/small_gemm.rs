@@ -667,7 +667,7 @@ impl Nn {
 
     /// `R` row vectors from row `i`, columns `j0..j1` in tiles of up to `8 / R` columns. An
     /// actor's 3-wide output is one tile of three: as tiles of two and one, each pass re-read and
-    /// re-transposed A and ran its chains 256 FMAs deep alone (1.5–2.0 µs a batch-8 call on a
+    /// re-transposed A and ran its chains 256 FMAs deep alone (1.4–2.0 µs a batch-8 call on a
     /// Zen 3, 1.1–1.3 as one tile).
     ///
     /// # Safety
