@@ -624,9 +624,10 @@ fn adam_matches_torch_semantics() {
     assert!((p[2] as f64 - pr[2]).abs() < 1e-6);
 }
 
-/// The SIMD Adam paths (square root and division from refined hardware estimates) against
-/// torch's formulas in f64, on arrays long enough for whole vectors plus a tail, with zero
-/// gradients (v = 0, where v·rsqrt(v) must give 0, not NaN) and gradients of every scale.
+/// The SIMD Adam paths (the division, and with AVX-512 the square root, from refined hardware
+/// estimates; AVX2's moments in `lerp` form) against torch's formulas in f64, on arrays long
+/// enough for whole vectors plus a tail, with zero gradients (v = 0, where v·rsqrt(v) must give
+/// 0, not NaN) and gradients of every scale.
 #[test]
 fn simd_adam_matches_torch_semantics() {
     let n = 16 * 70 + 7;

@@ -7,14 +7,13 @@
 //!
 //! Written as torch's single-tensor path, Adam is bound by the divider, not by memory: a square
 //! root and two divisions per element cost ~11 cycles per 8 lanes on these cores, which made the
-//! optimiser a quarter of a batch-8 training step. The SIMD paths below keep the formula but take
-//! the square root as `v · rsqrt(v)` and the division as a reciprocal, each from the hardware
-//! estimate refined by one Newton step, so they run on the FMA units (relative error ≈ 1e-7, a few
-//! ulp of the update; the scalar path is exact). They also fuse the moments' multiply-adds and
-//! take the Newton step on the root rather than on its reciprocal: three operations fewer per
-//! vector, about 1% of a whole training step at batch 8 (0.8% on one thread, 2.4% on two, by
-//! in-process A/B on a Zen 4 EPYC) and even at batch 256, where the product dominates. One binary
-//! on one CPU gives the same bits every run, which is what `--resume` needs.
+//! optimiser a quarter of a batch-8 training step. The SIMD paths below keep the formula and
+//! take the division as a reciprocal from the hardware estimate refined by one Newton step, so it
+//! runs on the FMA units (relative error ≈ 1e-7, a few ulp of the update; the scalar path is
+//! exact). The AVX-512 path takes the square root the same way (`v · rsqrt(v)`, refined); the
+//! AVX2 path takes the exact `vsqrtps`, whose latency is its cost there, and reorders the rest
+//! to shorten each vector's chain (see `step8`). One binary on one CPU gives the same bits every
+//! run, which is what `--resume` needs.
 //!
 //! Moments below 1e-30 are flushed to zero: a dead unit's m decays by 0.9 a step into subnormal
 //! floats within a few hundred steps, which cost ~100 cycles each on x86 (Adam took 70% of a
@@ -282,14 +281,13 @@ unsafe fn adam_avx512(
 #[cfg(target_arch = "x86_64")]
 #[derive(Clone, Copy)]
 struct Lanes8 {
-    b1: std::arch::x86_64::__m256,
     c1: std::arch::x86_64::__m256,
-    b2: std::arch::x86_64::__m256,
     c2: std::arch::x86_64::__m256,
     tiny: std::arch::x86_64::__m256,
-    eps: std::arch::x86_64::__m256,
-    step: std::arch::x86_64::__m256,
-    inv_bc2: std::arch::x86_64::__m256,
+    /// `eps · sqrt(1 − β2^t)`: the root's bias correction moved out of the denominator.
+    eps_s: std::arch::x86_64::__m256,
+    /// `lr · sqrt(1 − β2^t) / (1 − β1^t)`.
+    step_s: std::arch::x86_64::__m256,
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -301,25 +299,37 @@ impl Lanes8 {
         use std::arch::x86_64::*;
         let Consts { b1, b2, .. } = *st;
         Lanes8 {
-            b1: _mm256_set1_ps(b1),
             c1: _mm256_set1_ps(1.0 - b1),
-            b2: _mm256_set1_ps(b2),
             c2: _mm256_set1_ps(1.0 - b2),
             tiny: _mm256_set1_ps(TINY),
-            eps: _mm256_set1_ps(st.eps),
-            step: _mm256_set1_ps(st.step),
-            inv_bc2: _mm256_set1_ps(st.inv_bc2),
+            eps_s: _mm256_set1_ps(st.eps / st.inv_bc2),
+            step_s: _mm256_set1_ps(st.step / st.inv_bc2),
         }
     }
 }
 
 /// One Adam update of `N` vectors of 8 parameters starting at element `i`, each operation
-/// applied to all `N` before the next, as [`step16`] does and for the same reason: one vector's
-/// chain of ~20 dependent operations leaves the FMA units idle, `N` side by side keep them
-/// busier. A flat pass over 262,144 parameters on one Zen 4 core with the AVX2 kernels forced:
-/// 0.39 ns a parameter one vector at a time, 0.38 two, 0.355 four, 0.363 eight. The hardware
-/// estimates have 12 bits; one Newton step brings them to ~22. Every lane gets the same
-/// operations in the same order whatever `N` is, so the bits are those of one vector at a time.
+/// applied to all `N` before the next. Every lane gets the same operations in the same order
+/// whatever `N` is, so the bits are those of one vector at a time.
+///
+/// On a Zen 3 this loop was bound by its chain's latency, not by a unit or by memory: with L1
+/// data, dropping the root from a first version of this kernel made the loop 0.78× as long, the
+/// flush masks 0.86× and the Newton step 0.90×, while four vectors a call beat two and eight. A vector's chain
+/// of ~45 cycles fills the FP scheduler with operations waiting for their inputs, which leaves
+/// room for only about four vectors in flight. So the chain is made short:
+/// - the root is `vsqrtps` (exact, 14 cycles, on the divider beside the FMA pipes) of v as
+///   computed, before the flush: a v under 1e-30 has a root under 1e-15, far under `eps_s`,
+///   and adds nothing to the denominator;
+/// - the root's bias correction is moved into the constants (`eps_s`, `step_s`), so the
+///   denominator is one add;
+/// - the moments are updated as `m + (1 − β1)(g − m)` (torch's `lerp`) and `v + (1 − β2)(g² − v)`;
+/// - the step factor meets q while the Newton term `2 − d·q` is formed, and the last product is
+///   fused into the subtraction from p.
+///
+/// Measured on one Zen 3 core, with L1 data: 7.5 cycles a vector, against 9.6 for the kernel
+/// before (an rsqrt estimate and a Newton step for the root, then `fma(s, 1/sqrt(1 − β2^t), eps)`).
+/// In a batch-8 step's fused critic updates: 0.32 and 0.37–0.39 ns a parameter (plain, with the
+/// soft update), against 0.37–0.42 and 0.43–0.49 (three profiled runs of each build in turns).
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA; `i + 8 N` is within every slice's length.
@@ -332,7 +342,6 @@ unsafe fn step8<const N: usize>(
     i: usize,
 ) {
     use std::arch::x86_64::*;
-    let half = _mm256_set1_ps(0.5);
     let two = _mm256_set1_ps(2.0);
     let sign = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
     let at = |j: usize| i + 8 * j;
@@ -340,46 +349,40 @@ unsafe fn step8<const N: usize>(
     unsafe {
         let g: [__m256; N] = std::array::from_fn(|j| _mm256_loadu_ps(gp.add(at(j))));
         let mn: [__m256; N] = std::array::from_fn(|j| {
-            _mm256_fmadd_ps(
-                k.b1,
-                _mm256_loadu_ps(mp.add(at(j))),
-                _mm256_mul_ps(k.c1, g[j]),
-            )
+            let m = _mm256_loadu_ps(mp.add(at(j)));
+            _mm256_fmadd_ps(k.c1, _mm256_sub_ps(g[j], m), m)
         });
         let vn: [__m256; N] = std::array::from_fn(|j| {
-            _mm256_fmadd_ps(
-                k.b2,
-                _mm256_loadu_ps(vp.add(at(j))),
-                _mm256_mul_ps(_mm256_mul_ps(k.c2, g[j]), g[j]),
-            )
+            let v = _mm256_loadu_ps(vp.add(at(j)));
+            _mm256_fmadd_ps(k.c2, _mm256_fmsub_ps(g[j], g[j], v), v)
         });
-        // Keep where |m| ≥ tiny (andnot of the "small" mask).
+        // Keep where |m| ≥ tiny (andnot of the "small" mask), and v where v ≥ tiny.
         let mn: [__m256; N] = std::array::from_fn(|j| {
             let small = _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(mn[j], sign), k.tiny);
             _mm256_andnot_ps(small, mn[j])
         });
-        let live: [__m256; N] = std::array::from_fn(|j| _mm256_cmp_ps::<_CMP_GE_OQ>(vn[j], k.tiny));
-        let vn: [__m256; N] = std::array::from_fn(|j| _mm256_and_ps(live[j], vn[j]));
+        let vraw = vn;
+        let vn: [__m256; N] = std::array::from_fn(|j| {
+            _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(vn[j], k.tiny), vn[j])
+        });
         for j in 0..N {
             _mm256_storeu_ps(mp.add(at(j)), mn[j]);
             _mm256_storeu_ps(vp.add(at(j)), vn[j]);
         }
-        // As `step16`: the Newton step taken on the root.
-        let r: [__m256; N] =
-            std::array::from_fn(|j| _mm256_and_ps(live[j], _mm256_rsqrt_ps(vn[j])));
-        let s0: [__m256; N] = std::array::from_fn(|j| _mm256_mul_ps(vn[j], r[j]));
-        let s: [__m256; N] = std::array::from_fn(|j| {
-            let hr = _mm256_mul_ps(half, r[j]);
-            _mm256_fmadd_ps(s0[j], _mm256_fnmadd_ps(s0[j], hr, half), s0[j])
-        });
-        let denom: [__m256; N] = std::array::from_fn(|j| _mm256_fmadd_ps(s[j], k.inv_bc2, k.eps));
+        // The root of v before the flush: below 1e-30 it is under 1e-15, so far under eps_s
+        // that the flush cannot change the sum, and the root's 14 cycles no longer wait for it.
+        let denom: [__m256; N] =
+            std::array::from_fn(|j| _mm256_add_ps(_mm256_sqrt_ps(vraw[j]), k.eps_s));
+        // The reciprocal q from the hardware estimate (12 bits) and one Newton step (~22):
+        // p − s·m·q·(2 − d·q), the step's factor taken with q while the Newton term is formed
+        // and the last product fused into the subtraction.
         let q: [__m256; N] = std::array::from_fn(|j| _mm256_rcp_ps(denom[j]));
-        let q: [__m256; N] =
-            std::array::from_fn(|j| _mm256_mul_ps(q[j], _mm256_fnmadd_ps(denom[j], q[j], two)));
+        let sq: [__m256; N] =
+            std::array::from_fn(|j| _mm256_mul_ps(_mm256_mul_ps(k.step_s, mn[j]), q[j]));
+        let e: [__m256; N] = std::array::from_fn(|j| _mm256_fnmadd_ps(denom[j], q[j], two));
         for j in 0..N {
-            let upd = _mm256_mul_ps(_mm256_mul_ps(k.step, mn[j]), q[j]);
             let p = pp.add(at(j));
-            _mm256_storeu_ps(p, _mm256_sub_ps(_mm256_loadu_ps(p), upd));
+            _mm256_storeu_ps(p, _mm256_fnmadd_ps(sq[j], e[j], _mm256_loadu_ps(p)));
         }
     }
 }
