@@ -186,7 +186,8 @@ fn stacked_products_give_each_group_its_lone_bits() {
 }
 
 /// On the AVX2 kernels, every element of a thin `op(A)·B` product is one chain of f32 FMAs over
-/// k in order from zero (a forward product's two halves of k each so, then added), then `+ C`
+/// k in order from zero (a forward product's two halves of k each so, then added, where it has
+/// under 64 rows and k of at least 32), then `+ C`
 /// when accumulating: whichever tile computes it. The shapes put elements in the 4 × 16 tiles,
 /// the narrower tiles of the last rows, the row-lane tiles of the last columns (eight rows a
 /// vector, and four vectors a tile for a weight gradient's Aᵀ) and the scalar corner, on one
@@ -203,6 +204,9 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
             // 64 columns are two 24-wide strips and one 16-wide, 112 four and one.
             (8, 256, 256, false),
             (8, 64, 20, false),
+            // A batch-8 critic stack's first layer (12 inputs): under 32 of k, summed whole and
+            // split by rows.
+            (8, 256, 12, false),
             (7, 112, 9, false),
             (3, 50, 5, false),
             (8, 19, 7, false),
@@ -228,9 +232,9 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
                     accumulate,
                     ..MatMul::new(2, m, n, k)
                 };
-                // Forward products with few rows (under 64) are summed in two halves of k
-                // (`matmul`'s notes on thin forward products).
-                let halves = if a_t || m >= 64 {
+                // Forward products with few rows (under 64) over a k of 32 or more are summed in
+                // two halves of k (`matmul`'s notes on thin forward products).
+                let halves = if a_t || m >= 64 || k < 32 {
                     vec![(0, k)]
                 } else {
                     vec![(0, k / 2), (k / 2, k)]

@@ -8,7 +8,8 @@
 //! of every weight, gradient and moment, and only the small activations cross between cores. Every
 //! group's thin forward product is summed over two halves of k (the second into a scratch buffer,
 //! added after), so the cut between the cores falls between halves and no sum depends on the
-//! number of groups. Large-batch forward products split C's rows instead.
+//! number of groups. Large-batch forward products, and thin ones over a short k (a network's
+//! first layer), split C's rows instead.
 //!
 //! With AVX-512 every product goes to the unpacked kernels (at batch 256 they run about twice as
 //! fast as `matrixmultiply`'s packed AVX2 sgemm on one core); with AVX2 thin products do, and
@@ -28,6 +29,12 @@ const SMALL: usize = 32;
 const PARALLEL_FLOPS: u64 = 40_000;
 /// Forward products with at least this many rows split C's rows rather than k.
 const ROW_SPLIT: usize = 64;
+/// Thin forward products over a shorter k split C's rows too, each element one chain over the
+/// whole of k. Their weights are a few KB, so keeping each core on its own half of them gains
+/// nothing, while halves of 6 (a critic's first layer, 12 inputs) spent a tile's stores and a
+/// pass adding the halves on six FMAs an element: a batch-8 critic stack's first layer on a Zen 3
+/// took 2.6 µs a call instead of 3.3 on one thread, 2.1–2.2 instead of 2.9–4.3 on two.
+const HALVES_MIN_K: usize = 32;
 
 /// `A·Bᵀ` sub-products with at least this many rows run on a transposed copy of B (AVX-512).
 #[cfg(target_arch = "x86_64")]
@@ -328,7 +335,7 @@ pub fn batched(
     // sum is then a function of the group's shape alone, so a group computes the same bits in a
     // stack of any size (a stacked agent trains exactly as a lone run of its seed).
     let half = k / 2;
-    let halves = k_split && k > 1;
+    let halves = k_split && k >= HALVES_MIN_K;
     if halves {
         scratch.make_room(groups * c_sz);
     }
