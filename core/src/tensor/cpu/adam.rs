@@ -314,20 +314,22 @@ impl Lanes8 {
 ///
 /// On a Zen 3 this loop was bound by its chain's latency, not by a unit or by memory: with L1
 /// data, dropping the root from a first version of this kernel made the loop 0.78× as long, the
-/// flush masks 0.86× and the Newton step 0.90×, while four vectors a call beat two and eight. A vector's chain
-/// of ~45 cycles fills the FP scheduler with operations waiting for their inputs, which leaves
-/// room for only about four vectors in flight. So the chain is made short:
+/// flush masks 0.86× and the Newton step 0.90×, while four vectors a call beat two and eight.
+/// A vector's chain of ~45 cycles fills the FP scheduler with operations waiting for their
+/// inputs, which leaves room for only about four vectors in flight. So the chain is made short:
 /// - the root is `vsqrtps` (exact, 14 cycles, on the divider beside the FMA pipes) of v as
 ///   computed, before the flush: a v under 1e-30 has a root under 1e-15, far under `eps_s`,
 ///   and adds nothing to the denominator;
 /// - the root's bias correction is moved into the constants (`eps_s`, `step_s`), so the
 ///   denominator is one add;
-/// - the moments are updated as `m + (1 − β1)(g − m)` (torch's `lerp`) and `v + (1 − β2)(g² − v)`;
+/// - the moments are updated as `m + (1 − β1)(g − m)` (torch's `lerp`) and
+///   `v + (1 − β2)(g² − v)`;
 /// - the step factor meets q while the Newton term `2 − d·q` is formed, and the last product is
 ///   fused into the subtraction from p.
 ///
 /// Measured on one Zen 3 core, with L1 data: 7.5 cycles a vector, against 9.6 for the kernel
-/// before (an rsqrt estimate and a Newton step for the root, then `fma(s, 1/sqrt(1 − β2^t), eps)`).
+/// before (an rsqrt estimate and a Newton step for the root, then
+/// `fma(s, 1/sqrt(1 − β2^t), eps)`).
 /// In a batch-8 step's fused critic updates: 0.32 and 0.37–0.39 ns a parameter (plain, with the
 /// soft update), against 0.37–0.42 and 0.43–0.49 (three profiled runs of each build in turns).
 ///
