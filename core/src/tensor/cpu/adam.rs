@@ -318,8 +318,9 @@ impl Lanes8 {
 /// A vector's chain of ~45 cycles fills the FP scheduler with operations waiting for their
 /// inputs, which leaves room for only about four vectors in flight. So the chain is made short:
 /// - the root is `vsqrtps` (exact, 14 cycles, on the divider beside the FMA pipes) of v as
-///   computed, before the flush: a v under 1e-30 has a root under 1e-15, far under `eps_s`,
-///   and adds nothing to the denominator;
+///   computed, before the flush: a v under 1e-30 has a root under 1e-15, against an `eps_s`
+///   of at least 3e-10 (eps·sqrt(1 − β2) at t = 1), so the flush would change the denominator
+///   by under 3e-6 of it, and only where v, and so the update, is that small;
 /// - the root's bias correction is moved into the constants (`eps_s`, `step_s`), so the
 ///   denominator is one add;
 /// - the moments are updated as `m + (1 − β1)(g − m)` (torch's `lerp`) and
@@ -329,9 +330,9 @@ impl Lanes8 {
 ///
 /// Measured on one Zen 3 core, with L1 data: 7.5 cycles a vector, against 9.6 for the kernel
 /// before (an rsqrt estimate and a Newton step for the root, then
-/// `fma(s, 1/sqrt(1 − β2^t), eps)`).
-/// In a batch-8 step's fused critic updates: 0.32 and 0.37–0.39 ns a parameter (plain, with the
-/// soft update), against 0.37–0.42 and 0.43–0.49 (three profiled runs of each build in turns).
+/// `fma(s, 1/sqrt(1 − β2^t), eps)`). In a batch-8 step's fused critic updates: 0.31–0.33 and
+/// 0.37–0.39 ns a parameter (plain, with the soft update), against 0.37–0.42 and 0.43–0.49
+/// (three profiled runs of each build in turns).
 ///
 /// # Safety
 /// The CPU must support AVX2 and FMA; `i + 8 N` is within every slice's length.
@@ -371,8 +372,8 @@ unsafe fn step8<const N: usize>(
             _mm256_storeu_ps(mp.add(at(j)), mn[j]);
             _mm256_storeu_ps(vp.add(at(j)), vn[j]);
         }
-        // The root of v before the flush: below 1e-30 it is under 1e-15, so far under eps_s
-        // that the flush cannot change the sum, and the root's 14 cycles no longer wait for it.
+        // The root of v before the flush (see above: the difference is under 3e-6 of the
+        // denominator, only where v < 1e-30), so the root's 14 cycles do not wait for it.
         let denom: [__m256; N] =
             std::array::from_fn(|j| _mm256_add_ps(_mm256_sqrt_ps(vraw[j]), k.eps_s));
         // The reciprocal q from the hardware estimate (12 bits) and one Newton step (~22):

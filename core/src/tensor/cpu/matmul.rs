@@ -330,8 +330,9 @@ pub fn batched(
         Post::None => {}
     }
     let k_split = !mm.a_t && !mm.b_t && m < ROW_SPLIT;
-    // Thin forward products: every group is summed as two halves of k, the second into its own
-    // scratch block and added after, whether or not the cores split there. The order of every
+    // Thin forward products over k ≥ HALVES_MIN_K: every group is summed as two halves of k, the
+    // second into its own scratch block and added after, whether or not the cores split there
+    // (over a shorter k, by rows, each element whole, as below). The order of every
     // sum is then a function of the group's shape alone, so a group computes the same bits in a
     // stack of any size (a stacked agent trains exactly as a lone run of its seed).
     let half = k / 2;
