@@ -288,27 +288,62 @@ fn tmp(name: &str) -> std::path::PathBuf {
 fn resume_is_bit_identical_to_an_uninterrupted_run() {
     let data = toy(500);
     let rig = RigSpec::preset("puma560").unwrap();
-    for agents in [1, 2] {
-        let cfg = small_cfg(Algo::Mnmd3bc, 60);
+    // Batch 8 takes the target path of two steps at once: resuming at step 24 starts inside
+    // the pair of steps 23 and 24, at 25 with a pair.
+    for (agents, batch, at) in [(1, 32, 25), (2, 32, 25), (1, 8, 24), (2, 8, 24), (1, 8, 25)] {
+        let cfg = TrainConfig {
+            batch,
+            ..small_cfg(Algo::Mnmd3bc, 60)
+        };
         let mut be = Cpu::new();
         let mut full = Trainer::new(&mut be, cfg.clone(), agents, &data, 0.05).unwrap();
         for _ in 0..60 {
             full.step(&mut be);
         }
         let mut first = Trainer::new(&mut be, cfg.clone(), agents, &data, 0.05).unwrap();
-        for _ in 0..25 {
+        for _ in 0..at {
             first.step(&mut be);
         }
-        let ck = tmp(&format!("ck{agents}.safetensors"));
+        let ck = tmp(&format!("ck{agents}-{batch}-{at}.safetensors"));
         first.save_checkpoint(&mut be, &rig, &ck).unwrap();
-        let mut resumed = Trainer::new(&mut be, cfg, agents, &data, 0.05).unwrap();
+        let mut resumed = Trainer::new(&mut be, cfg.clone(), agents, &data, 0.05).unwrap();
         resumed.load_checkpoint(&mut be, &rig, &ck).unwrap();
-        assert_eq!(resumed.step, 25);
+        assert_eq!(resumed.step, at);
         assert_eq!(weights(&resumed), weights(&first));
-        for _ in 25..60 {
+        for _ in at..60 {
             resumed.step(&mut be);
         }
-        assert_eq!(weights(&resumed), weights(&full), "agents = {agents}");
+        let what = format!("agents = {agents}, batch {batch}, resumed at {at}");
+        assert_eq!(weights(&resumed), weights(&full), "{what}");
+        // A trainer that loads a checkpoint at the step it is at takes the target path again
+        // from the loaded targets, not from its own (here halved in the checkpoint's first
+        // target-critic layer).
+        let w: Vec<f32> = first.critic_target.layers[0]
+            .w
+            .iter()
+            .map(|v| v * 0.5)
+            .collect();
+        be.write(&mut first.critic_target.layers[0].w, &w);
+        let ck2 = tmp(&format!("ck{agents}-{batch}-{at}-halved.safetensors"));
+        first.save_checkpoint(&mut be, &rig, &ck2).unwrap();
+        let run_from = |be: &mut Cpu, before: u64| {
+            let mut tr = Trainer::new(be, cfg.clone(), agents, &data, 0.05).unwrap();
+            for _ in 0..before {
+                tr.step(be);
+            }
+            tr.load_checkpoint(be, &rig, &ck2).unwrap();
+            for _ in at..60 {
+                tr.step(be);
+            }
+            weights(&tr)
+        };
+        let fresh = run_from(&mut be, 0);
+        assert_ne!(fresh, weights(&full), "{what}");
+        assert_eq!(
+            run_from(&mut be, at),
+            fresh,
+            "{what}, loaded over a run at that step"
+        );
     }
 }
 
@@ -533,8 +568,9 @@ fn state_encoding_is_stored_with_the_policy_and_old_files_load_raw() {
 }
 
 /// The benchmark's traffic model counts each stack's parameters as the README's formula says:
-/// for the puma560 layout at 256-256 with M = 3 and d = 2, 10.8 MB a step per agent, K times
-/// that for K stacked agents.
+/// for the puma560 layout at 256-256 with M = 3 and d = 2, batch 8, 10.3 MB a step per agent
+/// (the target networks read once for the two steps that share them), K times that for K
+/// stacked agents; 10.8 MB at batch 32, where each step takes its own target path.
 #[test]
 fn the_traffic_model_counts_parameters_per_use() {
     let data = toy(100);
@@ -546,13 +582,22 @@ fn the_traffic_model_counts_parameters_per_use() {
     let pa = 9.0 * 256.0 + 256.0 + 256.0 * 256.0 + 256.0 + 256.0 * 3.0 + 3.0;
     assert_eq!(one.critic.param_count() as f64, pc);
     assert_eq!(one.actor.param_count() as f64, pa);
-    let want = 4.0 * (9.0 * pc + pa + (10.0 * pa + 4.0 * pc) / 2.0);
+    let want = 4.0 * (8.0 * pc + (pc + pa) / 2.0 + (10.0 * pa + 4.0 * pc) / 2.0);
     assert_eq!(one.bytes_per_step(), want);
-    assert!((want / 1e6 - 10.8).abs() < 0.05, "{want}");
+    assert!((want / 1e6 - 10.26).abs() < 0.01, "{want}");
     assert_eq!(step_traffic(&cfg, 1, 9, 3), want);
     let four = Trainer::new(&mut be, cfg.clone(), 4, &data, 0.05).unwrap();
     assert_eq!(four.bytes_per_step(), 4.0 * want);
     assert_eq!(step_traffic(&cfg, 4, 9, 3), 4.0 * want);
+    let b32 = TrainConfig {
+        batch: 32,
+        ..cfg.clone()
+    };
+    let each = Trainer::new(&mut be, b32.clone(), 1, &data, 0.05).unwrap();
+    let want = 4.0 * (9.0 * pc + pa + (10.0 * pa + 4.0 * pc) / 2.0);
+    assert_eq!(each.bytes_per_step(), want);
+    assert!((want / 1e6 - 10.82).abs() < 0.01, "{want}");
+    assert_eq!(step_traffic(&b32, 1, 9, 3), want);
 }
 
 /// The memory model counts exactly what `Trainer::new` allocates, and a run whose networks do not fit
@@ -912,7 +957,15 @@ fn a_profiled_backend_trains_the_same_bits_and_times_every_product() {
         assert_eq!(weights(&tr), weights(&plain), "{what}");
         let ops = be.ops();
         let flops: u64 = ops.iter().map(|o| o.flops).sum();
-        let model = tr.flops_per_step() * 20.0;
+        // At batch 8 the target path runs for the two steps that share the target networks
+        // at once: groups {0} (drawn twice), {1, 2}, …, {19, 20} in 20 steps, so two blocks
+        // more than the steps (the model counts one a step).
+        let ahead = tr.actor_target.rows / batch;
+        let groups = if ahead == 1 { 20 } else { 11 };
+        let extra = (groups * ahead - 20) as f64 / ahead as f64;
+        let target_pass =
+            (tr.actor_target.forward_flops() + tr.critic_target.forward_flops()) as f64;
+        let model = tr.flops_per_step() * 20.0 + extra * target_pass;
         assert!(
             (flops as f64 - model).abs() <= 1e-9 * model,
             "{what}: {flops} against {model}"
@@ -922,7 +975,12 @@ fn a_profiled_backend_trains_the_same_bits_and_times_every_product() {
             .filter(|o| o.op == "fill_indices")
             .map(|o| o.calls)
             .sum();
-        assert_eq!(draws, 20, "{what}: one minibatch a step");
+        let blocks = if ahead == 1 { 0 } else { groups * ahead };
+        assert_eq!(
+            draws,
+            20 + blocks as u64,
+            "{what}: one minibatch a step, and each target block's"
+        );
         // Every weight-gradient product feeds Adam in place, the soft update on every other step.
         assert!(
             ops.iter()

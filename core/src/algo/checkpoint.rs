@@ -344,6 +344,8 @@ impl<B: Backend> Trainer<B> {
         first: usize,
         path: &Path,
     ) -> Result<()> {
+        // The target networks change here: a target Q taken ahead from the old ones is stale.
+        self.forget_targets();
         for (net, g, prefix, part) in layout(first, self.agents, self.cfg.critics) {
             import_mlp(be, st, self.net_mut(net), g, &prefix, part, path)?;
         }

@@ -296,6 +296,9 @@ pub struct Trainer<B: Backend> {
     pub step: u64,
     data: Arc<TrainData<B>>,
     pub actor: StackedMlp<B>,
+    /// The target networks. At small batches a step uses a target Q taken from them at the
+    /// first of the steps that share them: after writing them, call
+    /// [`forget_targets`](Self::forget_targets).
     pub actor_target: StackedMlp<B>,
     pub critic: StackedMlp<B>,
     pub critic_target: StackedMlp<B>,
@@ -304,8 +307,21 @@ pub struct Trainer<B: Backend> {
     a: B::Buf,
     r: B::Buf,
     d: B::Buf,
+    /// The target path's inputs for the `ahead` steps it runs at once, `[K, ahead·N, ·]`: s',
+    /// the smoothing noise (then the target action), and their concatenation.
     s2: B::Buf,
     noise: B::Buf,
+    x2g: B::Buf,
+    /// One step's s' and noise before they go to their block of `s2` and `noise` (empty when
+    /// `ahead` is 1: they are drawn in place).
+    s2_step: B::Buf,
+    noise_step: B::Buf,
+    /// The reduced target Q of the `ahead` steps, `[K, ahead·N]` (empty when `ahead` is 1).
+    yg: B::Buf,
+    /// Steps whose target path runs as one pass (see [`target_steps`]).
+    ahead: usize,
+    /// The group of steps whose target Q `yg` holds, if any.
+    targets_for: Option<u64>,
     x: B::Buf,
     x2: B::Buf,
     y: B::Buf,
@@ -389,6 +405,19 @@ impl<B: Backend> Trainer<B> {
 
     /// Allocates the networks and minibatch buffers of K agents on `data` (all checks done).
     fn assemble(be: &mut B, cfg: TrainConfig, agents: usize, data: Arc<TrainData<B>>) -> Self {
+        let ahead = target_steps(&cfg);
+        Self::assemble_ahead(be, cfg, agents, data, ahead)
+    }
+
+    /// [`assemble`](Self::assemble) with the target path run `ahead` steps at a time (1, or
+    /// the policy delay).
+    fn assemble_ahead(
+        be: &mut B,
+        cfg: TrainConfig,
+        agents: usize,
+        data: Arc<TrainData<B>>,
+        ahead: usize,
+    ) -> Self {
         let (s_dim, a_dim) = (data.state_dim, data.action_dim);
         let (k, m, bsz) = (agents, cfg.critics, cfg.batch);
         let actor_sizes = layer_sizes(s_dim, &cfg.hidden, a_dim);
@@ -405,13 +434,19 @@ impl<B: Backend> Trainer<B> {
             })
             .collect();
         let actor = StackedMlp::new(be, bsz, &actor_sizes, Act::Tanh, &actor_streams, true);
-        let mut actor_target =
-            StackedMlp::new(be, bsz, &actor_sizes, Act::Tanh, &actor_streams, false);
+        let mut actor_target = StackedMlp::new(
+            be,
+            ahead * bsz,
+            &actor_sizes,
+            Act::Tanh,
+            &actor_streams,
+            false,
+        );
         actor_target.copy_from(be, &actor);
         let critic = StackedMlp::new(be, bsz, &critic_sizes, Act::Identity, &critic_streams, true);
         let mut critic_target = StackedMlp::new(
             be,
-            bsz,
+            ahead * bsz,
             &critic_sizes,
             Act::Identity,
             &critic_streams,
@@ -445,8 +480,18 @@ impl<B: Backend> Trainer<B> {
             a: be.zeros(k * bsz * a_dim),
             r: be.zeros(k * bsz),
             d: be.zeros(k * bsz),
-            s2: be.zeros(k * bsz * s_dim),
-            noise: be.zeros(k * bsz * a_dim),
+            s2: be.zeros(k * ahead * bsz * s_dim),
+            noise: be.zeros(k * ahead * bsz * a_dim),
+            x2g: be.zeros(if ahead > 1 {
+                k * ahead * bsz * (s_dim + a_dim)
+            } else {
+                0
+            }),
+            s2_step: be.zeros(if ahead > 1 { k * bsz * s_dim } else { 0 }),
+            noise_step: be.zeros(if ahead > 1 { k * bsz * a_dim } else { 0 }),
+            yg: be.zeros(if ahead > 1 { k * ahead * bsz } else { 0 }),
+            ahead,
+            targets_for: None,
             x: be.zeros(k * bsz * (s_dim + a_dim)),
             x2: be.zeros(k * bsz * (s_dim + a_dim)),
             y: be.zeros(k * bsz),
@@ -495,39 +540,30 @@ impl<B: Backend> Trainer<B> {
         let rows = k * bsz;
         let t = self.step;
 
+        // Target: y = r + γ · reduce_i Q'_i(s', clip(π'(s') + clip(ε, −c, c), −1, 1))  (eq. 6),
+        // taken for the steps up to the next target update at once.
+        self.target_group(be, t);
+        let gamma = self.cfg.gamma;
+        if self.ahead > 1 {
+            let (a, j) = (self.ahead, self.block_of(t));
+            be.copy_cols(&self.yg, a * bsz, j * bsz, &mut self.y, bsz, 0, bsz, k);
+        }
+
         // Sample a minibatch per agent (uniform with replacement, as TD3+BC), each agent from
         // its own seed's stream: agent j of a stack trains exactly as seed `seed + j` alone.
-        be.fill_indices(
-            &mut self.idx,
-            &self.index_seeds,
-            t << 32,
-            self.data.n as u32,
-        );
+        if self.ahead > 1 {
+            be.fill_indices(
+                &mut self.idx,
+                &self.index_seeds,
+                t << 32,
+                self.data.n as u32,
+            );
+        }
         be.gather_rows(&self.data.obs, sd, &self.idx, &mut self.s);
         be.gather_rows(&self.data.act, ad, &self.idx, &mut self.a);
         be.gather_rows(&self.data.rew, 1, &self.idx, &mut self.r);
         be.gather_rows(&self.data.term, 1, &self.idx, &mut self.d);
-        be.gather_rows(&self.data.next_obs, sd, &self.idx, &mut self.s2);
-
-        // Target: y = r + γ · reduce_i Q'_i(s', clip(π'(s') + clip(ε, −c, c), −1, 1))  (eq. 6).
-        be.fill_normal(
-            &mut self.noise,
-            &self.noise_seeds,
-            t << 32,
-            self.cfg.policy_noise,
-        );
-        be.clamp(&mut self.noise, -self.cfg.noise_clip, self.cfg.noise_clip);
-        let a2 = self.actor_target.forward(be, &self.s2, 1);
-        be.axpby(1.0, a2, 1.0, &mut self.noise);
-        be.clamp(&mut self.noise, -1.0, 1.0);
-        Self::concat(be, &self.s2, &self.noise, &mut self.x2, rows, sd, ad);
-        let q2 = self.critic_target.forward(be, &self.x2, m);
-        let red = match self.cfg.target {
-            TargetReduce::Mean => StackReduce::Mean,
-            TargetReduce::Min => StackReduce::Min,
-        };
-        be.reduce_stack(q2, m, bsz, red, &mut self.y);
-        be.td_target(&mut self.y, &self.r, &self.d, self.cfg.gamma);
+        be.td_target(&mut self.y, &self.r, &self.d, gamma);
 
         // Critics: minimise 1/N Σ_b Σ_i (Q_i(s, a) − y)²  (eq. 7).
         Self::concat(be, &self.s, &self.a, &mut self.x, rows, sd, ad);
@@ -558,6 +594,87 @@ impl<B: Backend> Trainer<B> {
             self.actor_update(be);
         }
         self.step += 1;
+    }
+
+    /// Step `t`'s block in its group of [`target_steps`]: steps `(g − 1)·d + 1 ..= g·d` share
+    /// the target networks that the update at the end of step `(g − 1)·d` left (`d` the policy
+    /// delay), and step t is block `(t + d − 1) mod d` of group `g = ⌈t / d⌉`.
+    fn block_of(&self, t: u64) -> usize {
+        if self.ahead == 1 {
+            0
+        } else {
+            let d = self.cfg.policy_delay;
+            ((t + d - 1) % d) as usize
+        }
+    }
+
+    /// Runs the target path (target actor, smoothing noise, target critics, reduction over the
+    /// critics) of step `t`'s group unless `yg` already holds it; with `ahead` 1, of step t
+    /// alone, into `y`. A group is always taken whole, its blocks before step 0 drawn as step
+    /// 0's, so each step's target is the same whether the run started at its group's first
+    /// step or resumed inside it.
+    fn target_group(&mut self, be: &mut B, t: u64) {
+        let (k, m, bsz) = (self.agents, self.cfg.critics, self.cfg.batch);
+        let (sd, ad, a) = (self.state_dim, self.action_dim, self.ahead);
+        let d = self.cfg.policy_delay;
+        let group = if a == 1 { t } else { t.div_ceil(d) };
+        if a > 1 && self.targets_for == Some(group) {
+            return;
+        }
+        let n = self.data.n as u32;
+        for j in 0..a {
+            // Step (g − 1)·d + 1 + j of group g, or t itself.
+            let ts = if a == 1 {
+                t
+            } else {
+                (group * d + 1 + j as u64).saturating_sub(d)
+            };
+            be.fill_indices(&mut self.idx, &self.index_seeds, ts << 32, n);
+            let std = self.cfg.policy_noise;
+            if a == 1 {
+                be.gather_rows(&self.data.next_obs, sd, &self.idx, &mut self.s2);
+                be.fill_normal(&mut self.noise, &self.noise_seeds, ts << 32, std);
+            } else {
+                let (w_s, w_a) = (bsz * sd, bsz * ad);
+                be.gather_rows(&self.data.next_obs, sd, &self.idx, &mut self.s2_step);
+                be.copy_cols(
+                    &self.s2_step,
+                    w_s,
+                    0,
+                    &mut self.s2,
+                    a * w_s,
+                    j * w_s,
+                    w_s,
+                    k,
+                );
+                be.fill_normal(&mut self.noise_step, &self.noise_seeds, ts << 32, std);
+                be.copy_cols(
+                    &self.noise_step,
+                    w_a,
+                    0,
+                    &mut self.noise,
+                    a * w_a,
+                    j * w_a,
+                    w_a,
+                    k,
+                );
+            }
+        }
+        let rows = k * a * bsz;
+        be.clamp(&mut self.noise, -self.cfg.noise_clip, self.cfg.noise_clip);
+        let a2 = self.actor_target.forward(be, &self.s2, 1);
+        be.axpby(1.0, a2, 1.0, &mut self.noise);
+        be.clamp(&mut self.noise, -1.0, 1.0);
+        let x2 = if a == 1 { &mut self.x2 } else { &mut self.x2g };
+        Self::concat(be, &self.s2, &self.noise, x2, rows, sd, ad);
+        let q2 = self.critic_target.forward(be, x2, m);
+        let red = match self.cfg.target {
+            TargetReduce::Mean => StackReduce::Mean,
+            TargetReduce::Min => StackReduce::Min,
+        };
+        let out = if a == 1 { &mut self.y } else { &mut self.yg };
+        be.reduce_stack(q2, m, a * bsz, red, out);
+        self.targets_for = (a > 1).then_some(group);
     }
 
     fn actor_update(&mut self, be: &mut B) {
@@ -620,6 +737,13 @@ impl<B: Backend> Trainer<B> {
         self.actor.backward_adam(be, &self.s, &st, soft);
     }
 
+    /// Drops the target Q taken ahead for the rest of the current group of steps, so the next
+    /// step takes it again: call it after writing `actor_target` or `critic_target` (loading a
+    /// checkpoint does).
+    pub fn forget_targets(&mut self) {
+        self.targets_for = None;
+    }
+
     /// Reads back the losses of the last step (the only readback during training).
     pub fn stats(&mut self, be: &mut B) -> StepStats {
         self.stat_parts(be).stats(&self.cfg, self.action_dim)
@@ -671,6 +795,10 @@ impl<B: Backend> Trainer<B> {
             &self.d,
             &self.s2,
             &self.noise,
+            &self.x2g,
+            &self.s2_step,
+            &self.noise_step,
+            &self.yg,
             &self.x,
             &self.x2,
             &self.y,
@@ -704,7 +832,7 @@ impl<B: Backend> Trainer<B> {
     pub fn bytes_per_step(&self) -> f64 {
         let pc = self.critic.param_count() as f64;
         let pa = self.actor.param_count() as f64;
-        traffic(pc, pa, self.cfg.policy_delay as f64)
+        traffic(pc, pa, self.cfg.policy_delay as f64, self.ahead as f64)
     }
 
     /// FLOPs of one step (GEMMs only, counted as the code runs them). See README for the formula.
@@ -737,9 +865,26 @@ fn layer_sizes(first: usize, hidden: &[usize], last: usize) -> Vec<usize> {
 }
 
 /// The traffic model of [`Trainer::bytes_per_step`] from the parameter counts of the critic and
-/// actor stacks and the policy delay.
-fn traffic(pc: f64, pa: f64, d: f64) -> f64 {
-    4.0 * (9.0 * pc + pa + (10.0 * pa + 4.0 * pc) / d)
+/// actor stacks, the policy delay and the steps whose target path runs as one pass.
+fn traffic(pc: f64, pa: f64, d: f64, ahead: f64) -> f64 {
+    4.0 * (8.0 * pc + (pc + pa) / ahead + (10.0 * pa + 4.0 * pc) / d)
+}
+
+/// Rows per agent up to which a trainer runs the target path of the steps between two target
+/// updates as one pass (see [`target_steps`]).
+const AHEAD_ROWS: usize = 16;
+
+/// How many steps' target paths a trainer of `cfg` runs as one pass: the policy delay d where
+/// its d minibatches make at most [`AHEAD_ROWS`] rows, else 1. The target networks change only
+/// every d-th step, so the d steps up to the next change share them, and a pass over d·N rows
+/// reads the weights once and pays each op's fixed cost once. At batch 8 (d = 2) on two cores
+/// of a Zen 3 one 3 × 16 × 256 × 256 forward took 1.75 times one 3 × 8 × 256 × 256, and whole
+/// steps ran 1.02 times as fast; at batch 16 the 32-row pass gained nothing (0.99–1.01).
+pub(crate) fn target_steps(cfg: &TrainConfig) -> usize {
+    match usize::try_from(cfg.policy_delay) {
+        Ok(d) if d > 1 && cfg.batch.checked_mul(d).is_some_and(|r| r <= AHEAD_ROWS) => d,
+        _ => 1,
+    }
 }
 
 /// [`Trainer::bytes_per_step`] of `agents` stacked agents of `cfg` on states of `state_dim`
@@ -753,7 +898,8 @@ pub fn step_traffic(cfg: &TrainConfig, agents: usize, state_dim: usize, action_d
     let k = agents as f64;
     let pc = k * cfg.critics as f64 * params(state_dim + action_dim, 1);
     let pa = k * params(state_dim, action_dim);
-    traffic(pc, pa, cfg.policy_delay as f64)
+    let ahead = target_steps(cfg) as f64;
+    traffic(pc, pa, cfg.policy_delay as f64, ahead)
 }
 
 fn check_agents(agents: usize) -> Result<()> {
@@ -850,7 +996,14 @@ pub fn train_memory(
     };
     // A stack of `groups` networks: weights and biases (×4 with gradients and both Adam
     // moments), every layer's output and its gradient, and the input gradient.
+    let ahead = u(target_steps(cfg));
     let mut stack = |sizes: &[usize], groups: u64, trainable: bool| -> Option<()> {
+        // Target networks run `ahead` minibatches at once.
+        let rows = if trainable {
+            bsz
+        } else {
+            ahead.checked_mul(bsz)?
+        };
         let copies = if trainable { 4 } else { 1 };
         for w in sizes.windows(2) {
             let (i, o) = (u(w[0]), u(w[1]));
@@ -860,7 +1013,7 @@ pub fn train_memory(
                 add(Some(wl))?;
                 add(Some(bl))?;
             }
-            let act = groups.checked_mul(bsz)?.checked_mul(o);
+            let act = groups.checked_mul(rows)?.checked_mul(o);
             add(act)?;
             add(act)?;
         }
@@ -885,6 +1038,15 @@ pub fn train_memory(
     add(Some(data))?;
     // The minibatch: indices, s, s', a, noise, r, d, y, Q and the two concatenations.
     add(rows.checked_mul(per_row))?;
+    if ahead > 1 {
+        // s' and noise for `ahead` minibatches (one of them counted above), their
+        // concatenation, one step's s' and noise on their way there, and the reduced target Q.
+        let sa = sd.checked_add(ad)?;
+        let more = (ahead - 1).checked_mul(sa)?;
+        let more = more.checked_add(ahead.checked_mul(sa)?)?.checked_add(sa)?;
+        add(rows.checked_mul(more))?;
+        add(rows.checked_mul(ahead))?;
+    }
     add(km.checked_mul(bsz)?.checked_mul(ad.checked_add(1)?))?;
     add(rows.checked_mul(ad))?;
     add(k.checked_mul(3)?.checked_add(1))?;
@@ -893,4 +1055,87 @@ pub fn train_memory(
         data: data.checked_mul(4)?,
         largest,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::config::Algo;
+    use crate::tensor::conformance::toy_transitions;
+    use crate::tensor::{Cpu, Simd};
+
+    fn state(tr: &mut Trainer<Cpu>, be: &mut Cpu) -> Vec<Vec<f32>> {
+        let mut out = Vec::new();
+        for net in [&tr.actor, &tr.actor_target, &tr.critic, &tr.critic_target] {
+            for l in &net.layers {
+                out.push(l.w.to_vec());
+                out.push(l.b.to_vec());
+                if let Some(g) = &l.grads {
+                    out.extend([g.mw.to_vec(), g.vw.to_vec(), g.mb.to_vec(), g.vb.to_vec()]);
+                }
+            }
+        }
+        let st = tr.stat_parts(be);
+        out.extend([st.critic, st.bc, st.q_abs, vec![st.q_sum]]);
+        out
+    }
+
+    /// Taking the target path of the steps between two target updates in one pass changes no
+    /// bit: every weight, moment, target and loss after each step equals the step-by-step
+    /// run's, at every SIMD level and on one core and two, for stacked agents, a policy delay
+    /// of 3, the most rows taken at once, and TD3+BC's min target. Widths of 64 and 40 reach
+    /// the split of k and the kernels' column tails.
+    #[test]
+    fn targets_taken_ahead_are_the_step_by_step_targets() {
+        let data = Arc::new(toy_transitions(200));
+        let cases = [
+            (Algo::Mnmd3bc, 8, 2, 1),
+            (Algo::Mnmd3bc, 8, 2, 2),
+            (Algo::Mnmd3bc, 5, 3, 1),
+            (Algo::Mnmd3bc, 4, 4, 1),
+            (Algo::Td3bc, 8, 2, 1),
+        ];
+        for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
+            for threads in [1, 2] {
+                for (algo, batch, delay, agents) in cases {
+                    let cfg = TrainConfig {
+                        batch,
+                        policy_delay: delay,
+                        hidden: vec![64, 40],
+                        ..TrainConfig::preset(algo)
+                    };
+                    assert_eq!(target_steps(&cfg), delay as usize);
+                    let mut be = Cpu::with_threads(threads).with_simd(simd);
+                    let build = |be: &mut Cpu, ahead| {
+                        let td = TrainData::new(be, &cfg, agents, Cow::Borrowed(&data), 0.05);
+                        let td = Arc::new(td.unwrap());
+                        Trainer::assemble_ahead(be, cfg.clone(), agents, td, ahead)
+                    };
+                    let mut one = build(&mut be, 1);
+                    let mut ahead = build(&mut be, delay as usize);
+                    for t in 0..3 * delay + 2 {
+                        one.step(&mut be);
+                        ahead.step(&mut be);
+                        assert!(ahead.targets_for.is_some() && one.targets_for.is_none());
+                        let what = format!("{simd:?}, {threads} thread(s), {cfg:?}, step {t}");
+                        assert!(
+                            state(&mut one, &mut be) == state(&mut ahead, &mut be),
+                            "{what}"
+                        );
+                    }
+                }
+            }
+        }
+        // Past the most rows, and with no delay, each step takes its own.
+        let big = TrainConfig {
+            batch: 9,
+            ..TrainConfig::default()
+        };
+        assert_eq!(target_steps(&big), 1);
+        let every = TrainConfig {
+            policy_delay: 1,
+            ..TrainConfig::default()
+        };
+        assert_eq!(target_steps(&every), 1);
+    }
 }
