@@ -510,18 +510,22 @@ fn bench_profile_says_where_a_step_goes() {
         let share: f64 = ops.iter().map(|o| o["share"].as_f64().unwrap()).sum();
         let outside = p["outside_share"].as_f64().unwrap();
         assert!((share + outside - 1.0).abs() < 1e-6, "{p}");
-        let forward = ops
-            .iter()
-            .find(|o| {
-                o["op"] == "matmul_bias_act"
-                    && o["shape"] == format!("{} × 8×256×256", 2 * r["agents"].as_u64().unwrap())
-            })
-            .unwrap_or_else(|| panic!("the critics' hidden layer forward: {p}"));
+        let forward = |rows: usize| {
+            let shape = format!("{} × {rows}×256×256", 2 * r["agents"].as_u64().unwrap());
+            ops.iter()
+                .find(|o| o["op"] == "matmul_bias_act" && o["shape"] == shape)
+                .unwrap_or_else(|| panic!("the critics' hidden layer forward {shape}: {p}"))
+        };
+        let critics = forward(8);
         assert_eq!(
-            forward["calls_per_step"], 2.5,
-            "target, update and every other actor step"
+            critics["calls_per_step"], 1.5,
+            "the update and every other actor step"
         );
-        assert!(forward["gflops"].as_f64().unwrap() > 0.0);
+        assert!(critics["gflops"].as_f64().unwrap() > 0.0);
+        // The target critics take two steps' minibatches at once: the 20 steps timed after two
+        // of warm-up (steps 2–21) run the passes of steps 3–4, …, 21–22 (step 2's ran in the
+        // warm-up), one every two steps.
+        assert_eq!(forward(16)["calls_per_step"], 0.5, "the target path");
         assert!(ops.iter().any(|o| o["op"] == "matmul_adam"), "{p}");
     }
     let text = stdout(&visor_ok(&args));

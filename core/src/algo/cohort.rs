@@ -33,7 +33,8 @@ use crate::tensor::{Cpu, Simd};
 /// ([`step_traffic`]) stays within this many bytes; a [`Cohort`] (and `study::train_all`) cuts
 /// more agents into stacks that do (one agent at least). Agent-steps/s of a stack against one
 /// agent, batch 8, M = 3, one core of a Zen 4 EPYC (1 MB L2, 32 MB L3; modelled traffic of the
-/// stack in brackets):
+/// stack in brackets, as the model counted before each pair of steps shared one target pass,
+/// which takes 5% off at 256-256):
 ///
 /// | hidden | 2 agents | 4 | 8 | 16 |
 /// |---|---|---|---|---|

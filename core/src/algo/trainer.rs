@@ -308,9 +308,10 @@ pub struct Trainer<B: Backend> {
     r: B::Buf,
     d: B::Buf,
     /// The target path's inputs for the `ahead` steps it runs at once, `[K, ahead·N, ·]`: s',
-    /// the smoothing noise (then the target action), and their concatenation.
+    /// and the smoothing noise (then the target action).
     s2: B::Buf,
     noise: B::Buf,
+    /// Their concatenation (empty when `ahead` is 1: the target path uses `x2`).
     x2g: B::Buf,
     /// One step's s' and noise before they go to their block of `s2` and `noise` (empty when
     /// `ahead` is 1: they are drawn in place).
