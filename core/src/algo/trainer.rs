@@ -599,14 +599,11 @@ impl<B: Backend> Trainer<B> {
 
     /// Step `t`'s block in its group of [`target_steps`]: steps `(g − 1)·d + 1 ..= g·d` share
     /// the target networks that the update at the end of step `(g − 1)·d` left (`d` the policy
-    /// delay), and step t is block `(t + d − 1) mod d` of group `g = ⌈t / d⌉`.
+    /// delay), and step t is block `(t + d − 1) mod d` of group `g = ⌈t / d⌉` (where `ahead`
+    /// is more than 1, and so d).
     fn block_of(&self, t: u64) -> usize {
-        if self.ahead == 1 {
-            0
-        } else {
-            let d = self.cfg.policy_delay;
-            ((t + d - 1) % d) as usize
-        }
+        let d = self.cfg.policy_delay;
+        ((t + d - 1) % d) as usize
     }
 
     /// Runs the target path (target actor, smoothing noise, target critics, reduction over the
@@ -820,9 +817,10 @@ impl<B: Backend> Trainer<B> {
     /// Bytes of parameter-sized traffic in one step if no parameter-sized buffer stayed in cache
     /// between its uses: the memory-bound model of a stacked step (README, Benchmarks). With P_c
     /// and P_a the critics' and actor's parameters (whole stacks) and d the policy delay, every
-    /// step reads the target critics, the critics twice (forward, input gradient), runs Adam
-    /// over them with the weight gradient fused in (reads p, m, v; writes p, m, v) and reads the
-    /// target actor: `9 P_c + P_a`; every d-th step adds the actor update (actor forward, critics
+    /// step reads the critics twice (forward, input gradient) and runs Adam over them with the
+    /// weight gradient fused in (reads p, m, v; writes p, m, v): `8 P_c`; the target critics
+    /// and actor are read once per a steps, a those whose target path runs as one pass
+    /// ([`target_steps`]): `(P_c + P_a) / a`; every d-th step adds the actor update (actor forward, critics
     /// forward and input gradient, actor input gradient, fused Adam) and both soft updates fused
     /// into the Adam passes (read and write t): `(10 P_a + 4 P_c) / d`. A backend that stores
     /// the gradient and runs the soft update as its own pass (see [`Backend::matmul_adam`]: the
@@ -1040,12 +1038,11 @@ pub fn train_memory(
     // The minibatch: indices, s, s', a, noise, r, d, y, Q and the two concatenations.
     add(rows.checked_mul(per_row))?;
     if ahead > 1 {
-        // s' and noise for `ahead` minibatches (one of them counted above), their
-        // concatenation, one step's s' and noise on their way there, and the reduced target Q.
+        // s' and noise for `ahead` minibatches (a − 1 more than counted above), their
+        // concatenation (a), one step's s' and noise on their way there (1): 2a rows of S + A;
+        // and the reduced target Q.
         let sa = sd.checked_add(ad)?;
-        let more = (ahead - 1).checked_mul(sa)?;
-        let more = more.checked_add(ahead.checked_mul(sa)?)?.checked_add(sa)?;
-        add(rows.checked_mul(more))?;
+        add(rows.checked_mul(2 * ahead)?.checked_mul(sa))?;
         add(rows.checked_mul(ahead))?;
     }
     add(km.checked_mul(bsz)?.checked_mul(ad.checked_add(1)?))?;
@@ -1088,7 +1085,7 @@ mod tests {
     /// the split of k and the kernels' column tails.
     #[test]
     fn targets_taken_ahead_are_the_step_by_step_targets() {
-        let data = Arc::new(toy_transitions(200));
+        let data = toy_transitions(200);
         let cases = [
             (Algo::Mnmd3bc, 8, 2, 1),
             (Algo::Mnmd3bc, 8, 2, 2),
