@@ -311,8 +311,6 @@ pub struct Trainer<B: Backend> {
     /// and the smoothing noise (then the target action).
     s2: B::Buf,
     noise: B::Buf,
-    /// Their concatenation (empty when `ahead` is 1: the target path uses `x2`).
-    x2g: B::Buf,
     /// One step's s' and noise before they go to their block of `s2` and `noise` (empty when
     /// `ahead` is 1: they are drawn in place).
     s2_step: B::Buf,
@@ -324,6 +322,8 @@ pub struct Trainer<B: Backend> {
     /// The group of steps whose target Q `yg` holds, if any.
     targets_for: Option<u64>,
     x: B::Buf,
+    /// The critics' input on the target path, `[s', a']` of `ahead` minibatches, and in the
+    /// actor update `[s, π(s)]` of one (its first rows).
     x2: B::Buf,
     y: B::Buf,
     q_sel: B::Buf,
@@ -483,18 +483,13 @@ impl<B: Backend> Trainer<B> {
             d: be.zeros(k * bsz),
             s2: be.zeros(k * ahead * bsz * s_dim),
             noise: be.zeros(k * ahead * bsz * a_dim),
-            x2g: be.zeros(if ahead > 1 {
-                k * ahead * bsz * (s_dim + a_dim)
-            } else {
-                0
-            }),
             s2_step: be.zeros(if ahead > 1 { k * bsz * s_dim } else { 0 }),
             noise_step: be.zeros(if ahead > 1 { k * bsz * a_dim } else { 0 }),
             yg: be.zeros(if ahead > 1 { k * ahead * bsz } else { 0 }),
             ahead,
             targets_for: None,
             x: be.zeros(k * bsz * (s_dim + a_dim)),
-            x2: be.zeros(k * bsz * (s_dim + a_dim)),
+            x2: be.zeros(k * ahead * bsz * (s_dim + a_dim)),
             y: be.zeros(k * bsz),
             q_sel: be.zeros(k * bsz),
             q_abs: be.zeros(k),
@@ -663,9 +658,8 @@ impl<B: Backend> Trainer<B> {
         let a2 = self.actor_target.forward(be, &self.s2, 1);
         be.axpby(1.0, a2, 1.0, &mut self.noise);
         be.clamp(&mut self.noise, -1.0, 1.0);
-        let x2 = if a == 1 { &mut self.x2 } else { &mut self.x2g };
-        Self::concat(be, &self.s2, &self.noise, x2, rows, sd, ad);
-        let q2 = self.critic_target.forward(be, x2, m);
+        Self::concat(be, &self.s2, &self.noise, &mut self.x2, rows, sd, ad);
+        let q2 = self.critic_target.forward(be, &self.x2, m);
         let red = match self.cfg.target {
             TargetReduce::Mean => StackReduce::Mean,
             TargetReduce::Min => StackReduce::Min,
@@ -793,7 +787,6 @@ impl<B: Backend> Trainer<B> {
             &self.d,
             &self.s2,
             &self.noise,
-            &self.x2g,
             &self.s2_step,
             &self.noise_step,
             &self.yg,
@@ -819,13 +812,13 @@ impl<B: Backend> Trainer<B> {
     /// and P_a the critics' and actor's parameters (whole stacks) and d the policy delay, every
     /// step reads the critics twice (forward, input gradient) and runs Adam over them with the
     /// weight gradient fused in (reads p, m, v; writes p, m, v): `8 P_c`; the target critics
-    /// and actor are read once per a steps, a those whose target path runs as one pass
-    /// ([`target_steps`]): `(P_c + P_a) / a`; every d-th step adds the actor update (actor forward, critics
-    /// forward and input gradient, actor input gradient, fused Adam) and both soft updates fused
-    /// into the Adam passes (read and write t): `(10 P_a + 4 P_c) / d`. A backend that stores
-    /// the gradient and runs the soft update as its own pass (see [`Backend::matmul_adam`]: the
-    /// GPU, and the CPU without AVX-512 at batches over 32) moves 2 P more per update and P more
-    /// per soft update. Activations (a few KB at batch 8) are left out.
+    /// and actor are read once every `a` steps, `a` the steps whose target path runs as one
+    /// pass ([`target_steps`]): `(P_c + P_a) / a`; every d-th step adds the actor update (actor
+    /// forward, critics forward and input gradient, actor input gradient, fused Adam) and both
+    /// soft updates fused into the Adam passes (read and write t): `(10 P_a + 4 P_c) / d`. A
+    /// backend that stores the gradient and runs the soft update as its own pass (see
+    /// [`Backend::matmul_adam`]: the GPU, and the CPU without AVX-512 at batches over 32) moves
+    /// 2 P more per update and P more per soft update. Activations (a few KB at batch 8) are left out.
     ///
     /// [`Backend::matmul_adam`]: crate::tensor::Backend::matmul_adam
     pub fn bytes_per_step(&self) -> f64 {
@@ -1038,11 +1031,11 @@ pub fn train_memory(
     // The minibatch: indices, s, s', a, noise, r, d, y, Q and the two concatenations.
     add(rows.checked_mul(per_row))?;
     if ahead > 1 {
-        // s' and noise for `ahead` minibatches (a − 1 more than counted above), their
-        // concatenation (a), one step's s' and noise on their way there (1): 2a rows of S + A;
-        // and the reduced target Q.
+        // s' with the noise, and `x2`, for `ahead` minibatches (a − 1 rows of S + A more than
+        // counted above, each), one step's s' and noise on their way there (1): 2a − 1 rows of
+        // S + A; and the reduced target Q.
         let sa = sd.checked_add(ad)?;
-        add(rows.checked_mul(2 * ahead)?.checked_mul(sa))?;
+        add(rows.checked_mul(2 * ahead - 1)?.checked_mul(sa))?;
         add(rows.checked_mul(ahead))?;
     }
     add(km.checked_mul(bsz)?.checked_mul(ad.checked_add(1)?))?;
