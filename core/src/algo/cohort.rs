@@ -2,12 +2,12 @@
 //!
 //! Stacking K agents into one trainer saves per-op overhead and nothing else: every agent has
 //! its own weights and moments, and past the caches a stack streams all of them on every op.
-//! With the paper's 256-256 networks a stack of 16 agents at batch 8 made 0.47× one agent's
-//! steps/s in aggregate on a two-core Zen 4 EPYC, where two lone one-thread runs side by side
-//! make 1.2× (README, Benchmarks). A [`Cohort`] therefore cuts the K agents into stacks of
-//! consecutive seeds no larger than [`stack_limit`] (lone runs for the paper's networks), gives
-//! each its own one-thread backend, and trains them on the cores from one log point to the
-//! next. All of them sample from one copy of the encoded dataset ([`Trainer::sharing`]), so K
+//! With the paper's 256-256 networks a stack of 16 agents at batch 8 made 0.43× one agent's
+//! steps/s in aggregate on a two-core Zen 4 EPYC, where 16 lone runs, one per core at a time,
+//! made 1.35× (README, "Stacked agents and memory traffic"). A [`Cohort`] therefore cuts the K
+//! agents into stacks of consecutive seeds no larger than [`stack_limit`] (lone runs for the
+//! paper's networks), gives each its own one-thread backend, and trains them on the cores from
+//! one log point to the next. All of them sample from one copy of the encoded dataset ([`Trainer::sharing`]), so K
 //! runs need no more memory for the data than one.
 //!
 //! A stacked agent trains bit for bit as a lone run of its seed, and one thread gives the

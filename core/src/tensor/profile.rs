@@ -5,7 +5,7 @@
 //! kernels, and one kernel serves a layer's forward product, another's weight gradient and a
 //! third's input gradient alike. [`Profiled`] wraps any [`Backend`] and keeps, for every op and
 //! shape, the calls, the time and the work (FLOPs of a product, elements of a pass), so a
-//! profile reads as "the critics' 8 × 256 × 256 forward took 26% of the step at 96 GFLOP/s"
+//! profile reads as "the critics' 8 × 256 × 256 forward took 16% of the step at 113 GFLOP/s"
 //! (two threads of a Zen 3, batch 8: README, Benchmarks).
 //! It changes nothing the inner backend computes (every call is passed through as it is, fused
 //! ops to the inner backend's fused bodies), so a profiled run trains the same bits. After every
