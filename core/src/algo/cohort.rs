@@ -7,8 +7,8 @@
 //! made 1.35× (README, "Stacked agents and memory traffic"). A [`Cohort`] therefore cuts the K
 //! agents into stacks of consecutive seeds no larger than [`stack_limit`] (lone runs for the
 //! paper's networks), gives each its own one-thread backend, and trains them on the cores from
-//! one log point to the next. All of them sample from one copy of the encoded dataset ([`Trainer::sharing`]), so K
-//! runs need no more memory for the data than one.
+//! one log point to the next. All of them sample from one copy of the encoded dataset
+//! ([`Trainer::sharing`]), so K runs need no more memory for the data than one.
 //!
 //! A stacked agent trains bit for bit as a lone run of its seed, and one thread gives the
 //! same bits as two, so a cohort's policies are those of one stacked trainer of all K agents
