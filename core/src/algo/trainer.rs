@@ -818,7 +818,8 @@ impl<B: Backend> Trainer<B> {
     /// soft updates fused into the Adam passes (read and write t): `(10 P_a + 4 P_c) / d`. A
     /// backend that stores the gradient and runs the soft update as its own pass (see
     /// [`Backend::matmul_adam`]: the GPU, and the CPU without AVX-512 at batches over 32) moves
-    /// 2 P more per update and P more per soft update. Activations (a few KB at batch 8) are left out.
+    /// 2 P more per update and P more per soft update. Activations (a few KB at batch 8) are
+    /// left out.
     ///
     /// [`Backend::matmul_adam`]: crate::tensor::Backend::matmul_adam
     pub fn bytes_per_step(&self) -> f64 {
@@ -1031,9 +1032,9 @@ pub fn train_memory(
     // The minibatch: indices, s, s', a, noise, r, d, y, Q and the two concatenations.
     add(rows.checked_mul(per_row))?;
     if ahead > 1 {
-        // s' with the noise, and `x2`, for `ahead` minibatches (a − 1 rows of S + A more than
-        // counted above, each), one step's s' and noise on their way there (1): 2a − 1 rows of
-        // S + A; and the reduced target Q.
+        // s' with the noise, and `x2`, hold `ahead` minibatches: a − 1 rows of S + A more than
+        // counted above for each; one step's s' and noise on their way there add 1: 2a − 1 rows
+        // of S + A in all. Then the reduced target Q.
         let sa = sd.checked_add(ad)?;
         add(rows.checked_mul(2 * ahead - 1)?.checked_mul(sa))?;
         add(rows.checked_mul(ahead))?;
