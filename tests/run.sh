@@ -43,7 +43,12 @@ if [ "$(wasm-bindgen --version 2>/dev/null | awk '{print $2}')" != "$WB" ]; then
 fi
 (cd web && npm install --no-audit --no-fund --silent)
 
+for c in rustfmt clippy; do
+  rustup component list --installed | grep -q "^$c" || rustup component add "$c"
+done
 cargo fmt --all -- --check
+# Lints on every target (library code may not unwrap; see the workspace's [lints] and clippy.toml).
+cargo clippy --workspace --all-targets --quiet -- -D warnings
 bash web/build.sh
 cargo test --workspace --no-fail-fast
 node --test web/tests/

@@ -4,7 +4,9 @@ use visor_gpu::GpuBackend;
 
 use crate::args::BackendArg;
 
-/// The chosen backend.
+/// The chosen backend. Made once per command and moved once, so the GPU variant's size is not
+/// worth a box.
+#[allow(clippy::large_enum_variant)]
 pub enum Chosen {
     Cpu,
     Gpu(GpuBackend),

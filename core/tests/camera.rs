@@ -1,5 +1,8 @@
 //! Pinhole projection values and visibility edge cases.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand::rngs::Xoshiro256PlusPlus;

@@ -1,5 +1,8 @@
 //! Controllers, metrics and experiments.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use visor_core::Rig;
 use visor_core::control::{Controller, Ibvs, IbvsConfig, Mfac, MfacConfig, MfacLaw, Zero};
 use visor_core::env::EnvConfig;
@@ -330,18 +333,15 @@ fn a_trained_policy_beats_the_zero_controller() {
             instances: vec![Box::new(PolicyController::new(pol))],
         },
     ];
-    for exp in [Experiment::Static] {
-        let r = evaluate(&rig, &exp, &mut groups, 1, 0).unwrap();
-        let (zero, learned) = (
-            r.controllers[0].mean_error.mean,
-            r.controllers[1].mean_error.mean,
-        );
-        assert!(
-            learned < 0.7 * zero,
-            "{}: policy {learned:.1} vs zero {zero:.1}",
-            exp.name()
-        );
-    }
+    let r = evaluate(&rig, &Experiment::Static, &mut groups, 1, 0).unwrap();
+    let (zero, learned) = (
+        r.controllers[0].mean_error.mean,
+        r.controllers[1].mean_error.mean,
+    );
+    assert!(
+        learned < 0.7 * zero,
+        "static: policy {learned:.1} vs zero {zero:.1}"
+    );
 }
 
 /// A policy that always pushes joint 1 the same way walks off any static target; the step guard

@@ -1,5 +1,8 @@
 //! Dataset invariants, file round-trips, and rejection of damaged files.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::path::Path;
 
 use visor_core::Rig;
@@ -70,7 +73,7 @@ fn invariants_hold() {
             }
             assert!(s.iter().chain(s2).all(|x| x.is_finite()));
         }
-        assert!(t.offsets.iter().any(|&k| k == 4));
+        assert!(t.offsets.contains(&4));
     }
 }
 
@@ -143,7 +146,7 @@ fn a_dataset_too_big_for_the_machine_is_refused_while_collecting() {
     );
     match visor_core::memory::available() {
         Some(have) if have < 400_000_000_000 => {
-            let err = r.err().expect("refused").to_string();
+            let err = r.expect_err("refused").to_string();
             assert!(
                 err.contains("kept episode (of 1000 asked for)") && err.contains("GiB"),
                 "{err}"
@@ -164,8 +167,7 @@ fn a_dataset_too_big_for_the_machine_is_refused_while_collecting() {
         },
         |done, _| collected = done,
     )
-    .err()
-    .expect("K = 0 refused")
+    .expect_err("K = 0 refused")
     .to_string();
     assert!(err.contains("offsets") && err.contains("got 0"), "{err}");
     assert_eq!(collected, 0);

@@ -2,6 +2,9 @@
 //! came from, lost features and over-bound steps are dropped and reported, bad rows are refused
 //! with file and line.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 

@@ -1,5 +1,8 @@
 //! Forward kinematics against the Robotics Toolbox, Jacobians against finite differences.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::f64::consts::{FRAC_PI_4, PI};
 
 use proptest::prelude::*;

@@ -7,6 +7,9 @@
 //! Regression: the policies before the error encoding moved *away* from far targets (the seed-0
 //! puma560 policy ended `static-random` at an error of 1,616).
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::path::PathBuf;
 
 use visor_core::Rig;

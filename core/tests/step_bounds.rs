@@ -3,6 +3,9 @@
 //! weights, no controller wrapped in `Bounded` commands a step outside the action bound or the
 //! joint limits; and a policy file holding NaN or Inf is refused at load.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::path::PathBuf;
 
 use visor_core::Rig;

@@ -1,5 +1,8 @@
 //! MN-MD3+BC / TD3+BC training: learning on a toy problem, determinism, options, checkpoints.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use visor_core::algo::{
     Algo, BcWeight, Normalizer, TargetReduce, TrainConfig, Trainer, load_policy, policy_from_bytes,
     save_policy, step_traffic, train_memory,

@@ -1,6 +1,9 @@
 //! URDF arms: the PUMA560 written as URDF gives the DH preset's kinematics, a third-party URDF
 //! (KUKA LBR iiwa) gives hand-derived poses, and bad URDFs are refused naming the element.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 
 use nalgebra::Vector3;

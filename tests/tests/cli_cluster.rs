@@ -2,6 +2,9 @@
 //! and a real Ray cluster on the loopback with a worker killed mid-task, checked bit for bit
 //! against the local run.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};

@@ -2,6 +2,9 @@
 //! room left fails with a message naming the file, exits non-zero, and leaves the previous file
 //! at that path intact. A real full filesystem: a small tmpfs mounted for the test (as root).
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -1,6 +1,9 @@
 //! `visor serve` under hostile input, from this (second) process: paths that climb out of the
 //! root, oversized and malformed requests, idle connections and a burst, and it keeps serving.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::io::{Read, Write};
 use std::net::{TcpStream, UdpSocket};
 use std::path::Path;

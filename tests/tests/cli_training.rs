@@ -1,5 +1,8 @@
 //! `visor train`, `visor act`, resume and failure handling, end to end.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::path::Path;
 
 use visor_core::tensor::Simd;

@@ -2,6 +2,9 @@
 //! tests/fuzz_regressions/ goes through the reader its name starts with and must give a clean
 //! error naming the file, or a value that behaves (a policy's action finite and within bound).
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::path::{Path, PathBuf};
 
 fn cases() -> Vec<PathBuf> {

@@ -2,6 +2,9 @@
 //! ONNX export checked by onnx/onnxruntime, `visor serve-policy` under good and bad clients, the
 //! Python client, and closed-loop control of a KUKA iiwa in PyBullet.
 
+// The helpers below fail a test the way its assertions do: by panicking.
+#![allow(clippy::unwrap_used)]
+
 use std::ffi::OsStr;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -246,7 +249,7 @@ fn serve_policy(policy: &Path, extra: &[&str]) -> Server {
         "--port".as_ref(),
         "0".as_ref(),
     ];
-    args.extend(extra.iter().map(|a| OsStr::new(a)));
+    args.extend(extra.iter().map(OsStr::new));
     let run = spawn_visor(&args);
     let line = run.first_line.clone();
     let port = line.trim().rsplit(':').next().unwrap().parse().unwrap();

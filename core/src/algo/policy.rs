@@ -147,13 +147,13 @@ impl Policy {
 fn forward_in_place(layers: &[DenseLayer], x: &mut Vec<f32>, y: &mut Vec<f32>, tanh_out: bool) {
     let last = layers.len().saturating_sub(1);
     for (li, l) in layers.iter().enumerate() {
-        for o in 0..l.out {
+        for (o, yo) in y.iter_mut().enumerate().take(l.out) {
             let w = &l.weight[o * l.inp..(o + 1) * l.inp];
             let mut acc = l.bias[o];
             for i in 0..l.inp {
                 acc += w[i] * x[i];
             }
-            y[o] = if li < last {
+            *yo = if li < last {
                 acc.max(0.0)
             } else if tanh_out {
                 acc.tanh()

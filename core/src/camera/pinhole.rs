@@ -110,7 +110,7 @@ impl Projection {
 impl Camera {
     pub fn from_spec(spec: CameraSpec) -> Result<Self> {
         let i = &spec.intrinsics;
-        if !(i.fx > 0.0 && i.fy > 0.0) || !i.cx.is_finite() || !i.cy.is_finite() {
+        if !(i.fx > 0.0 && i.fy > 0.0 && i.cx.is_finite() && i.cy.is_finite()) {
             return Err(Error::config(
                 "camera.intrinsics",
                 "fx and fy must be positive, cx, cy finite",

@@ -84,13 +84,13 @@ impl CollectConfig {
         if !(self.max_step > 0.0 && self.max_step.is_finite()) {
             return Err(Error::config("max_step", "must be positive"));
         }
-        if !(self.persistence > 0.0 && self.persistence < 1.0) || !(self.accel_sigma > 0.0) {
+        if !(self.persistence > 0.0 && self.persistence < 1.0 && self.accel_sigma > 0.0) {
             return Err(Error::config(
                 "persistence/accel_sigma",
                 "need 0 < persistence < 1 and accel_sigma > 0",
             ));
         }
-        if !(self.spring >= 0.0 && self.spring < 1.0) || !(0.0..0.5).contains(&self.start_margin) {
+        if !(self.spring >= 0.0 && self.spring < 1.0 && (0.0..0.5).contains(&self.start_margin)) {
             return Err(Error::config(
                 "spring/start_margin",
                 "need 0 <= spring < 1 and 0 <= start_margin < 0.5",

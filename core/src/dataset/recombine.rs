@@ -473,8 +473,7 @@ mod tests {
         match crate::memory::available() {
             Some(have) if have < need => {
                 let err = recombine(&eps, &cfg, 0.01, 0.005, 0.05)
-                    .err()
-                    .expect("refused")
+                    .expect_err("refused")
                     .to_string();
                 assert!(err.contains("offsets") && err.contains("GiB"), "{err}");
                 assert!(err.contains("17512983585"), "names the transitions: {err}");

@@ -378,7 +378,7 @@ fn static_episodes(rig: &Rig, start: Features, targets: &[Features]) -> Result<V
 /// Random static targets: features of random joint vectors within limits, kept when visible
 /// away from the image border, within 0.15 m of the workspace centre (where the arm works).
 pub fn random_targets(rig: &Rig, count: usize, seed: u64) -> Result<Vec<Features>> {
-    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x5747_1c);
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x0057_471c);
     let lims = rig.arm.controlled_limits();
     let centre = Vector3::from(rig.workspace.centre);
     let (w, h) = (

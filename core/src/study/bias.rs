@@ -327,16 +327,14 @@ impl BiasReport {
             if let Some(last) = st.curve.last() {
                 let _ = writeln!(
                     s,
-                    "| {} | {:?} | {} | {} | {} | {} | {:.3} ± {:.3} |",
+                    "| {} | {:?} | {} | {} | {} | {:.3} ± {:.3} | {:.3} ± {:.3} |",
                     st.critics,
                     st.reduce,
                     e(&last.estimate),
                     e(&last.true_return),
                     e(&last.bias),
-                    format!(
-                        "{:.3} ± {:.3}",
-                        last.relative_bias.mean, last.relative_bias.ci95
-                    ),
+                    last.relative_bias.mean,
+                    last.relative_bias.ci95,
                     st.tracking_error.mean,
                     st.tracking_error.ci95
                 );

@@ -26,22 +26,12 @@ use crate::eval::{Estimate, Experiment};
 use crate::rig::RigSpec;
 
 /// Everything that makes a dataset: what `dataset.*` keys address.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DatasetSpec {
     pub collect: CollectConfig,
     pub recombine: RecombineConfig,
     pub env: EnvConfig,
-}
-
-impl Default for DatasetSpec {
-    fn default() -> Self {
-        DatasetSpec {
-            collect: CollectConfig::default(),
-            recombine: RecombineConfig::default(),
-            env: EnvConfig::default(),
-        }
-    }
 }
 
 /// The grid file.
