@@ -245,6 +245,32 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
     });
 }
 
+/// A critic stack's first layer at batch 8 and 48 (3 groups sharing one input, k under 32), which
+/// the AVX2 path splits by each group's columns, the middle group's among them: every element is
+/// one FMA chain over the whole of k, on one and two threads, with and without accumulating.
+#[test]
+fn first_layers_of_a_stack_sum_every_element_as_one_fma_chain() {
+    let mut seed = 1900;
+    on_avx2_threads(|be| {
+        for &(groups, m, n, k) in &[
+            (3, 8, 256, 12),
+            (3, 48, 256, 12),
+            (3, 8, 37, 9),
+            (1, 8, 256, 9),
+        ] {
+            for accumulate in [false, true] {
+                seed += 1;
+                let mm = MatMul {
+                    a_div: groups,
+                    accumulate,
+                    ..MatMul::new(groups, m, n, k)
+                };
+                assert_fma_chains(be, &mm, seed, &[(0, k)]);
+            }
+        }
+    });
+}
+
 /// On the AVX2 kernels, every element of a thin input gradient (`A·Bᵀ`, the dot-product kernel)
 /// is summed as eight lanes over k's whole chunks of 8 (lane l an f32 FMA chain over elements
 /// l, l + 8, ... in order), those lanes added as `((l0 + l4) + (l2 + l6)) + ((l1 + l5) + (l3 +
@@ -698,21 +724,33 @@ fn fused_act_backward_gives_the_same_bits() {
     for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
         for threads in [1, 2] {
             let mut be = Cpu::with_threads(threads).with_simd(simd);
-            for (groups, m, n, k, act) in [
-                (3, 8, 256, 256, Act::Relu),
-                (2, 8, 36, 256, Act::Tanh),
-                (3, 96, 64, 48, Act::Relu),
+            for (groups, m, n, k, act, accumulate) in [
+                (3, 8, 256, 256, Act::Relu, false),
+                (2, 8, 36, 256, Act::Tanh, false),
+                (3, 96, 64, 48, Act::Relu, false),
+                // Outer products (k = 1, a critic's 1-wide output layer), which the AVX2 path
+                // takes through the ReLU in one pass: a stack of 3 whose split cuts a group, a
+                // column count with a tail of 5, and adding into C.
+                (3, 8, 256, 1, Act::Relu, false),
+                (2, 13, 37, 1, Act::Relu, false),
+                (3, 8, 256, 1, Act::Relu, true),
+                (3, 8, 256, 1, Act::Tanh, false),
             ] {
                 let mm = MatMul {
                     b_t: true,
+                    accumulate,
                     ..MatMul::new(groups, m, n, k)
                 };
                 let a = rand_vec(groups * m * k, 61);
                 let b = rand_vec(groups * n * k, 62);
-                let y = rand_vec(groups * m * n, 63);
-                let mut fused = CpuBuf::zeros(groups * m * n);
+                // y ≤ 0 (the ReLU's dead units, +0.0 and −0.0 among them) on about half of C.
+                let mut y = rand_vec(groups * m * n, 63);
+                y.iter_mut().step_by(7).for_each(|v| *v = 0.0);
+                y.iter_mut().skip(3).step_by(11).for_each(|v| *v = -0.0);
+                let c0 = rand_vec(groups * m * n, 64);
+                let mut fused = c0.clone();
                 be.matmul_act_backward(&mm, (&a, &b, &mut fused), &y, act);
-                let mut apart = CpuBuf::zeros(groups * m * n);
+                let mut apart = c0.clone();
                 be.matmul(&mm, &a, &b, &mut apart);
                 be.act_backward(&mut apart, &y, act);
                 let same = fused

@@ -337,6 +337,16 @@ pub fn batched(
     // stack of any size (a stacked agent trains exactly as a lone run of its seed).
     let half = k / 2;
     let halves = k_split && k >= HALVES_MIN_K;
+    // With AVX2, thin forward products over a short k (a network's first layer) split by each
+    // group's columns instead of C's rows: the cut of the layer's output H that the next layer's
+    // halves of k read and that its input gradient (`A·Bᵀ`, by C's columns) writes, so each core
+    // finds its part of H, and later of dH, in its own cache. Cut by rows, each core read half of
+    // H from the other's L2 in both of those products (see `tensor::cpu` on data that crosses).
+    // Every element is one chain over the whole of k either way, so the bits are the same.
+    #[cfg(target_arch = "x86_64")]
+    let col_split = k_split && !halves && simd == Simd::Avx2;
+    #[cfg(not(target_arch = "x86_64"))]
+    let col_split = false;
     if halves {
         scratch.make_room(groups * c_sz);
     }
@@ -389,6 +399,15 @@ pub fn batched(
                         (false, true) => Some(sub(1)),
                         (false, false) => None,
                     }
+                }
+                (false, false) if col_split => {
+                    let (j0, j1) = nonempty(part_rows(p, g, groups, n))?;
+                    Some(Sub {
+                        n: j1 - j0,
+                        b: bg.add(j0),
+                        c: cg.add(j0),
+                        ..whole
+                    })
                 }
                 (false, false) => {
                     let (i0, i1) = part_rows(p, 0, 1, m);
@@ -456,14 +475,37 @@ pub fn batched(
         Post::ActBackward(y, act) if !mm.a_t && mm.b_t => Some((y, act)),
         _ => None,
     };
+    // With AVX2, an outer product's input gradient (k = 1: a critic's 1-wide output layer) through
+    // the ReLU below in one pass ([`small_gemm::outer_relu`]).
+    #[cfg(target_arch = "x86_64")]
+    let outer = simd == Simd::Avx2 && k == 1 && matches!(act_in_part, Some((_, Act::Relu)));
+    #[cfg(not(target_arch = "x86_64"))]
+    let outer = false;
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
         for g in 0..groups {
             if let Some(sub) = share(p, g) {
+                if outer {
+                    let (j0, _) = part_rows(p, g, groups, n);
+                    // SAFETY: AVX2 is the detected level; the part's columns j0.. of group g,
+                    // inside the asserted lengths (y laid out like C), written by no other part.
+                    unsafe {
+                        let y = act_in_part.map_or(std::ptr::null(), |(y, _)| y.as_ptr());
+                        super::small_gemm::outer_relu(
+                            sub.m,
+                            sub.n,
+                            (sub.a, sub.rsa),
+                            sub.b,
+                            (sub.c, y.add(g * c_sz + j0), sub.ldc),
+                            sub.acc,
+                        );
+                    }
+                    continue;
+                }
                 // SAFETY: the two parts write disjoint parts of C (or C and the scratch buffer).
                 unsafe { run_sub(simd, &sub) };
             }
         }
-        if let Some((y, act)) = act_in_part {
+        if let Some((y, act)) = act_in_part.filter(|_| !outer) {
             for g in 0..groups {
                 let (j0, j1) = part_rows(p, g, groups, n);
                 if j0 >= j1 {
@@ -484,6 +526,18 @@ pub fn batched(
             if halves {
                 if whole_in(g) == Some(p) {
                     finish(g, (0, m));
+                }
+            } else if col_split {
+                // Each part its own columns of every group's rows.
+                let (j0, j1) = part_rows(p, g, groups, n);
+                if let (Post::BiasAct(bias, act), true) = (post, j0 < j1) {
+                    for r in 0..m {
+                        let at = g * c_sz + r * n;
+                        // SAFETY: columns j0..j1 of group g, the ones this part wrote.
+                        let row = unsafe { cp.slice(at + j0, at + j1) };
+                        let b = &bias[g * n + j0..g * n + j1];
+                        elementwise::bias_act_rows(row, 0, b, 1, j1 - j0, act);
+                    }
                 }
             } else {
                 // Row-split forward products: each part its own rows.

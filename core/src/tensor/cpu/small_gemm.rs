@@ -781,6 +781,54 @@ impl Nn {
     }
 }
 
+/// `C (+)= a · bᵀ` (an outer product: k = 1) through the ReLU's derivative, `C = 0` where
+/// `y ≤ 0`: the input gradient of a 1-wide output layer (a critic's) with the activation of the
+/// layer below, in one pass. Each product is one rounding, `fma(a, b, 0)`, as every product
+/// kernel computes it at k = 1 (then `+ C` when accumulating), and the mask is
+/// [`relu_backward`](super::elementwise::act_backward)'s: +0.0 where `y > 0` fails. The product
+/// kernel and a pass over C and y after it took 1.1 µs for a batch-8 stack of three critics'
+/// 6,144 elements, most of it the second pass and its per-row calls.
+///
+/// # Safety
+/// The CPU supports AVX2 and FMA; `a` holds m elements `rsa` apart, `b` n contiguous ones, `c`
+/// and `y` m rows of n elements `ldc` apart.
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn outer_relu(
+    m: usize,
+    n: usize,
+    (a, rsa): (*const f32, usize),
+    b: *const f32,
+    (c, y, ldc): (*mut f32, *const f32, usize),
+    acc: bool,
+) {
+    let n8 = n / 8 * 8;
+    let zero = _mm256_setzero_ps();
+    // SAFETY (whole body): rows 0..m, columns 0..n of C and y, as the caller guarantees.
+    unsafe {
+        for i in 0..m {
+            let ai = *a.add(i * rsa);
+            let av = _mm256_set1_ps(ai);
+            let (ci, yi) = (c.add(i * ldc), y.add(i * ldc));
+            for j in (0..n8).step_by(8) {
+                let mut p = _mm256_fmadd_ps(av, _mm256_loadu_ps(b.add(j)), zero);
+                if acc {
+                    p = _mm256_add_ps(_mm256_loadu_ps(ci.add(j)), p);
+                }
+                let keep = _mm256_cmp_ps::<_CMP_GT_OQ>(_mm256_loadu_ps(yi.add(j)), zero);
+                _mm256_storeu_ps(ci.add(j), _mm256_and_ps(p, keep));
+            }
+            for j in n8..n {
+                let mut p = ai.mul_add(*b.add(j), 0.0);
+                if acc {
+                    p += *ci.add(j);
+                }
+                *ci.add(j) = if *yi.add(j) > 0.0 { p } else { 0.0 };
+            }
+        }
+    }
+}
+
 /// The 8 × 8 transpose of `rows`: lane r of the result's vector c is lane c of `rows[r]`.
 #[target_feature(enable = "avx2,fma")]
 fn transpose8(r: [__m256; 8]) -> [__m256; 8] {
