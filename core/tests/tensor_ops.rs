@@ -763,6 +763,56 @@ fn fused_act_backward_gives_the_same_bits() {
     }
 }
 
+/// `bias_adam` (one pass, split by biases from 2,048 elements of dY) leaves the bits of
+/// `bias_grad`, `adam` and `soft_update` in turn, on every kernel level and thread count: a
+/// batch-8 critic stack's hidden and output biases, an actor's, and a batch-256 layer's.
+#[test]
+fn fused_bias_adam_gives_the_same_bits() {
+    for simd in [Simd::Scalar, Simd::Avx2, Simd::Avx512] {
+        for threads in [1, 2] {
+            let mut be = Cpu::with_threads(threads).with_simd(simd);
+            for (g, r, c) in [
+                (3, 8, 256),
+                (3, 8, 1),
+                (1, 8, 3),
+                (1, 8, 256),
+                (3, 256, 256),
+                (2, 5, 37),
+            ] {
+                let n = g * c;
+                let dy = rand_vec(n * r, 71);
+                let p0 = rand_vec(n, 72);
+                let t0 = rand_vec(n, 73);
+                let (mut fp, mut fm, mut fv, mut ft) =
+                    (p0.clone(), CpuBuf::zeros(n), CpuBuf::zeros(n), t0.clone());
+                let (mut pp, mut pm, mut pv, mut pt) =
+                    (p0.clone(), CpuBuf::zeros(n), CpuBuf::zeros(n), t0.clone());
+                let (mut fg, mut pg) = (CpuBuf::zeros(n), CpuBuf::zeros(n));
+                for t in 1..=3 {
+                    let st = step_at(t);
+                    let soft = t % 2 == 1;
+                    be.bias_adam(
+                        (&dy, &mut fg),
+                        (g, r, c),
+                        (&mut fp, &mut fm, &mut fv),
+                        &st,
+                        soft.then_some((&mut ft, 0.005)),
+                    );
+                    be.bias_grad(&dy, &mut pg, g, r, c);
+                    be.adam(&mut pp, &pg, &mut pm, &mut pv, &st);
+                    if soft {
+                        be.soft_update(&pp, &mut pt, 0.005);
+                    }
+                }
+                let what = format!("{simd:?}, {threads} threads, [{g}, {r}, {c}]");
+                assert!(fg == pg, "{what}: gradients differ");
+                assert!(fp == pp && ft == pt, "{what}: biases or targets differ");
+                assert!(fm == pm && fv == pv, "{what}: moments differ");
+            }
+        }
+    }
+}
+
 /// The paper's critic step size with torch's default betas and eps, at step `t`.
 fn step_at(t: u32) -> AdamStep {
     AdamStep {

@@ -176,17 +176,19 @@ impl<B: Backend> StackedMlp<B> {
                 a_div,
                 ..MatMul::new(self.groups, l.inp, l.out, self.rows)
             };
-            be.bias_grad(&self.d[i], &mut g.gb, self.groups, self.rows, l.out);
+            let shape = (self.groups, self.rows, l.out);
             match weights {
-                Weights::Grads => be.matmul(&mm, input_buf, &self.d[i], &mut g.gw),
+                Weights::Grads => {
+                    be.bias_grad(&self.d[i], &mut g.gb, shape.0, shape.1, shape.2);
+                    be.matmul(&mm, input_buf, &self.d[i], &mut g.gw);
+                }
                 Weights::Adam(st, soft) => {
                     let soft_w = soft.as_mut().map(|(t, tau)| (&mut t.layers[i].w, *tau));
                     let params = (&mut l.w, &mut g.mw, &mut g.vw);
                     be.matmul_adam(&mm, input_buf, &self.d[i], &mut g.gw, params, st, soft_w);
-                    be.adam(&mut l.b, &g.gb, &mut g.mb, &mut g.vb, st);
-                    if let Some((t, tau)) = soft {
-                        be.soft_update(&l.b, &mut t.layers[i].b, *tau);
-                    }
+                    let soft_b = soft.as_mut().map(|(t, tau)| (&mut t.layers[i].b, *tau));
+                    let bias = (&mut l.b, &mut g.mb, &mut g.vb);
+                    be.bias_adam((&self.d[i], &mut g.gb), shape, bias, st, soft_b);
                 }
             }
         }

@@ -290,6 +290,30 @@ pub trait Backend {
         matmul_adam_unfused(self, mm, (a, b, grad), (param, m, v), step, soft);
     }
 
+    /// A layer's bias gradient and the Adam step it feeds: [`bias_grad`] of `dy` (`[groups,
+    /// rows, cols]`) into `grad`, then [`adam`] on `bias` with it, then, with `soft = Some((target,
+    /// τ))`, [`soft_update`] of `target` from the new bias. A backend may take the three in one
+    /// pass (the CPU does, giving the same bits): a bias is a few hundred values, so each op's
+    /// own cost outweighed its work.
+    ///
+    /// [`bias_grad`]: Backend::bias_grad
+    /// [`adam`]: Backend::adam
+    /// [`soft_update`]: Backend::soft_update
+    fn bias_adam(
+        &mut self,
+        (dy, grad): (&Self::Buf, &mut Self::Buf),
+        (groups, rows, cols): (usize, usize, usize),
+        (bias, m, v): (&mut Self::Buf, &mut Self::Buf, &mut Self::Buf),
+        step: &AdamStep,
+        soft: Option<(&mut Self::Buf, f32)>,
+    ) {
+        self.bias_grad(dy, grad, groups, rows, cols);
+        self.adam(bias, grad, m, v, step);
+        if let Some((target, tau)) = soft {
+            self.soft_update(bias, target, tau);
+        }
+    }
+
     /// `target = τ · src + (1 − τ) · target` (eq. 10–11).
     fn soft_update(&mut self, src: &Self::Buf, target: &mut Self::Buf, tau: f32) {
         self.axpby(tau, src, 1.0 - tau, target);

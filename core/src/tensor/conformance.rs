@@ -409,6 +409,56 @@ pub fn ops<B: Backend>(be: &mut B) -> Result<(), String> {
         close("matmul_adam v", &be.read(&vb), &vc, 1e-4, 1e-9)?;
         close("matmul_adam soft update", &be.read(&tb), &tc, 1e-5, 1e-6)?;
     }
+    // A layer's bias update from its dY (fused where the backend can), with the soft update on
+    // odd steps: a stack's hidden biases and its 1-wide output ones.
+    for (g, r, c) in [(3usize, 8usize, 32usize), (3, 8, 1)] {
+        let n = g * c;
+        let dy = rand_vec(n * r, 21);
+        let (p0, t0) = (rand_vec(n, 22), rand_vec(n, 23));
+        let dyb = be.upload(&dy);
+        let (mut gb, mut pb, mut mb, mut vb, mut tb) = (
+            be.zeros(n),
+            be.upload(&p0),
+            be.zeros(n),
+            be.zeros(n),
+            be.upload(&t0),
+        );
+        let (mut gc, mut pc, mut mc, mut vc, mut tc) = (
+            CpuBuf::zeros(n),
+            p0.clone(),
+            CpuBuf::zeros(n),
+            CpuBuf::zeros(n),
+            t0.clone(),
+        );
+        for t in 1..=3 {
+            let st = adam_step(t);
+            let soft = t % 2 == 1;
+            let tb_soft = soft.then_some((&mut tb, 0.3));
+            be.bias_adam(
+                (&dyb, &mut gb),
+                (g, r, c),
+                (&mut pb, &mut mb, &mut vb),
+                &st,
+                tb_soft,
+            );
+            cpu.bias_grad(&dy, &mut gc, g, r, c);
+            cpu.adam(&mut pc, &gc, &mut mc, &mut vc, &st);
+            if soft {
+                cpu.soft_update(&pc, &mut tc, 0.3);
+            }
+        }
+        let what = format!("bias_adam [{g}, {r}, {c}]");
+        close(&what, &be.read(&pb), &pc, 1e-5, 1e-6)?;
+        close(&format!("{what} m"), &be.read(&mb), &mc, 1e-5, 1e-7)?;
+        close(&format!("{what} v"), &be.read(&vb), &vc, 1e-4, 1e-9)?;
+        close(
+            &format!("{what} soft update"),
+            &be.read(&tb),
+            &tc,
+            1e-5,
+            1e-6,
+        )?;
+    }
     if let Some(e) = be.error() {
         return Err(e);
     }

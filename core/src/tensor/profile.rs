@@ -455,6 +455,22 @@ impl<B: Backend> Backend for Profiled<B> {
             be.matmul_adam(mm, a, b, grad, pmv, step, soft)
         })
     }
+    fn bias_adam(
+        &mut self,
+        dg: (&B::Buf, &mut B::Buf),
+        shape: (usize, usize, usize),
+        bmv: (&mut B::Buf, &mut B::Buf, &mut B::Buf),
+        step: &AdamStep,
+        soft: Option<(&mut B::Buf, f32)>,
+    ) {
+        let mut work = pass(shape.0 * shape.2);
+        if soft.is_some() {
+            work.flags |= SOFT;
+        }
+        self.time("bias_adam", work, |b| {
+            b.bias_adam(dg, shape, bmv, step, soft)
+        })
+    }
     fn soft_update(&mut self, src: &B::Buf, target: &mut B::Buf, tau: f32) {
         let n = self.inner.len(target);
         self.time("soft_update", pass(n), |b| b.soft_update(src, target, tau))

@@ -34,6 +34,12 @@ use super::rng;
 /// Elementwise ops over at least this many elements are split over the two parts.
 const PARALLEL_LEN: usize = 8_192;
 
+/// [`Backend::bias_adam`] over a dY of at least this many elements is split over the two parts.
+/// Lower than [`PARALLEL_LEN`]: each part sums its own columns of a layer's dY, the columns
+/// its products wrote (a batch-8 critic stack's 8 × 768), and then updates those biases, where
+/// one core alone read the other's half of dY first.
+const BIAS_PARALLEL_LEN: usize = 2_048;
+
 /// The CPU backend. Deterministic for a given seed, and the same bits on one thread or two: every
 /// op is split into the same two parts either way (see [`pool`]).
 #[derive(Debug)]
@@ -374,6 +380,56 @@ impl Backend for Cpu {
 
     fn fill_indices(&mut self, dst: &mut Vec<u32>, seeds: &[u64], counter: u64, n: u32) {
         fill_blocks(dst, seeds, counter, |key, lo| rng::index(key, lo, n));
+    }
+
+    fn bias_adam(
+        &mut self,
+        (dy, grad): (&CpuBuf, &mut CpuBuf),
+        (groups, rows, cols): (usize, usize, usize),
+        (bias, m, v): (&mut CpuBuf, &mut CpuBuf, &mut CpuBuf),
+        st: &AdamStep,
+        soft: Option<(&mut CpuBuf, f32)>,
+    ) {
+        let n = groups * cols;
+        let lens = [grad.len(), bias.len(), m.len(), v.len()];
+        assert!(
+            dy.len() >= n * rows && lens.iter().all(|&l| l >= n),
+            "bias_adam: buffers too short"
+        );
+        let soft = soft.map(|(t, tau)| {
+            assert!(t.len() >= n, "bias_adam: target too short");
+            (pool::SendPtr(t.as_mut_ptr()), tau)
+        });
+        let ptrs = [
+            grad.as_mut_ptr(),
+            bias.as_mut_ptr(),
+            m.as_mut_ptr(),
+            v.as_mut_ptr(),
+        ]
+        .map(pool::SendPtr);
+        let (simd, consts) = (self.simd, adam::Consts::of(st));
+        // One pass in place of `bias_grad`, `adam` and `soft_update` (the same functions on the
+        // same elements, so the same bits): split by biases as `bias_grad` is, each part sums
+        // its columns of dY, then updates them. An element's Adam and soft update do not depend
+        // on where the cut falls (`adam::adam`).
+        self.split_if(n * rows >= BIAS_PARALLEL_LEN, n, 1, &|lo, hi| {
+            let [g, b, m, v] = ptrs;
+            // SAFETY: each part takes its own range of the bias, its moments, gradient and target.
+            let (g, b, m, v) = unsafe {
+                (
+                    g.slice(lo, hi),
+                    b.slice(lo, hi),
+                    m.slice(lo, hi),
+                    v.slice(lo, hi),
+                )
+            };
+            elementwise::bias_grad_range(dy, g, lo, rows, cols);
+            adam::adam_with(simd, b, g, m, v, &consts);
+            if let Some((t, tau)) = soft {
+                // SAFETY: as above, in the target.
+                elementwise::axpby(tau, b, 1.0 - tau, unsafe { t.slice(lo, hi) });
+            }
+        });
     }
 
     fn matmul_adam(
