@@ -484,6 +484,7 @@ pub fn batched(
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
         for g in 0..groups {
             if let Some(sub) = share(p, g) {
+                #[cfg(target_arch = "x86_64")]
                 if outer {
                     let (j0, _) = part_rows(p, g, groups, n);
                     // SAFETY: AVX2 is the detected level; the part's columns j0.. of group g,
