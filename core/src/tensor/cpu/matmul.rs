@@ -477,26 +477,28 @@ pub fn batched(
     };
     // With AVX2, an outer product's input gradient (k = 1: a critic's 1-wide output layer) through
     // the ReLU below in one pass ([`small_gemm::outer_relu`]).
+    // `outer` holds the activation's output y where it applies.
     #[cfg(target_arch = "x86_64")]
-    let outer = simd == Simd::Avx2 && k == 1 && matches!(act_in_part, Some((_, Act::Relu)));
+    let outer = act_in_part
+        .filter(|&(_, act)| simd == Simd::Avx2 && k == 1 && act == Act::Relu)
+        .map(|(y, _)| y);
     #[cfg(not(target_arch = "x86_64"))]
-    let outer = false;
+    let outer: Option<&[f32]> = None;
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
         for g in 0..groups {
             if let Some(sub) = share(p, g) {
                 #[cfg(target_arch = "x86_64")]
-                if outer {
+                if let Some(y) = outer {
                     let (j0, _) = part_rows(p, g, groups, n);
                     // SAFETY: AVX2 is the detected level; the part's columns j0.. of group g,
                     // inside the asserted lengths (y laid out like C), written by no other part.
                     unsafe {
-                        let y = act_in_part.map_or(std::ptr::null(), |(y, _)| y.as_ptr());
                         super::small_gemm::outer_relu(
                             sub.m,
                             sub.n,
                             (sub.a, sub.rsa),
                             sub.b,
-                            (sub.c, y.add(g * c_sz + j0), sub.ldc),
+                            (sub.c, y.as_ptr().add(g * c_sz + j0), sub.ldc),
                             sub.acc,
                         );
                     }
@@ -506,7 +508,7 @@ pub fn batched(
                 unsafe { run_sub(simd, &sub) };
             }
         }
-        if let Some((y, act)) = act_in_part.filter(|_| !outer) {
+        if let Some((y, act)) = act_in_part.filter(|_| outer.is_none()) {
             for g in 0..groups {
                 let (j0, j1) = part_rows(p, g, groups, n);
                 if j0 >= j1 {

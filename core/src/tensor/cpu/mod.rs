@@ -8,8 +8,8 @@
 //! from this core's. Read and rewritten on one Zen 3 core, 24 KB took 2.5 µs where the other core
 //! had written it and 0.9 µs where this one had, and the ops that run on the caller alone (below
 //! the split's thresholds) ran 1.4–3.8× as long a call on two threads as on one in profiles of
-//! the same step on a busy host. So the splits follow one cut of each buffer where they can: a weight's rows,
-//! and an activation's columns per group (see `matmul`).
+//! the same step on a busy host. So the splits follow one cut of each buffer where they can: a
+//! weight's rows, and an activation's columns per group (see `matmul`).
 
 mod adam;
 mod buf;
