@@ -43,6 +43,8 @@ def parse_args(argv):
     p.add_argument("--threads", type=int, default=1, help="CPU threads per job (1 or 2); Ray reserves as many CPUs")
     p.add_argument("--backend", choices=["cpu", "gpu"], default="cpu",
                    help="tensor backend of each job; gpu reserves one GPU per task")
+    p.add_argument("--simd", choices=["auto", "avx512", "avx2", "scalar"], default="auto",
+                   help="CPU kernels of each job (visor sweep --simd): a named level must exist on every node")
     p.add_argument("--retries", type=int, default=3, help="Ray task retries after a worker or node dies")
     p.add_argument("--no-assemble", action="store_true",
                    help="only run the jobs (the caller assembles the report)")
@@ -68,7 +70,7 @@ def run_visor(visor, args, tied=False):
     return r.stdout
 
 
-def run_job(visor, ship, listing, threads, backend):
+def run_job(visor, ship, listing, threads, backend, simd):
     """One job on a Ray worker: returns (index, result bytes, policy bytes, seconds on the node)."""
     t0 = time.time()
     if ship:
@@ -80,7 +82,7 @@ def run_job(visor, ship, listing, threads, backend):
             json.dump(listing["job"], f)
         out = os.path.join(d, "out")
         run_visor(visor, ["sweep", "--job", spec, "--out", out,
-                          "--threads", str(threads), "--backend", backend], tied=True)
+                          "--threads", str(threads), "--backend", backend, "--simd", simd], tied=True)
         with open(os.path.join(out, listing["result_file"]), "rb") as f:
             result = f.read()
         with open(os.path.join(out, listing["policy_file"]), "rb") as f:
@@ -126,7 +128,7 @@ def main(argv):
             retry_exceptions=False,
         )
         submitted = time.time()
-        by_ref = {task.remote(visor, a.ship, j, a.threads, a.backend): j for j in todo}
+        by_ref = {task.remote(visor, a.ship, j, a.threads, a.backend, a.simd): j for j in todo}
         pending = list(by_ref)
         failures = []
         while pending:

@@ -61,6 +61,11 @@ pub struct BiasArgs {
     /// Training seeds per setting (default 3; quick 2).
     #[arg(long)]
     pub seeds: Option<usize>,
+    /// CPU kernels: the best this CPU has (auto), or a lower level. A run's bits depend on
+    /// them (README: "The SIMD level is part of a run"), so avx2 or scalar gives, bit for bit,
+    /// the policies of a run made on a machine that has only that level.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub simd: SimdArg,
 }
 
 #[derive(Args, Debug)]
@@ -113,6 +118,12 @@ pub struct SweepArgs {
     /// for a GPU). The local runner trains on the CPU.
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: BackendArg,
+    /// CPU kernels of every job: the best each machine has (auto), or a lower level that every
+    /// node must have (checked where the job runs). A job's policy is the same file again only
+    /// on the same kernels, so a named level makes a mixed cluster's jobs rerunnable anywhere;
+    /// sweep.md says which kernels the jobs trained on.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub simd: SimdArg,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -176,6 +187,11 @@ pub struct ReproduceArgs {
     /// Gradient steps per policy (default: 1e5 full, 12,000 quick).
     #[arg(long)]
     pub steps: Option<u64>,
+    /// CPU kernels: the best this CPU has (auto), or a lower level. A run's bits depend on
+    /// them (README: "The SIMD level is part of a run"), so avx2 or scalar gives, bit for bit,
+    /// the policies of a run made on a machine that has only that level.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub simd: SimdArg,
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
@@ -243,6 +259,11 @@ pub struct TrainArgs {
     /// way.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// CPU kernels: the best this CPU has (auto), or a lower level. A run's bits depend on
+    /// them (README: "The SIMD level is part of a run"), so avx2 or scalar gives, bit for bit,
+    /// the policies of a run made on a machine that has only that level.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub simd: SimdArg,
 }
 
 #[derive(Args, Debug)]
@@ -310,6 +331,18 @@ pub enum SimdArg {
     Avx512,
     Avx2,
     Scalar,
+}
+
+impl SimdArg {
+    /// The value as `--simd` spells it, to hand on to another visor process.
+    pub fn name(self) -> &'static str {
+        match self {
+            SimdArg::Auto => "auto",
+            SimdArg::Avx512 => "avx512",
+            SimdArg::Avx2 => "avx2",
+            SimdArg::Scalar => "scalar",
+        }
+    }
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]

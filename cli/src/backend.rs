@@ -1,8 +1,9 @@
 //! Picking a tensor backend from `--backend`.
 
+use visor_core::tensor::Simd;
 use visor_gpu::GpuBackend;
 
-use crate::args::BackendArg;
+use crate::args::{BackendArg, SimdArg};
 
 /// The chosen backend. Made once per command and moved once, so the GPU variant's size is not
 /// worth a box.
@@ -49,5 +50,65 @@ pub fn cpu_threads(arg: Option<usize>) -> anyhow::Result<usize> {
         Some(t) => anyhow::bail!(
             "--threads {t}: the CPU backend splits every op in two parts, so it takes 1 or 2"
         ),
+    }
+}
+
+/// The CPU kernels `--simd` asks for on this CPU.
+pub fn cpu_simd(arg: SimdArg) -> anyhow::Result<Simd> {
+    simd_level(arg, Simd::detect())
+}
+
+/// The kernel level `--simd` asks for on a CPU whose best is `best`, refused where the CPU
+/// does not have it (rather than quietly running a lower one).
+pub fn simd_level(arg: SimdArg, best: Simd) -> anyhow::Result<Simd> {
+    let want = match arg {
+        SimdArg::Auto => return Ok(best),
+        SimdArg::Avx512 => Simd::Avx512,
+        SimdArg::Avx2 => Simd::Avx2,
+        SimdArg::Scalar => Simd::Scalar,
+    };
+    if want > best {
+        anyhow::bail!(
+            "--simd {}: this CPU does not have it; its best level is {}",
+            want.name(),
+            best.name()
+        );
+    }
+    Ok(want)
+}
+
+/// Refuses a named `--simd` on a run that trains on the GPU, where it would choose nothing.
+pub fn refuse_simd_on_gpu(arg: SimdArg) -> anyhow::Result<()> {
+    if arg != SimdArg::Auto {
+        anyhow::bail!(
+            "--simd {}: it chooses the CPU's kernels, and this run trains on the GPU",
+            arg.name()
+        );
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn simd_levels_above_the_cpus_are_refused() {
+        assert_eq!(simd_level(SimdArg::Auto, Simd::Avx2).unwrap(), Simd::Avx2);
+        assert_eq!(
+            simd_level(SimdArg::Scalar, Simd::Avx512).unwrap(),
+            Simd::Scalar
+        );
+        assert_eq!(simd_level(SimdArg::Avx2, Simd::Avx2).unwrap(), Simd::Avx2);
+        let e = simd_level(SimdArg::Avx512, Simd::Avx2)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--simd avx512") && e.contains("best level is avx2"),
+            "{e}"
+        );
+        assert!(refuse_simd_on_gpu(SimdArg::Auto).is_ok());
+        let e = refuse_simd_on_gpu(SimdArg::Avx2).unwrap_err().to_string();
+        assert!(e.contains("--simd avx2") && e.contains("GPU"), "{e}");
     }
 }

@@ -723,7 +723,14 @@ fn big_stacks_are_cut_and_train_the_same_policies() {
 
     let uncut = train_stack(&mut Cpu::new(), &ds, &big, &|_| {}).unwrap();
     let done = Counted::default();
-    let all = train_all(std::slice::from_ref(&ds), vec![big.clone()], 2, &done).unwrap();
+    let all = train_all(
+        std::slice::from_ref(&ds),
+        vec![big.clone()],
+        2,
+        Simd::detect(),
+        &done,
+    )
+    .unwrap();
     assert_eq!(all.len(), 1);
     let layers =
         |ps: &[visor_core::algo::Policy]| ps.iter().map(|p| p.layers.clone()).collect::<Vec<_>>();
@@ -788,7 +795,14 @@ fn jobs_that_encode_a_dataset_alike_share_it_and_train_as_alone() {
         job(0, 0.3, false),
     ];
     assert_eq!(data_copies(&jobs), vec![0, 1, 2, 0, 1]);
-    let all = train_all(&datasets, jobs.clone(), 2, &Counted::default()).unwrap();
+    let all = train_all(
+        &datasets,
+        jobs.clone(),
+        2,
+        Simd::detect(),
+        &Counted::default(),
+    )
+    .unwrap();
     for (i, j) in jobs.iter().enumerate() {
         let alone = train_stack(&mut Cpu::new(), &datasets[j.dataset], j, &|_| {}).unwrap();
         let layers = |ps: &[visor_core::algo::Policy]| {

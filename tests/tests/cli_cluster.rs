@@ -79,6 +79,12 @@ fn index_jobs_add_up_to_the_local_sweep_and_a_resumed_sweep_skips_finished_jobs(
     );
     assert_eq!(policies(&local), policies(&split));
     assert_eq!(tables(&local), tables(&split));
+    let md = tables(&local).0;
+    let kernels = format!("cpu {}", visor_core::tensor::Simd::detect().name());
+    assert!(
+        md.contains(&format!("Trained on {kernels} (all 4 jobs).")),
+        "sweep.md names the jobs' kernels: {md}"
+    );
 
     // The job listing a cluster driver reads, and `--job` running one entry of it.
     let o = visor_ok(&["sweep", s(&g), "--list-jobs", "--out", s(&split)]);
@@ -163,6 +169,26 @@ fn slurm_script_runs_each_array_task_as_one_job() {
     assert!(
         out.join("slurm").is_dir(),
         "the log folder exists before the array starts"
+    );
+    assert!(
+        !script.contains("--simd"),
+        "auto is each node's own: {script}"
+    );
+    let pinned = d.join("pinned");
+    visor_ok(&[
+        "sweep",
+        s(&g),
+        "--out",
+        s(&pinned),
+        "--emit",
+        "slurm",
+        "--simd",
+        "scalar",
+    ]);
+    let pinned = std::fs::read_to_string(pinned.join("sweep.slurm")).unwrap();
+    assert!(
+        pinned.contains("--threads 1 --simd scalar\n"),
+        "a named level is handed to every task: {pinned}"
     );
     // What an array task runs, with the variable set as Slurm sets it: one job's files.
     let o = Command::new("bash")

@@ -178,6 +178,12 @@ fn reproduce_quick_runs_end_to_end() {
     ] {
         assert!(md.contains(needle), "report lacks `{needle}`");
     }
+    let best = visor_core::tensor::Simd::detect().name();
+    assert!(
+        md.contains(&format!("CPU backend's {best} kernels (`--simd {best}`)"))
+            && md.contains(&format!("\"simd\": \"{best}\"")),
+        "the report names the kernels its policies trained on"
+    );
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     assert_eq!(v.as_array().unwrap().len(), 8);
@@ -206,6 +212,19 @@ fn reproduce_quick_runs_end_to_end() {
                 bad.to_str().unwrap(),
             ],
             &[needle],
+        );
+    }
+    if visor_core::tensor::Simd::detect() < visor_core::tensor::Simd::Avx512 {
+        visor_err(
+            &[
+                "reproduce",
+                "--quick",
+                "--simd",
+                "avx512",
+                "--out",
+                bad.to_str().unwrap(),
+            ],
+            &["--simd avx512", "this CPU does not have it"],
         );
     }
     assert!(!bad.exists(), "nothing written");
@@ -304,6 +323,11 @@ fn bias_study_writes_table_json_and_figure() {
         "{}",
         stdout(&o)
     );
+    let kernels = format!(
+        "trained on cpu {};",
+        visor_core::tensor::Simd::detect().name()
+    );
+    assert!(stdout(&o).contains(&kernels), "{}", stdout(&o));
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("bias.json")).unwrap()).unwrap();
     let settings = v["settings"].as_array().unwrap();

@@ -842,3 +842,112 @@ fn training_killed_at_random_moments_resumes_to_the_same_bits() {
         .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
 }
+
+/// `--simd` holds the kernels fixed: one level twice gives the same policy and another level
+/// another draw; a checkpoint records its kernels, and a resume on others says so and goes on;
+/// a level the CPU lacks, or any on the GPU, is refused by name.
+#[test]
+fn simd_flag_fixes_the_kernels_and_a_resume_on_others_is_named() {
+    let d = scratch("simd");
+    let ds = dataset(&d);
+    let train = |out: &Path, simd: &str, extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--dataset",
+            &ds,
+            "--steps",
+            "60",
+            "--batch",
+            "16",
+            "--seed",
+            "2",
+            "--simd",
+            simd,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        visor_ok(&args)
+    };
+    let (a, b) = (d.join("a.safetensors"), d.join("b.safetensors"));
+    let o = train(&a, "scalar", &["--checkpoint-every", "30"]);
+    assert!(stderr(&o).contains("kernels: cpu scalar"), "{}", stderr(&o));
+    train(&b, "scalar", &["--threads", "2"]);
+    let pa = visor_core::algo::load_policy(&a).unwrap();
+    assert_eq!(pa, visor_core::algo::load_policy(&b).unwrap());
+    let ck = d.join("a.ckpt.safetensors");
+    assert_eq!(
+        visor_core::algo::checkpoint_kernels(&ck)
+            .unwrap()
+            .as_deref(),
+        Some("cpu scalar")
+    );
+    let best = Simd::detect();
+    if best > Simd::Scalar {
+        let c = d.join("c.safetensors");
+        let o = train(&c, "auto", &[]);
+        assert!(
+            stderr(&o).contains(&format!("kernels: cpu {}", best.name())),
+            "{}",
+            stderr(&o)
+        );
+        assert_ne!(
+            pa,
+            visor_core::algo::load_policy(&c).unwrap(),
+            "another level sums in another order"
+        );
+        // The scalar checkpoint resumed on the CPU's best kernels: a warning, then training.
+        let r = d.join("r.safetensors");
+        let o = visor_ok(&[
+            "train",
+            "--dataset",
+            &ds,
+            "--steps",
+            "90",
+            "--batch",
+            "16",
+            "--seed",
+            "2",
+            "--out",
+            r.to_str().unwrap(),
+            "--resume",
+            ck.to_str().unwrap(),
+        ]);
+        let err = stderr(&o);
+        assert!(
+            err.contains("warning: --resume")
+                && err.contains("trained on cpu scalar kernels")
+                && err.contains("`--simd scalar` keeps them"),
+            "{err}"
+        );
+        assert!(err.contains("resumed at step 60"), "{err}");
+    }
+    if best < Simd::Avx512 {
+        visor_err(
+            &[
+                "train",
+                "--dataset",
+                &ds,
+                "--simd",
+                "avx512",
+                "--out",
+                d.join("x.safetensors").to_str().unwrap(),
+            ],
+            &["--simd avx512", "this CPU does not have it"],
+        );
+    }
+    visor_err(
+        &[
+            "train",
+            "--dataset",
+            &ds,
+            "--backend",
+            "gpu",
+            "--simd",
+            "scalar",
+            "--out",
+            d.join("x.safetensors").to_str().unwrap(),
+        ],
+        &["--simd scalar", "trains on the GPU"],
+    );
+}

@@ -211,27 +211,8 @@ impl Drop for Contenders {
     }
 }
 
-/// The kernel level `--simd` asks for on a CPU whose best is `best`, refused where the CPU
-/// does not have it (rather than quietly timing a lower one).
-fn simd_level(arg: SimdArg, best: Simd) -> anyhow::Result<Simd> {
-    let want = match arg {
-        SimdArg::Auto => return Ok(best),
-        SimdArg::Avx512 => Simd::Avx512,
-        SimdArg::Avx2 => Simd::Avx2,
-        SimdArg::Scalar => Simd::Scalar,
-    };
-    if want > best {
-        anyhow::bail!(
-            "--simd {}: this CPU does not have it; its best level is {}",
-            want.name(),
-            best.name()
-        );
-    }
-    Ok(want)
-}
-
 fn train(a: BenchTrainArgs) -> anyhow::Result<()> {
-    let simd = simd_level(a.simd, Simd::detect())?;
+    let simd = crate::backend::cpu_simd(a.simd)?;
     let gpu_refused =
         || anyhow::anyhow!("--simd chooses the CPU's kernels; the benchmark runs on the GPU here");
     // Refused before a GPU is even opened where the flags alone say so.
@@ -608,27 +589,5 @@ fn print_side_by_side(rows: &[Row]) {
                 q.max
             );
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn simd_levels_above_the_cpus_are_refused() {
-        assert_eq!(simd_level(SimdArg::Auto, Simd::Avx2).unwrap(), Simd::Avx2);
-        assert_eq!(
-            simd_level(SimdArg::Scalar, Simd::Avx512).unwrap(),
-            Simd::Scalar
-        );
-        assert_eq!(simd_level(SimdArg::Avx2, Simd::Avx2).unwrap(), Simd::Avx2);
-        let e = simd_level(SimdArg::Avx512, Simd::Avx2)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("--simd avx512") && e.contains("best level is avx2"),
-            "{e}"
-        );
     }
 }

@@ -23,11 +23,12 @@ pub fn run(a: BiasArgs) -> anyhow::Result<()> {
         }
         cfg.seeds = n;
     }
+    let simd = crate::backend::cpu_simd(a.simd)?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("--out: creating {}", a.out.display()))?;
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let bars = StageBars::default();
-    let report = run_bias(&cfg, threads, &bars)?;
+    let report = run_bias(&cfg, threads, simd, &bars)?;
     bars.finish();
     let series: Vec<(String, Vec<(f64, f64)>)> = report
         .settings

@@ -19,7 +19,8 @@ pub fn run(a: ReproduceArgs) -> anyhow::Result<()> {
     if a.steps == Some(0) {
         anyhow::bail!("--steps must be at least 1");
     }
-    let plan = ReproducePlan::new(a.quick, a.seeds, a.steps);
+    let mut plan = ReproducePlan::new(a.quick, a.seeds, a.steps);
+    plan.simd = crate::backend::cpu_simd(a.simd)?;
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .clamp(1, 4);

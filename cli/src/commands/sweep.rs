@@ -11,8 +11,8 @@ use visor_core::study::{
 };
 use visor_core::tensor::Cpu;
 
-use crate::args::{EmitArg, SweepArgs, SweepOn};
-use crate::backend::{Chosen, choose, cpu_threads};
+use crate::args::{BackendArg, EmitArg, SimdArg, SweepArgs, SweepOn};
+use crate::backend::{Chosen, choose, cpu_simd, cpu_threads, refuse_simd_on_gpu};
 use crate::progress::StageBars;
 
 /// The Ray driver, embedded so that the installed binary needs no checkout to use it.
@@ -50,9 +50,19 @@ pub fn run(a: SweepArgs) -> anyhow::Result<()> {
 
 fn one_job(a: &SweepArgs, job: &SweepJob) -> anyhow::Result<()> {
     let out = a.out.as_deref().expect("clap: --out");
+    if a.backend == BackendArg::Gpu {
+        refuse_simd_on_gpu(a.simd)?;
+    }
+    let simd = cpu_simd(a.simd)?;
     let r = match choose(a.backend)? {
-        Chosen::Cpu => run_job(&mut Cpu::with_threads(cpu_threads(a.threads)?), job, out)?,
-        Chosen::Gpu(mut g) => run_job(&mut g, job, out)?,
+        Chosen::Cpu => {
+            let mut be = Cpu::with_threads(cpu_threads(a.threads)?).with_simd(simd);
+            run_job(&mut be, job, out)?
+        }
+        Chosen::Gpu(mut g) => {
+            refuse_simd_on_gpu(a.simd)?;
+            run_job(&mut g, job, out)?
+        }
     };
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
@@ -81,8 +91,9 @@ fn local(a: &SweepArgs, plan: &SweepPlan, out: &Path) -> anyhow::Result<()> {
         plan.arm,
         threads
     );
+    let simd = cpu_simd(a.simd)?;
     let bars = StageBars::default();
-    let (report, resumed) = run_sweep(plan, out, threads, &bars)?;
+    let (report, resumed) = run_sweep(plan, out, threads, simd, &bars)?;
     bars.finish();
     if resumed > 0 {
         eprintln!(
@@ -120,6 +131,9 @@ fn write_report(
 fn ray(a: &SweepArgs, grid: &Path, plan: &SweepPlan, out: &Path) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let threads = cpu_threads(a.threads.or(Some(1)))?;
+    if a.backend == BackendArg::Gpu {
+        refuse_simd_on_gpu(a.simd)?;
+    }
     let exe = std::env::current_exe().context("locating the visor binary")?;
     let script = std::env::temp_dir().join(format!("visor-ray-sweep-{}.py", std::process::id()));
     std::fs::write(&script, RAY_DRIVER)
@@ -133,6 +147,7 @@ fn ray(a: &SweepArgs, grid: &Path, plan: &SweepPlan, out: &Path) -> anyhow::Resu
         .arg(&exe)
         .args(["--threads", &threads.to_string()])
         .args(["--backend", backend_name(a)?])
+        .args(["--simd", a.simd.name()])
         .arg("--no-assemble");
     if let Some(addr) = &a.address {
         cmd.args(["--address", addr]);
@@ -197,12 +212,17 @@ fn emit_slurm(a: &SweepArgs, grid: &Path, plan: &SweepPlan) -> anyhow::Result<()
          #SBATCH --output={dir}/slurm/%A_%a.log\n\
          set -euo pipefail\n\
          mkdir -p {dir}/slurm\n\
-         exec {exe} sweep {grid} --out {dir} --index \"$SLURM_ARRAY_TASK_ID\" --threads {threads}\n",
+         exec {exe} sweep {grid} --out {dir} --index \"$SLURM_ARRAY_TASK_ID\" --threads {threads}{simd}\n",
         points = plan.points.len(),
         seeds = plan.seeds,
         grid = grid.display(),
         exe = exe.display(),
         last = n.saturating_sub(1),
+        // Handed on as asked: the nodes' CPUs, not this one's, are checked against it.
+        simd = match a.simd {
+            SimdArg::Auto => String::new(),
+            s => format!(" --simd {}", s.name()),
+        },
     );
     std::fs::create_dir_all(out.join("slurm"))
         .with_context(|| format!("--out: creating {}", out.display()))?;

@@ -4,14 +4,15 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
+use clap::ValueEnum;
 use visor_core::algo::run::{RunOptions, Solo, Training, run_training};
-use visor_core::algo::{Algo, Cohort, TrainConfig, Trainer, save_policy};
+use visor_core::algo::{Algo, Cohort, TrainConfig, Trainer, checkpoint_kernels, save_policy};
 use visor_core::dataset::{self, Dataset};
 use visor_core::rig::RigSpec;
-use visor_core::tensor::{Backend, Cpu};
+use visor_core::tensor::{Backend, Cpu, Simd};
 
-use crate::args::{AlgoArg, TrainArgs};
-use crate::backend::{Chosen, choose};
+use crate::args::{AlgoArg, BackendArg, SimdArg, TrainArgs};
+use crate::backend::{Chosen, choose, refuse_simd_on_gpu};
 use crate::progress::bar;
 
 fn with_suffix(p: &Path, suffix: &str) -> PathBuf {
@@ -65,17 +66,24 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
         anyhow::bail!("--agents 0: need at least one agent");
     }
     let cfg = config_from_args(&a)?;
+    if a.backend == BackendArg::Gpu {
+        refuse_simd_on_gpu(a.simd)?;
+    }
+    let simd = crate::backend::cpu_simd(a.simd)?;
     let ds = dataset::load(&a.dataset)?;
     match choose(a.backend)? {
         Chosen::Cpu => {
             let threads = crate::backend::cpu_threads(a.threads)?;
             if a.agents > 1 {
-                train_cohort(&a, cfg, ds, threads)
+                train_cohort(&a, cfg, ds, threads, simd)
             } else {
-                train_solo(Cpu::with_threads(threads), &a, cfg, ds)
+                train_solo(Cpu::with_threads(threads).with_simd(simd), &a, cfg, ds)
             }
         }
-        Chosen::Gpu(g) => train_solo(g, &a, cfg, ds),
+        Chosen::Gpu(g) => {
+            refuse_simd_on_gpu(a.simd)?;
+            train_solo(g, &a, cfg, ds)
+        }
     }
 }
 
@@ -98,9 +106,11 @@ fn train_cohort(
     cfg: TrainConfig,
     ds: Dataset,
     threads: usize,
+    simd: Simd,
 ) -> anyhow::Result<()> {
     let bound = ds.meta.env.action_bound as f32;
-    let cohort = Cohort::new(cfg.clone(), a.agents, threads, ds.transitions, bound)?;
+    let cohort =
+        Cohort::new(cfg.clone(), a.agents, threads, ds.transitions, bound)?.with_simd(simd);
     let stacks = cohort.stacks();
     let largest = stacks.iter().map(|s| s.1).max().unwrap_or(1);
     let how = if largest == 1 {
@@ -146,6 +156,13 @@ impl<B: Backend> Run<B> {
         }
     }
 
+    fn kernels(&self) -> String {
+        match self {
+            Run::Solo(be, _) => be.kernels(),
+            Run::Cohort(c) => c.kernels(),
+        }
+    }
+
     fn resume(&mut self, rig: &RigSpec, ck: &Path) -> visor_core::Result<()> {
         match self {
             Run::Solo(be, trainer) => trainer.load_checkpoint(be, rig, ck),
@@ -161,6 +178,30 @@ impl<B: Backend> Run<B> {
     }
 }
 
+/// What to say when a checkpoint trained on the kernels `then` resumes on `now`, on a CPU
+/// whose best level is `best`: nothing where they are the same (or the checkpoint predates the
+/// record), else that the run goes on but will not end with an uninterrupted run's weights, and
+/// how to keep them where this machine can.
+fn resume_warning(then: Option<&str>, now: &str, best: Simd) -> Option<String> {
+    let then = then.filter(|t| *t != now)?;
+    let level = then
+        .strip_prefix("cpu ")
+        .and_then(|l| SimdArg::from_str(l, false).ok())
+        .filter(|_| now.starts_with("cpu "));
+    let hint = match level {
+        Some(l) if crate::backend::simd_level(l, best).is_ok() => {
+            format!(" (`--simd {}` keeps them)", l.name())
+        }
+        Some(l) => format!(" (only a CPU with {} keeps them)", l.name()),
+        None => String::new(),
+    };
+    Some(format!(
+        "the checkpoint trained on {then} kernels and this run trains on {now}: it goes on, \
+         but its weights will part from an uninterrupted run's in their last bits within a few \
+         steps{hint}"
+    ))
+}
+
 /// Trains `run` (built on the dataset at `a.dataset`) and writes every agent's policy.
 fn train_on<B: Backend>(
     run: &mut Run<B>,
@@ -170,14 +211,19 @@ fn train_on<B: Backend>(
 ) -> anyhow::Result<()> {
     eprintln!("config: {}", serde_json::to_string(cfg)?);
     eprintln!(
-        "dataset: {} ({} transitions, arm {}), agents: {}, backend: {}",
+        "dataset: {} ({} transitions, arm {}), agents: {}, backend: {}, kernels: {}",
         a.dataset.display(),
         run.transitions(),
         rig.arm.name,
         a.agents,
-        run.backend_name()
+        run.backend_name(),
+        run.kernels()
     );
     if let Some(ck) = &a.resume {
+        let then = checkpoint_kernels(ck).context("--resume")?;
+        if let Some(w) = resume_warning(then.as_deref(), &run.kernels(), Simd::detect()) {
+            eprintln!("warning: --resume {}: {w}", ck.display());
+        }
         run.resume(rig, ck).context("--resume")?;
     }
     let ckpt = a
@@ -244,4 +290,30 @@ fn train_on<B: Backend>(
         println!("wrote {}", a.out.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::resume_warning;
+    use visor_core::tensor::Simd;
+
+    #[test]
+    fn a_resume_on_other_kernels_is_named() {
+        let best = Simd::Avx512;
+        assert_eq!(resume_warning(Some("cpu avx2"), "cpu avx2", best), None);
+        assert_eq!(resume_warning(None, "cpu avx2", best), None);
+        let w = resume_warning(Some("cpu avx512"), "cpu avx2", best).unwrap();
+        assert!(
+            w.contains("cpu avx512") && w.contains("cpu avx2") && w.contains("`--simd avx512`"),
+            "{w}"
+        );
+        // Where this CPU lacks the checkpoint's level, no flag is offered that it would refuse.
+        let w = resume_warning(Some("cpu avx512"), "cpu avx2", Simd::Avx2).unwrap();
+        assert!(
+            !w.contains("--simd") && w.contains("only a CPU with avx512"),
+            "{w}"
+        );
+        let w = resume_warning(Some("cpu avx2"), "wgpu: lavapipe", best).unwrap();
+        assert!(!w.contains("--simd") && !w.contains("only"), "{w}");
+    }
 }

@@ -365,9 +365,11 @@ pub(crate) fn save_checkpoint_of<'a, B: Backend + 'a>(
 ) -> Result<()> {
     let mut t = Vec::new();
     let mut lead: Option<&Trainer<B>> = None;
+    let mut kernels = None;
     for (be, tr, first) in members {
         tr.export_agents(be, first, &mut t);
         lead.get_or_insert(tr);
+        kernels.get_or_insert_with(|| be.kernels());
     }
     let lead = lead.ok_or_else(|| Error::config("checkpoint", "no trainer to save"))?;
     t.push(named(
@@ -390,7 +392,20 @@ pub(crate) fn save_checkpoint_of<'a, B: Backend + 'a>(
         lead.step,
         agents,
     )?;
+    let mut meta = meta;
+    meta.extend(kernels.map(|k| ("kernels".to_string(), k)));
     atomic_write(path, &serialize(&t, meta)?)
+}
+
+/// The kernels a checkpoint was trained on ([`Backend::kernels`], e.g. "cpu avx512"), or
+/// `None` for a checkpoint written before they were recorded. A run resumed on other kernels
+/// trains on, but its weights part from an uninterrupted run's in their last bits within a few
+/// steps: the caller says so.
+pub fn checkpoint_kernels(path: &Path) -> Result<Option<String>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let meta = read_meta(&bytes, path)?;
+    expect_meta(&meta, "kind", "checkpoint", path)?;
+    Ok(meta.get("kernels").cloned())
 }
 
 /// A checkpoint file read whole, to check against a run and restore into its trainers.

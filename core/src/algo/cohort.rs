@@ -27,7 +27,7 @@ use super::trainer::{StatParts, StepStats, TrainData, Trainer, step_traffic};
 use crate::dataset::Transitions;
 use crate::error::Result;
 use crate::rig::RigSpec;
-use crate::tensor::{Cpu, Simd};
+use crate::tensor::{Backend, Cpu, Simd};
 
 /// A stack of agents trains as one only while its modelled traffic per step
 /// ([`step_traffic`]) stays within this many bytes; a [`Cohort`] (and `study::train_all`) cuts
@@ -142,6 +142,13 @@ impl Cohort {
             m.be = std::mem::take(&mut m.be).with_simd(simd);
         }
         self
+    }
+
+    /// The kernels its stacks train on ([`Backend::kernels`]; every stack the same).
+    pub fn kernels(&self) -> String {
+        self.members
+            .first()
+            .map_or_else(|| Cpu::new().kernels(), |m| m.be.kernels())
     }
 
     /// The stacks it trains as: each one's first agent and size.

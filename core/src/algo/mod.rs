@@ -9,7 +9,9 @@ pub mod run;
 pub mod side_by_side;
 mod trainer;
 
-pub use checkpoint::{load_policy, policy_from_bytes, policy_to_bytes, save_policy};
+pub use checkpoint::{
+    checkpoint_kernels, load_policy, policy_from_bytes, policy_to_bytes, save_policy,
+};
 pub use cohort::{Cohort, STACK_BYTES, cohort_stacks, stack_limit};
 pub use config::{ActorQ, Algo, BcWeight, TargetReduce, TrainConfig};
 pub use encoding::{InputMap, StateEncoding};

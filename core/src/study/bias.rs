@@ -19,7 +19,7 @@ use crate::env::{EnvConfig, ServoEnv};
 use crate::error::{Error, Result};
 use crate::eval::{Estimate, Experiment, estimate, evaluate_one};
 use crate::rig::Rig;
-use crate::tensor::Cpu;
+use crate::tensor::{Backend, Cpu, Simd};
 
 /// What the study runs.
 #[derive(Clone, Debug, Serialize)]
@@ -95,11 +95,19 @@ pub struct BiasPoint {
 pub struct BiasReport {
     pub config: BiasConfig,
     pub settings: Vec<BiasSetting>,
+    /// The CPU kernels every setting trained on ([`Backend::kernels`](crate::tensor::Backend)).
+    pub kernels: String,
     pub seconds: f64,
 }
 
-/// Runs the study on `threads` threads (one setting per thread at a time).
-pub fn run_bias(cfg: &BiasConfig, threads: usize, progress: &dyn Progress) -> Result<BiasReport> {
+/// Runs the study on `threads` threads (one setting per thread at a time), training on the CPU
+/// kernels of `simd` (lowered to what the CPU has).
+pub fn run_bias(
+    cfg: &BiasConfig,
+    threads: usize,
+    simd: Simd,
+    progress: &dyn Progress,
+) -> Result<BiasReport> {
     let t0 = std::time::Instant::now();
     if cfg.critics.is_empty() || cfg.reduces.is_empty() || cfg.seeds == 0 || cfg.states == 0 {
         return Err(Error::config(
@@ -134,12 +142,26 @@ pub fn run_bias(cfg: &BiasConfig, threads: usize, progress: &dyn Progress) -> Re
         }
     }
     progress.stage("training", settings.len() as u64 * cfg.steps);
-    let setting =
-        |tc: TrainConfig| one_setting(&rig, &data, &col.episodes, &starts, cfg, tc, &exp, progress);
+    let kernels = Cpu::new().with_simd(simd).kernels();
+    let setting = |tc: TrainConfig| {
+        let be = Cpu::new().with_simd(simd);
+        one_setting(
+            be,
+            &rig,
+            &data,
+            &col.episodes,
+            &starts,
+            cfg,
+            tc,
+            &exp,
+            progress,
+        )
+    };
     let settings = parallel_map(settings, threads, setting)?;
     Ok(BiasReport {
         config: cfg.clone(),
         settings,
+        kernels,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }
@@ -168,6 +190,7 @@ fn pick_states(eps: &[Episode], n: usize, horizon: usize) -> Result<Vec<(usize, 
 
 #[allow(clippy::too_many_arguments)]
 fn one_setting(
+    mut be: Cpu,
     rig: &Rig,
     data: &Transitions,
     eps: &[Episode],
@@ -177,7 +200,6 @@ fn one_setting(
     exp: &Experiment,
     progress: &dyn Progress,
 ) -> Result<BiasSetting> {
-    let mut be = Cpu::new();
     let spec = rig.spec();
     let bound = EnvConfig::default().action_bound as f32;
     // One trainer per seed, each run a whole evaluation window at a time: a stacked agent
@@ -314,8 +336,8 @@ impl BiasReport {
         let c = &self.config;
         let _ = writeln!(
             s,
-            "Critic estimation bias on `{}` (the literal dataset), {} seeds × {} training steps, {} recorded states, return over {} steps; {:.0} s.\n",
-            c.arm, c.seeds, c.steps, c.states, c.horizon, self.seconds
+            "Critic estimation bias on `{}` (the literal dataset), {} seeds × {} training steps, {} recorded states, return over {} steps, trained on {}; {:.0} s.\n",
+            c.arm, c.seeds, c.steps, c.states, c.horizon, self.kernels, self.seconds
         );
         let _ = writeln!(
             s,

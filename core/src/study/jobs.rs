@@ -10,7 +10,7 @@ use crate::algo::run::{RunOptions, run as run_training};
 use crate::algo::{Policy, TrainConfig, TrainData, Trainer, save_policy, train_memory};
 use crate::dataset::Dataset;
 use crate::error::{Error, Result};
-use crate::tensor::{Backend, Cpu};
+use crate::tensor::{Backend, Cpu, Simd};
 
 /// One training run: `agents` stacked agents (seeds `cfg.seed ..`) of one config on one dataset.
 #[derive(Clone, Debug)]
@@ -54,8 +54,9 @@ pub fn stack_limit(cfg: &TrainConfig, ds: &Dataset) -> usize {
     crate::algo::stack_limit(cfg, t.state_dim, t.action_dim)
 }
 
-/// Runs `jobs` on `threads` threads (at least 1); returns each job's policies, in job order.
-/// Each job trains as the [`stacks`] it cuts into, spread over the threads like jobs.
+/// Runs `jobs` on `threads` threads (at least 1), each on the CPU kernels of `simd` (lowered to
+/// what the CPU has); returns each job's policies, in job order. Each job trains as the
+/// [`stacks`] it cuts into, spread over the threads like jobs.
 /// `progress` advances by the agent-steps each log point adds (training steps times the stack's
 /// agents), and is told when memory allows fewer trainings at once than `threads`. The first
 /// failure is returned once the other jobs have finished.
@@ -63,6 +64,7 @@ pub fn train_all(
     datasets: &[Dataset],
     jobs: Vec<TrainJob>,
     threads: usize,
+    simd: Simd,
     progress: &dyn Progress,
 ) -> Result<Vec<Vec<Policy>>> {
     for (i, j) in jobs.iter().enumerate() {
@@ -126,7 +128,7 @@ pub fn train_all(
     let stacks: Vec<(usize, TrainJob)> = owner.iter().copied().zip(cut).collect();
     let trained = parallel_map(stacks, fit, |(i, job)| {
         let ds = &datasets[job.dataset];
-        let mut be = Cpu::new();
+        let mut be = Cpu::new().with_simd(simd);
         let slot = &shared[copy[i]];
         let data = shared_data(slot, &mut be, ds, &job);
         let pols = data.and_then(|d| {

@@ -18,6 +18,7 @@ use crate::eval::{
     ControllerResult, Estimate, Experiment, ExperimentResult, MfacTuning, controller_groups,
     evaluate, tune_mfac_cached,
 };
+use crate::tensor::Simd;
 
 /// Settings of one reproduce run.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -34,6 +35,10 @@ pub struct ReproducePlan {
     /// Collection of the literal recipe's dataset: the paper's 16 episodes of 2,000 steps.
     pub collect_literal: CollectConfig,
     pub eval_noise_seeds: usize,
+    /// The CPU kernels every policy trains on (see [`Simd`]): the CPU's best by default. A
+    /// run's bits depend on them, so a lower level reproduces, bit for bit, a run made on a
+    /// machine that has only that level.
+    pub simd: Simd,
 }
 
 impl ReproducePlan {
@@ -58,6 +63,7 @@ impl ReproducePlan {
                 CollectConfig::paper()
             },
             eval_noise_seeds: if quick { 2 } else { 3 },
+            simd: Simd::detect(),
         }
     }
 }
@@ -188,7 +194,7 @@ pub fn run_reproduce(
     let n_jobs = jobs.len();
     let tags: Vec<usize> = jobs.iter().map(|j| j.dataset).collect();
     progress.stage("training", total);
-    let policies: Vec<Policy> = train_all(&datasets, jobs, threads, progress)?
+    let policies: Vec<Policy> = train_all(&datasets, jobs, threads, plan.simd, progress)?
         .into_iter()
         .flatten()
         .collect();
@@ -597,6 +603,12 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
         );
     }
     let _ = writeln!(s, "\n## Configuration\n");
+    let _ = writeln!(
+        s,
+        "Every policy trained on the CPU backend's {} kernels (`--simd {}`). A run's bits depend on them: another level sums the products in another order, and its policies are other draws, as other seeds' are.\n",
+        plan.simd.name(),
+        plan.simd.name()
+    );
     let _ = writeln!(
         s,
         "```json\n{}\n```\n",

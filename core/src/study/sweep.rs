@@ -122,6 +122,9 @@ pub struct SweepReport {
     pub ranked: Vec<PointResult>,
     /// Calibrated IBVS on the same experiments (the model-based reference).
     pub ibvs: BTreeMap<String, f64>,
+    /// How many jobs trained on each kernels ([`JobResult::kernels`](super::JobResult); "" for
+    /// results written before they were recorded).
+    pub kernels: BTreeMap<String, usize>,
     pub seconds: f64,
 }
 
@@ -355,6 +358,35 @@ impl SweepReport {
             );
         }
         let _ = writeln!(s);
+        let _ = writeln!(s, "\n{}", self.kernels_line());
         s
+    }
+
+    /// Which kernels the jobs trained on. A job's policy is the same file again only on the
+    /// same kernels (README: the SIMD level is part of a run), so a mixed cluster is named.
+    pub fn kernels_line(&self) -> String {
+        let named = |k: &String| {
+            if k.is_empty() {
+                "not recorded".to_string()
+            } else {
+                k.clone()
+            }
+        };
+        match self.kernels.len() {
+            0 => "No jobs.".into(),
+            1 => {
+                let (k, n) = self.kernels.iter().next().expect("one entry");
+                format!("Trained on {} (all {n} jobs).", named(k))
+            }
+            _ => format!(
+                "Trained on mixed kernels: {}. Seeds on other kernels are other draws, as \
+                 other seeds are; to rerun a job bit for bit, run it on its own kernels (`--simd`).",
+                self.kernels
+                    .iter()
+                    .map(|(k, n)| format!("{} ({n} jobs)", named(k)))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        }
     }
 }

@@ -27,7 +27,7 @@ use crate::error::{Error, Result};
 use crate::eval::{Experiment, estimate, evaluate_one};
 use crate::fsutil::atomic_write;
 use crate::rig::{Rig, RigSpec};
-use crate::tensor::Backend;
+use crate::tensor::{Backend, Cpu, Simd};
 
 /// One (grid point, training seed) of a sweep, with everything needed to run it.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -66,6 +66,10 @@ pub struct JobResult {
     pub cells: Vec<Cell>,
     /// Wall-clock seconds the job took where it ran (dataset, training, evaluation).
     pub seconds: f64,
+    /// The kernels it trained on ([`Backend::kernels`], e.g. "cpu avx2"): with the job they
+    /// set its policy's bits. Empty in results written before they were recorded.
+    #[serde(default)]
+    pub kernels: String,
 }
 
 impl SweepJob {
@@ -206,6 +210,7 @@ pub fn run_job<B: Backend>(be: &mut B, job: &SweepJob, out: &Path) -> Result<Job
         job: job.clone(),
         cells: evaluate_policy(&rig, job, &pol)?,
         seconds: t0.elapsed().as_secs_f64(),
+        kernels: be.kernels(),
     };
     write_result(out, &r)?;
     Ok(r)
@@ -244,6 +249,7 @@ pub fn run_sweep(
     plan: &SweepPlan,
     out: &Path,
     threads: usize,
+    simd: Simd,
     progress: &dyn Progress,
 ) -> Result<(SweepReport, usize)> {
     let t0 = std::time::Instant::now();
@@ -300,7 +306,8 @@ pub fn run_sweep(
             .map(|j| j.cfg.steps * j.agents as u64)
             .sum(),
     );
-    let trained = train_all(&datasets, train_jobs, threads, progress)?;
+    let trained = train_all(&datasets, train_jobs, threads, simd, progress)?;
+    let kernels = Cpu::new().with_simd(simd).kernels();
     let todo: Vec<(&SweepJob, Policy)> = runs
         .iter()
         .zip(trained)
@@ -313,6 +320,7 @@ pub fn run_sweep(
             job: job.clone(),
             cells: evaluate_policy(&rig, job, &pol)?,
             seconds: t.elapsed().as_secs_f64(),
+            kernels: kernels.clone(),
         };
         write_result(out, &r)?;
         progress.advance(1);
@@ -400,10 +408,15 @@ pub fn assemble(
         });
     }
     ranked.sort_by(|a, b| a.score.mean.total_cmp(&b.score.mean));
+    let mut kernels = BTreeMap::new();
+    for r in by_index.iter().flatten() {
+        *kernels.entry(r.kernels.clone()).or_insert(0) += 1;
+    }
     Ok(SweepReport {
         plan: plan.clone(),
         ranked,
         ibvs,
+        kernels,
         seconds,
     })
 }

@@ -85,6 +85,14 @@ pub trait Backend {
     /// Human-readable name (e.g. "cpu", "wgpu: NVIDIA H100").
     fn name(&self) -> String;
 
+    /// The kernels that sum this backend's products (e.g. "cpu avx2"): with the configuration
+    /// and the seed they set a run's bits, where the thread count does not. A checkpoint
+    /// records them, so that a resume on other kernels can say that it will not end with an
+    /// uninterrupted run's weights.
+    fn kernels(&self) -> String {
+        self.name()
+    }
+
     /// Bytes the backend can still allocate, where it can tell (the CPU: the memory the OS and
     /// any cgroup limit leave). A trainer checks its buffers against it before it allocates, so
     /// that networks too big for the machine are an error that names them, not an allocation

@@ -230,6 +230,9 @@ impl<B: Backend> Backend for Profiled<B> {
     fn name(&self) -> String {
         format!("{} (profiled)", self.inner.name())
     }
+    fn kernels(&self) -> String {
+        self.inner.kernels()
+    }
     fn memory_available(&self) -> Option<u64> {
         self.inner.memory_available()
     }

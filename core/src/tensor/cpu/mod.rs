@@ -143,6 +143,10 @@ impl Backend for Cpu {
         }
     }
 
+    fn kernels(&self) -> String {
+        format!("cpu {}", self.simd.name())
+    }
+
     fn memory_available(&self) -> Option<u64> {
         crate::memory::available()
     }

@@ -1,8 +1,9 @@
 //! Which SIMD kernels this CPU runs: the best it has, or a lower level on request (to compare
 //! paths, or to get the bits another machine would get).
 
-/// Kernel instruction sets, in increasing order.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+/// Kernel instruction sets, in increasing order. Serialised as `--simd` spells them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Simd {
     /// Plain Rust loops and `matrixmultiply` (any target, wasm32 included).
     Scalar,
