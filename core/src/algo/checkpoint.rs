@@ -382,7 +382,7 @@ pub(crate) fn save_checkpoint_of<'a, B: Backend + 'a>(
         vec![lead.state_dim],
         &lead.data().norm.std,
     ));
-    let meta = base_meta(
+    let mut meta = base_meta(
         "checkpoint",
         cfg,
         rig,
@@ -392,7 +392,6 @@ pub(crate) fn save_checkpoint_of<'a, B: Backend + 'a>(
         lead.step,
         agents,
     )?;
-    let mut meta = meta;
     meta.extend(kernels.map(|k| ("kernels".to_string(), k)));
     atomic_write(path, &serialize(&t, meta)?)
 }
