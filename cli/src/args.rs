@@ -61,11 +61,8 @@ pub struct BiasArgs {
     /// Training seeds per setting (default 3; quick 2).
     #[arg(long)]
     pub seeds: Option<usize>,
-    /// CPU kernels: the best this CPU has (auto), or a lower level. A run's bits depend on
-    /// them (README: "The SIMD level is part of a run"), so avx2 or scalar gives, bit for bit,
-    /// the policies of a run made on a machine that has only that level.
-    #[arg(long, value_enum, default_value = "auto")]
-    pub simd: SimdArg,
+    #[command(flatten)]
+    pub kernels: KernelArgs,
 }
 
 #[derive(Args, Debug)]
@@ -187,11 +184,8 @@ pub struct ReproduceArgs {
     /// Gradient steps per policy (default: 1e5 full, 12,000 quick).
     #[arg(long)]
     pub steps: Option<u64>,
-    /// CPU kernels: the best this CPU has (auto), or a lower level. A run's bits depend on
-    /// them (README: "The SIMD level is part of a run"), so avx2 or scalar gives, bit for bit,
-    /// the policies of a run made on a machine that has only that level.
-    #[arg(long, value_enum, default_value = "auto")]
-    pub simd: SimdArg,
+    #[command(flatten)]
+    pub kernels: KernelArgs,
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
@@ -259,11 +253,8 @@ pub struct TrainArgs {
     /// way.
     #[arg(long)]
     pub threads: Option<usize>,
-    /// CPU kernels: the best this CPU has (auto), or a lower level. A run's bits depend on
-    /// them (README: "The SIMD level is part of a run"), so avx2 or scalar gives, bit for bit,
-    /// the policies of a run made on a machine that has only that level.
-    #[arg(long, value_enum, default_value = "auto")]
-    pub simd: SimdArg,
+    #[command(flatten)]
+    pub kernels: KernelArgs,
 }
 
 #[derive(Args, Debug)]
@@ -323,6 +314,16 @@ pub struct BenchTrainArgs {
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--simd` for the commands that train on the CPU.
+#[derive(Args, Debug)]
+pub struct KernelArgs {
+    /// CPU kernels: the best this CPU has (auto), or a lower level. A run's bits depend on
+    /// them (README: "The SIMD level is part of a run"): avx2 or scalar sums every product in
+    /// the order a machine with only that level does.
+    #[arg(long, value_enum, default_value = "auto")]
+    pub simd: SimdArg,
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]

@@ -23,7 +23,7 @@ pub fn run(a: BiasArgs) -> anyhow::Result<()> {
         }
         cfg.seeds = n;
     }
-    let simd = crate::backend::cpu_simd(a.simd)?;
+    let simd = crate::backend::cpu_simd(a.kernels.simd)?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("--out: creating {}", a.out.display()))?;
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());

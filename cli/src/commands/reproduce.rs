@@ -20,7 +20,7 @@ pub fn run(a: ReproduceArgs) -> anyhow::Result<()> {
         anyhow::bail!("--steps must be at least 1");
     }
     let mut plan = ReproducePlan::new(a.quick, a.seeds, a.steps);
-    plan.simd = crate::backend::cpu_simd(a.simd)?;
+    plan.simd = crate::backend::cpu_simd(a.kernels.simd)?;
     let threads = std::thread::available_parallelism()
         .map_or(1, |n| n.get())
         .clamp(1, 4);

@@ -67,9 +67,9 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
     }
     let cfg = config_from_args(&a)?;
     if a.backend == BackendArg::Gpu {
-        refuse_simd_on_gpu(a.simd)?;
+        refuse_simd_on_gpu(a.kernels.simd)?;
     }
-    let simd = crate::backend::cpu_simd(a.simd)?;
+    let simd = crate::backend::cpu_simd(a.kernels.simd)?;
     let ds = dataset::load(&a.dataset)?;
     match choose(a.backend)? {
         Chosen::Cpu => {
@@ -81,7 +81,7 @@ pub fn run(a: TrainArgs) -> anyhow::Result<()> {
             }
         }
         Chosen::Gpu(g) => {
-            refuse_simd_on_gpu(a.simd)?;
+            refuse_simd_on_gpu(a.kernels.simd)?;
             train_solo(g, &a, cfg, ds)
         }
     }

@@ -36,8 +36,8 @@ pub struct ReproducePlan {
     pub collect_literal: CollectConfig,
     pub eval_noise_seeds: usize,
     /// The CPU kernels every policy trains on (see [`Simd`]): the CPU's best by default. A
-    /// run's bits depend on them, so a lower level reproduces, bit for bit, a run made on a
-    /// machine that has only that level.
+    /// run's bits depend on them: a lower level sums every product in the order a machine with
+    /// only that level does.
     pub simd: Simd,
 }
 
