@@ -850,13 +850,13 @@ fn training_killed_at_random_moments_resumes_to_the_same_bits() {
 fn simd_flag_fixes_the_kernels_and_a_resume_on_others_is_named() {
     let d = scratch("simd");
     let ds = dataset(&d);
-    let train = |out: &Path, simd: &str, extra: &[&str]| {
+    let train = |out: &Path, simd: &str, steps: &str, extra: &[&str]| {
         let mut args = vec![
             "train",
             "--dataset",
             &ds,
             "--steps",
-            "60",
+            steps,
             "--batch",
             "16",
             "--seed",
@@ -870,9 +870,9 @@ fn simd_flag_fixes_the_kernels_and_a_resume_on_others_is_named() {
         visor_ok(&args)
     };
     let (a, b) = (d.join("a.safetensors"), d.join("b.safetensors"));
-    let o = train(&a, "scalar", &["--checkpoint-every", "30"]);
+    let o = train(&a, "scalar", "60", &["--checkpoint-every", "30"]);
     assert!(stderr(&o).contains("kernels: cpu scalar"), "{}", stderr(&o));
-    train(&b, "scalar", &["--threads", "2"]);
+    train(&b, "scalar", "60", &["--threads", "2"]);
     let pa = visor_core::algo::load_policy(&a).unwrap();
     assert_eq!(pa, visor_core::algo::load_policy(&b).unwrap());
     let ck = d.join("a.ckpt.safetensors");
@@ -885,7 +885,7 @@ fn simd_flag_fixes_the_kernels_and_a_resume_on_others_is_named() {
     let best = Simd::detect();
     if best > Simd::Scalar {
         let c = d.join("c.safetensors");
-        let o = train(&c, "auto", &[]);
+        let o = train(&c, "auto", "60", &[]);
         assert!(
             stderr(&o).contains(&format!("kernels: cpu {}", best.name())),
             "{}",
@@ -898,21 +898,7 @@ fn simd_flag_fixes_the_kernels_and_a_resume_on_others_is_named() {
         );
         // The scalar checkpoint resumed on the CPU's best kernels: a warning, then training.
         let r = d.join("r.safetensors");
-        let o = visor_ok(&[
-            "train",
-            "--dataset",
-            &ds,
-            "--steps",
-            "90",
-            "--batch",
-            "16",
-            "--seed",
-            "2",
-            "--out",
-            r.to_str().unwrap(),
-            "--resume",
-            ck.to_str().unwrap(),
-        ]);
+        let o = train(&r, "auto", "90", &["--resume", ck.to_str().unwrap()]);
         let err = stderr(&o);
         assert!(
             err.contains("warning: --resume")
