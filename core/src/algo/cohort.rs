@@ -146,9 +146,7 @@ impl Cohort {
 
     /// The kernels its stacks train on ([`Backend::kernels`]; every stack the same).
     pub fn kernels(&self) -> String {
-        self.members
-            .first()
-            .map_or_else(|| Cpu::new().kernels(), |m| m.be.kernels())
+        self.members[0].be.kernels()
     }
 
     /// The stacks it trains as: each one's first agent and size.

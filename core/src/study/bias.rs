@@ -19,7 +19,7 @@ use crate::env::{EnvConfig, ServoEnv};
 use crate::error::{Error, Result};
 use crate::eval::{Estimate, Experiment, estimate, evaluate_one};
 use crate::rig::Rig;
-use crate::tensor::{Backend, Cpu, Simd};
+use crate::tensor::{Cpu, Simd};
 
 /// What the study runs.
 #[derive(Clone, Debug, Serialize)]
@@ -95,7 +95,7 @@ pub struct BiasPoint {
 pub struct BiasReport {
     pub config: BiasConfig,
     pub settings: Vec<BiasSetting>,
-    /// The CPU kernels every setting trained on ([`Backend::kernels`](crate::tensor::Backend)).
+    /// The CPU kernels every setting trained on ([`Backend::kernels`](crate::tensor::Backend::kernels)).
     pub kernels: String,
     pub seconds: f64,
 }
@@ -142,7 +142,7 @@ pub fn run_bias(
         }
     }
     progress.stage("training", settings.len() as u64 * cfg.steps);
-    let kernels = Cpu::new().with_simd(simd).kernels();
+    let kernels = Cpu::kernels_of(simd);
     let setting = |tc: TrainConfig| {
         let be = Cpu::new().with_simd(simd);
         one_setting(

@@ -307,7 +307,7 @@ pub fn run_sweep(
             .sum(),
     );
     let trained = train_all(&datasets, train_jobs, threads, simd, progress)?;
-    let kernels = Cpu::new().with_simd(simd).kernels();
+    let kernels = Cpu::kernels_of(simd);
     let todo: Vec<(&SweepJob, Policy)> = runs
         .iter()
         .zip(trained)

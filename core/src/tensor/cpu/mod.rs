@@ -88,6 +88,12 @@ impl Cpu {
         self.simd
     }
 
+    /// [`Backend::kernels`] of a backend built `with_simd(simd)`, without building one: what a
+    /// study that trains on many backends writes into its report.
+    pub fn kernels_of(simd: Simd) -> String {
+        format!("cpu {}", simd.capped().name())
+    }
+
     pub fn threads(&self) -> usize {
         self.pool.threads()
     }
@@ -144,7 +150,7 @@ impl Backend for Cpu {
     }
 
     fn kernels(&self) -> String {
-        format!("cpu {}", self.simd.name())
+        Cpu::kernels_of(self.simd)
     }
 
     fn memory_available(&self) -> Option<u64> {
