@@ -605,9 +605,9 @@ pub fn report(plan: &ReproducePlan, r: &Reproduction) -> String {
     let _ = writeln!(s, "\n## Configuration\n");
     let _ = writeln!(
         s,
-        "Every policy trained on the CPU backend's {} kernels (`--simd {}`). A run's bits depend on them: another level sums the products in another order, and its policies are other draws, as other seeds' are.\n",
-        plan.simd.name(),
-        plan.simd.name()
+        "Every policy trained on the CPU backend's {level} kernels (`--simd {level}`). A run's bits depend on them: another level sums the products in another order, and its policies are other draws, as other seeds' are.\n",
+        // What the backends ran: `with_simd` lowers a level this CPU lacks.
+        level = plan.simd.capped().name(),
     );
     let _ = writeln!(
         s,
