@@ -1028,5 +1028,32 @@ fn a_profiled_backend_trains_the_same_bits_and_times_every_product() {
                 .filter(|o| o.op.starts_with("matmul"))
                 .all(|o| o.gflops.is_some())
         );
+        // The hand-offs' parts are timed where there is a second core: a split op's at most
+        // once a call, each part (and the caller's wait after its own) inside the op's time.
+        // (How many are timed depends on the host: a run the caller took back from a late
+        // worker, or ran solo, has no worker part; the pool's own test times them for sure.)
+        if threads == 1 {
+            assert!(
+                p.split.is_none() && p.ops.iter().all(|o| o.split.is_none()),
+                "{what}"
+            );
+            continue;
+        }
+        let timed: Vec<_> = p.ops.iter().filter_map(|o| Some((o, o.split?))).collect();
+        for (o, t) in &timed {
+            assert!(t.runs_per_step <= o.calls_per_step + 1e-9, "{what}: {o:?}");
+            let slack = 1.0 + 1e-9;
+            assert!(
+                t.caller_us + t.caller_waited_us <= o.us_per_step * slack
+                    && t.worker_us <= o.us_per_step * slack,
+                "{what}: {o:?}"
+            );
+        }
+        let runs: f64 = timed.iter().map(|(_, t)| t.runs_per_step).sum();
+        let total = p.split.map_or(0.0, |t| t.runs_per_step);
+        assert!(
+            (runs - total).abs() < 1e-9,
+            "{what}: the step's total is its ops'"
+        );
     }
 }

@@ -480,8 +480,8 @@ fn bench_times_cohorts_beside_stacks() {
 
 /// `visor bench train --profile` times every configuration's steps again with each op timed:
 /// every trainer row (not the cohort's) gets a profile whose ops and the time outside them make
-/// up its step, whose products' rates are given, and whose table is printed; with `--turns` it
-/// is refused.
+/// up its step, whose products' rates are given, and whose table is printed; on two threads the
+/// split ops' parts are timed too; with `--turns` it is refused.
 #[test]
 fn bench_profile_says_where_a_step_goes() {
     let args = [
@@ -538,6 +538,31 @@ fn bench_profile_says_where_a_step_goes() {
     );
     assert!(text.contains("outside the ops"), "{text}");
     assert!(text.contains("matmul_bias_act"), "{text}");
+    // On two threads the split ops' parts are timed: those the worker ran (on a busy host the
+    // caller may have taken them all back, so their number is not asserted).
+    let mut two = args;
+    (two[3], two[9]) = ("1", "2");
+    assert_eq!((two[2], two[8]), ("--agents", "--threads"));
+    let rows = bench_rows(&visor_ok(&[&two[..], &["--json"]].concat()));
+    let p = &rows[0]["profile"];
+    let timed = p["ops"].as_array().unwrap().iter().map(|o| &o["split"]);
+    let timed: Vec<_> = timed.filter(|s| !s.is_null()).collect();
+    for s in timed
+        .iter()
+        .chain(Some(&&p["split"]).filter(|s| !s.is_null()))
+    {
+        for key in [
+            "caller_us",
+            "worker_us",
+            "caller_waited_us",
+            "worker_waited_us",
+        ] {
+            assert!(s[key].as_f64().unwrap() >= 0.0, "{key}: {p}");
+        }
+    }
+    assert_eq!(timed.is_empty(), p["split"].is_null(), "{p}");
+    let text = stdout(&visor_ok(&two));
+    assert!(text.contains("caller | worker"), "{text}");
     visor_err(
         &[&args[..], &["--threads", "1,2", "--turns", "2"]].concat(),
         &["--profile", "--turns"],

@@ -475,8 +475,16 @@ fn print_profiles(rows: &[Row]) {
             r.backend, r.agents, r.batch, r.critics, p.us_per_step, p.steps
         );
         println!(
-            "  {:<20} {:<24} {:>10} {:>10} {:>7} {:>8} {:>8}",
-            "op", "shape", "calls/step", "µs/step", "share", "GFLOP/s", "ns/elem"
+            "  {:<20} {:<24} {:>10} {:>10} {:>7} {:>8} {:>8}  {:>15} {:>9}",
+            "op",
+            "shape",
+            "calls/step",
+            "µs/step",
+            "share",
+            "GFLOP/s",
+            "ns/elem",
+            "caller | worker",
+            "idle"
         );
         let (mut small_us, mut small_share, mut small_ops) = (0.0, 0.0, 0);
         for o in &p.ops {
@@ -488,8 +496,14 @@ fn print_profiles(rows: &[Row]) {
             }
             let gf = o.gflops.map_or("-".into(), |g| format!("{g:.1}"));
             let ns = o.ns_per_element.map_or("-".into(), |n| format!("{n:.2}"));
+            let (parts, idle) = o.split.map_or(("-".into(), "-".into()), |t| {
+                (
+                    format!("{:.1} | {:.1}", t.caller_us, t.worker_us),
+                    format!("{:.1}", t.caller_waited_us + t.worker_waited_us),
+                )
+            });
             println!(
-                "  {:<20} {:<24} {:>10.2} {:>10.1} {:>6.1}% {gf:>8} {ns:>8}",
+                "  {:<20} {:<24} {:>10.2} {:>10.1} {:>6.1}% {gf:>8} {ns:>8}  {parts:>15} {idle:>9}",
                 o.op,
                 o.shape,
                 o.calls_per_step,
@@ -511,6 +525,13 @@ fn print_profiles(rows: &[Row]) {
             p.outside_us_per_step,
             100.0 * p.outside_share
         );
+        if let Some(t) = p.split {
+            println!(
+                "  the split: {:.1} hand-offs a step; the caller waited {:.1} µs a step for the \
+                 worker, the worker {:.1} µs for the caller; the worker started {:.1} µs late in all",
+                t.runs_per_step, t.caller_waited_us, t.worker_waited_us, t.late_us
+            );
+        }
     }
 }
 

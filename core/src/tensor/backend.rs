@@ -64,6 +64,39 @@ impl MatMul {
     }
 }
 
+/// How the hand-offs of some ops ran on the two cores ([`Backend::time_splits`]), in seconds
+/// summed over them: where a split op's time goes besides its work, which whole-op timers
+/// cannot tell apart.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct SplitTimes {
+    /// Hand-offs whose second part the worker ran (those the caller took back from a late
+    /// worker, and ops run whole on one core, are not counted).
+    pub runs: u64,
+    /// The caller's own part, and the worker's, of those.
+    pub caller_s: f64,
+    pub worker_s: f64,
+    /// The caller spinning on the worker after its own part (the worker's part ending later).
+    pub caller_waited_s: f64,
+    /// The worker done before the caller's part was (idle until the next job).
+    pub worker_waited_s: f64,
+    /// From the post to the worker starting its part: its wake-up and the job's hand-over.
+    pub late_s: f64,
+}
+
+impl SplitTimes {
+    /// The sum of two records.
+    pub fn plus(self, o: SplitTimes) -> SplitTimes {
+        SplitTimes {
+            runs: self.runs + o.runs,
+            caller_s: self.caller_s + o.caller_s,
+            worker_s: self.worker_s + o.worker_s,
+            caller_waited_s: self.caller_waited_s + o.caller_waited_s,
+            worker_waited_s: self.worker_waited_s + o.worker_waited_s,
+            late_s: self.late_s + o.late_s,
+        }
+    }
+}
+
 /// Adam hyperparameters with `torch.optim.Adam` semantics.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AdamStep {
@@ -329,6 +362,17 @@ pub trait Backend {
 
     /// Waits for queued work (a no-op on the CPU).
     fn sync(&mut self) {}
+
+    /// Starts (`true`) or stops timing the two parts of every op this backend splits over two
+    /// cores, for [`Backend::take_split_times`] (`visor bench train --profile` turns it on). A
+    /// no-op where nothing is split.
+    fn time_splits(&mut self, _on: bool) {}
+
+    /// How the ops split over two cores since the last call ran there, while
+    /// [`Backend::time_splits`] is on; `None` where nothing is timed.
+    fn take_split_times(&mut self) -> Option<SplitTimes> {
+        None
+    }
 
     /// The first error the device reported (shader, validation, out of memory, device lost,
     /// timeout), naming the op and sizes. Devices fail asynchronously, so ops cannot return it;

@@ -7,6 +7,6 @@ pub mod cpu;
 pub mod profile;
 pub mod rng;
 
-pub use backend::{Act, AdamStep, Backend, MatMul, StackReduce};
+pub use backend::{Act, AdamStep, Backend, MatMul, SplitTimes, StackReduce};
 pub use cpu::{Cpu, CpuBuf, Simd, SplitStats, peak_gflops, stream_gbps};
 pub use profile::{OpShare, OpTime, Profiled, StepProfile};

@@ -15,7 +15,7 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use super::backend::{Act, AdamStep, Backend, MatMul, StackReduce};
+use super::backend::{Act, AdamStep, Backend, MatMul, SplitTimes, StackReduce};
 
 /// One op at one shape, totalled over every call since the last [`Profiled::reset`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -32,6 +32,9 @@ pub struct OpTime {
     pub flops: u64,
     /// Elements the op writes (for `matmul_adam`, the parameters it updates).
     pub elements: u64,
+    /// How its calls' two parts ran on the two cores, where the backend split them
+    /// ([`Backend::take_split_times`]; zero runs elsewhere).
+    pub split: SplitTimes,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, Hash)]
@@ -55,6 +58,39 @@ pub struct OpShare {
     /// Time per element written (none for products, whose rate is `gflops`, and for
     /// `fill_indices`; for `matmul_adam`, per parameter updated, its product included).
     pub ns_per_element: Option<f64>,
+    /// Its hand-offs to the second core, per step (none for an op never split).
+    pub split: Option<SplitShare>,
+}
+
+/// [`SplitTimes`] per training step, in µs: where the ops split over two cores spend their time
+/// besides their work. Two parts that take unequal time leave one core spinning; on a shared
+/// host that is mostly the core that other tenants load, and it moves from run to run.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct SplitShare {
+    pub runs_per_step: f64,
+    /// The caller's own parts and the worker's.
+    pub caller_us: f64,
+    pub worker_us: f64,
+    /// The caller spinning on a worker that finished later.
+    pub caller_waited_us: f64,
+    /// The worker done first, idle until the caller's part ended.
+    pub worker_waited_us: f64,
+    /// From each post to the worker starting on it.
+    pub late_us: f64,
+}
+
+impl SplitShare {
+    fn of(t: &SplitTimes, steps: f64) -> Option<Self> {
+        let us = |s: f64| s * 1e6 / steps;
+        (t.runs > 0).then(|| SplitShare {
+            runs_per_step: t.runs as f64 / steps,
+            caller_us: us(t.caller_s),
+            worker_us: us(t.worker_s),
+            caller_waited_us: us(t.caller_waited_s),
+            worker_waited_us: us(t.worker_waited_s),
+            late_us: us(t.late_s),
+        })
+    }
 }
 
 /// Where the time of `steps` training steps went: every op and shape by time per step, the
@@ -67,6 +103,8 @@ pub struct StepProfile {
     pub outside_us_per_step: f64,
     pub outside_share: f64,
     pub ops: Vec<OpShare>,
+    /// Every op's hand-offs together (none where nothing was split).
+    pub split: Option<SplitShare>,
 }
 
 impl StepProfile {
@@ -87,17 +125,22 @@ impl StepProfile {
                 gflops: (o.flops > 0 && o.seconds > 0.0).then(|| o.flops as f64 / o.seconds / 1e9),
                 ns_per_element: ((o.flops == 0 || o.op == "matmul_adam") && o.elements > 0)
                     .then(|| o.seconds * 1e9 / o.elements as f64),
+                split: SplitShare::of(&o.split, steps as f64),
             })
             .collect();
         shares.sort_by(|a, b| b.us_per_step.total_cmp(&a.us_per_step));
         let inside: f64 = shares.iter().map(|s| s.us_per_step).sum();
         let outside = (step_s * 1e6 - inside).max(0.0);
+        let all = ops
+            .iter()
+            .fold(SplitTimes::default(), |t, o| t.plus(o.split));
         StepProfile {
             steps,
             us_per_step: step_s * 1e6,
             outside_us_per_step: outside,
             outside_share: outside / (step_s * 1e6),
             ops: shares,
+            split: SplitShare::of(&all, steps as f64),
         }
     }
 }
@@ -110,7 +153,9 @@ pub struct Profiled<B> {
 }
 
 impl<B: Backend> Profiled<B> {
-    pub fn new(inner: B) -> Self {
+    /// Wraps `inner`, timing its ops and, where it splits them over two cores, their parts.
+    pub fn new(mut inner: B) -> Self {
+        inner.time_splits(true);
         Profiled {
             inner,
             ops: Vec::new(),
@@ -136,16 +181,17 @@ impl<B: Backend> Profiled<B> {
         let out = f(&mut self.inner);
         self.inner.sync();
         let took = t0.elapsed();
+        let split = self.inner.take_split_times().unwrap_or_default();
         let key = Key {
             op,
             dims: work.dims,
             flags: work.flags,
         };
-        self.book(key, took, work.flops, work.elements);
+        self.book(key, took, work.flops, work.elements, split);
         out
     }
 
-    fn book(&mut self, key: Key, took: Duration, flops: u64, elements: u64) {
+    fn book(&mut self, key: Key, took: Duration, flops: u64, elements: u64, split: SplitTimes) {
         let at = match self.index.get(&key) {
             Some(&i) => i,
             None => {
@@ -156,6 +202,7 @@ impl<B: Backend> Profiled<B> {
                     seconds: 0.0,
                     flops: 0,
                     elements: 0,
+                    split: SplitTimes::default(),
                 });
                 self.index.insert(key, self.ops.len() - 1);
                 self.ops.len() - 1
@@ -166,6 +213,7 @@ impl<B: Backend> Profiled<B> {
         e.seconds += took.as_secs_f64();
         e.flops += flops;
         e.elements += elements;
+        e.split = e.split.plus(split);
     }
 }
 

@@ -153,6 +153,14 @@ impl Backend for Cpu {
         Cpu::kernels_of(self.simd)
     }
 
+    fn time_splits(&mut self, on: bool) {
+        self.pool.time_splits(on);
+    }
+
+    fn take_split_times(&mut self) -> Option<crate::tensor::backend::SplitTimes> {
+        self.pool.take_split_times()
+    }
+
     fn memory_available(&self) -> Option<u64> {
         crate::memory::available()
     }

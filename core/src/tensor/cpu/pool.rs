@@ -20,6 +20,8 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use crate::tensor::backend::SplitTimes;
+
 /// Idle polls before the worker parks.
 const SPIN: u32 = 20_000;
 
@@ -63,6 +65,11 @@ pub struct Pool {
     /// What `Shared::park` was last set to.
     parking: bool,
     adapt: Adapt,
+    /// With [`Pool::time_splits`] on, what the hand-offs since the last
+    /// [`Pool::take_split_times`] came to.
+    timing: Option<SplitTimes>,
+    /// The clock both threads read while timing is on, and the worker's readings.
+    clock: Arc<WorkerClock>,
 }
 
 impl std::fmt::Debug for Pool {
@@ -83,6 +90,8 @@ impl Pool {
                 stolen: 0,
                 parking: false,
                 adapt: Adapt::new(),
+                timing: None,
+                clock: Arc::new(WorkerClock::new()),
             };
         }
         let shared = Arc::new(Shared {
@@ -96,9 +105,11 @@ impl Pool {
             panicked: AtomicBool::new(false),
         });
         let s = shared.clone();
+        let clock = Arc::new(WorkerClock::new());
+        let c = clock.clone();
         let worker = std::thread::Builder::new()
             .name("visor-cpu-worker".into())
-            .spawn(move || worker_loop(&s))
+            .spawn(move || worker_loop(&s, &c))
             .ok();
         match worker {
             Some(w) => Pool {
@@ -108,6 +119,8 @@ impl Pool {
                 stolen: 0,
                 parking: false,
                 adapt: Adapt::new(),
+                timing: None,
+                clock,
             },
             // No thread to be had: run both parts here.
             None => Pool {
@@ -117,6 +130,8 @@ impl Pool {
                 stolen: 0,
                 parking: false,
                 adapt: Adapt::new(),
+                timing: None,
+                clock,
             },
         }
     }
@@ -160,6 +175,21 @@ impl Pool {
             self.hand_off(f);
         }
         self.adapt.record(t0, Instant::now());
+    }
+
+    /// Times each part of every hand-off from now on (off: stops). Only a pool with a worker
+    /// has parts to time; the worker reads its clock only while this is on.
+    pub fn time_splits(&mut self, on: bool) {
+        if self.shared.is_none() {
+            return;
+        }
+        self.clock.on.store(on, Ordering::Relaxed);
+        self.timing = on.then(SplitTimes::default);
+    }
+
+    /// What the hand-offs since the last call came to, while [`Pool::time_splits`] is on.
+    pub fn take_split_times(&mut self) -> Option<SplitTimes> {
+        self.timing.as_mut().map(std::mem::take)
     }
 
     /// See [`SplitStats`].
@@ -213,9 +243,13 @@ impl Pool {
             }
         }
         let wait = Wait(sh, g, &steal);
+        let timed = self.timing.is_some();
+        let posted = timed.then(|| self.clock.now());
         f(0);
+        let part0_end = timed.then(|| self.clock.now());
         std::mem::forget(wait);
-        if steal(sh) {
+        let stolen = steal(sh);
+        if stolen {
             self.stolen += 1;
             f(1);
         } else {
@@ -223,13 +257,22 @@ impl Pool {
                 std::hint::spin_loop();
             }
         }
+        if let (Some(t), Some(post), Some(end0)) = (&mut self.timing, posted, part0_end) {
+            // The worker wrote its readings before `done` (Release), read above (Acquire).
+            let c = &self.clock;
+            let part1 = (
+                c.start.load(Ordering::Relaxed),
+                c.end.load(Ordering::Relaxed),
+            );
+            book_split(t, post, end0, (!stolen).then_some(part1));
+        }
         if sh.panicked.swap(false, Ordering::AcqRel) {
             panic!("a CPU backend worker panicked (see the message above)");
         }
     }
 }
 
-fn worker_loop(sh: &Shared) {
+fn worker_loop(sh: &Shared, clock: &WorkerClock) {
     let mut seen = 0u64;
     loop {
         let mut idle = 0u32;
@@ -267,8 +310,15 @@ fn worker_loop(sh: &Shared) {
         let job = unsafe { (*sh.job.get()).expect("posted without a job") };
         // SAFETY: see above.
         let f = unsafe { &*job };
+        let timed = clock.on.load(Ordering::Relaxed);
+        if timed {
+            clock.start.store(clock.now(), Ordering::Relaxed);
+        }
         if std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(1))).is_err() {
             sh.panicked.store(true, Ordering::Release);
+        }
+        if timed {
+            clock.end.store(clock.now(), Ordering::Relaxed);
         }
         sh.done.store(g, Ordering::Release);
     }
@@ -282,6 +332,46 @@ impl Drop for Pool {
             let _ = w.join();
         }
     }
+}
+
+/// The worker's readings of a clock it shares with the caller, for [`Pool::time_splits`]: apart
+/// from [`Shared`], and on lines of their own, so that the hand-off's cache line is laid out and
+/// moves between the cores as it does without them.
+#[repr(align(128))]
+struct WorkerClock {
+    base: Instant,
+    on: AtomicBool,
+    /// Nanoseconds after `base` at which the worker began and ended its last part.
+    start: AtomicU64,
+    end: AtomicU64,
+}
+
+impl WorkerClock {
+    fn new() -> Self {
+        WorkerClock {
+            base: Instant::now(),
+            on: AtomicBool::new(false),
+            start: AtomicU64::new(0),
+            end: AtomicU64::new(0),
+        }
+    }
+
+    fn now(&self) -> u64 {
+        self.base.elapsed().as_nanos() as u64
+    }
+}
+
+/// Books one hand-off into `t`: the caller posted at `post` and finished part 0 at `end0`; the
+/// worker ran part 1 over `part1` (none when the caller took it back). Nanoseconds of one clock.
+fn book_split(t: &mut SplitTimes, post: u64, end0: u64, part1: Option<(u64, u64)>) {
+    let Some((start1, end1)) = part1 else { return };
+    let s = |ns: u64| ns as f64 * 1e-9;
+    t.runs += 1;
+    t.caller_s += s(end0.saturating_sub(post));
+    t.worker_s += s(end1.saturating_sub(start1));
+    t.caller_waited_s += s(end1.saturating_sub(end0));
+    t.worker_waited_s += s(end0.saturating_sub(end1));
+    t.late_s += s(start1.saturating_sub(post));
 }
 
 /// What the split did: for benchmarks and tests.
@@ -636,6 +726,44 @@ mod tests {
             "part 1 ran exactly once per call"
         );
         assert!(pool.stats().stolen > 0, "{:?}", pool.stats());
+    }
+
+    #[test]
+    fn split_timing_books_each_part_and_the_wait_on_the_slower_one() {
+        let spin_for = |us: u64| {
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_micros(us) {
+                std::hint::spin_loop();
+            }
+        };
+        let calls = 50;
+        let mut pool = Pool::new(2);
+        assert_eq!(pool.take_split_times(), None, "off until asked for");
+        pool.time_splits(true);
+        for _ in 0..calls {
+            pool.run2(&|part| spin_for(if part == 0 { 300 } else { 600 }));
+        }
+        let t = pool.take_split_times().expect("timing is on");
+        let st = pool.stats();
+        // A run the caller took back, or ran solo, has no worker part to time.
+        assert_eq!(t.runs + st.stolen + st.solo, calls, "{t:?} {st:?}");
+        assert!(t.runs > 0, "{t:?} {st:?}");
+        let n = t.runs as f64;
+        assert!(
+            t.caller_s >= n * 300e-6 && t.worker_s >= n * 600e-6,
+            "{t:?}"
+        );
+        assert!(t.caller_waited_s > 0.0 && t.late_s >= 0.0, "{t:?}");
+        // Taken: the next read starts from nothing.
+        assert_eq!(pool.take_split_times(), Some(SplitTimes::default()));
+        pool.time_splits(false);
+        pool.run2(&|_| {});
+        assert_eq!(pool.take_split_times(), None);
+        // One thread: nothing is handed off, so nothing is timed.
+        let mut one = Pool::new(1);
+        one.time_splits(true);
+        one.run2(&|_| {});
+        assert_eq!(one.take_split_times(), None);
     }
 
     /// Feeds runs to `a` while `go(runs fed, simulated time)` holds, each taking
