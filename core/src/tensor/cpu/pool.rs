@@ -68,8 +68,9 @@ pub struct Pool {
     /// With [`Pool::time_splits`] on, what the hand-offs since the last
     /// [`Pool::take_split_times`] came to.
     timing: Option<SplitTimes>,
-    /// The clock both threads read while timing is on, and the worker's readings.
-    clock: Arc<WorkerClock>,
+    /// The clock both threads read while timing is on, and the worker's readings; only where
+    /// there is a worker (wasm32 has no clock to read: `Instant::now` panics there).
+    clock: Option<Arc<WorkerClock>>,
 }
 
 impl std::fmt::Debug for Pool {
@@ -91,7 +92,7 @@ impl Pool {
                 parking: false,
                 adapt: Adapt::new(),
                 timing: None,
-                clock: Arc::new(WorkerClock::new()),
+                clock: None,
             };
         }
         let shared = Arc::new(Shared {
@@ -120,7 +121,7 @@ impl Pool {
                 parking: false,
                 adapt: Adapt::new(),
                 timing: None,
-                clock,
+                clock: Some(clock),
             },
             // No thread to be had: run both parts here.
             None => Pool {
@@ -131,7 +132,7 @@ impl Pool {
                 parking: false,
                 adapt: Adapt::new(),
                 timing: None,
-                clock,
+                clock: None,
             },
         }
     }
@@ -180,10 +181,8 @@ impl Pool {
     /// Times each part of every hand-off from now on (off: stops). Only a pool with a worker
     /// has parts to time; the worker reads its clock only while this is on.
     pub fn time_splits(&mut self, on: bool) {
-        if self.shared.is_none() {
-            return;
-        }
-        self.clock.on.store(on, Ordering::Relaxed);
+        let Some(clock) = &self.clock else { return };
+        clock.on.store(on, Ordering::Relaxed);
         self.timing = on.then(SplitTimes::default);
     }
 
@@ -243,10 +242,10 @@ impl Pool {
             }
         }
         let wait = Wait(sh, g, &steal);
-        let timed = self.timing.is_some();
-        let posted = timed.then(|| self.clock.now());
+        let clock = self.clock.as_deref().filter(|_| self.timing.is_some());
+        let posted = clock.map(WorkerClock::now);
         f(0);
-        let part0_end = timed.then(|| self.clock.now());
+        let part0_end = clock.map(WorkerClock::now);
         std::mem::forget(wait);
         let stolen = steal(sh);
         if stolen {
@@ -257,9 +256,10 @@ impl Pool {
                 std::hint::spin_loop();
             }
         }
-        if let (Some(t), Some(post), Some(end0)) = (&mut self.timing, posted, part0_end) {
+        if let (Some(t), Some(c), Some(post), Some(end0)) =
+            (&mut self.timing, clock, posted, part0_end)
+        {
             // The worker wrote its readings before `done` (Release), read above (Acquire).
-            let c = &self.clock;
             let part1 = (
                 c.start.load(Ordering::Relaxed),
                 c.end.load(Ordering::Relaxed),
