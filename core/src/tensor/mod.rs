@@ -9,4 +9,4 @@ pub mod rng;
 
 pub use backend::{Act, AdamStep, Backend, MatMul, SplitTimes, StackReduce};
 pub use cpu::{Cpu, CpuBuf, Simd, SplitStats, peak_gflops, stream_gbps};
-pub use profile::{OpShare, OpTime, Profiled, StepProfile};
+pub use profile::{OpShare, OpTime, Profiled, SplitShare, StepProfile};

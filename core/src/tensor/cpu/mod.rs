@@ -28,7 +28,9 @@ mod small_gemm;
 #[cfg(target_arch = "x86_64")]
 mod small_gemm512;
 
-use super::backend::{Act, AdamStep, Backend, MatMul, StackReduce, matmul_adam_unfused};
+use super::backend::{
+    Act, AdamStep, Backend, MatMul, SplitTimes, StackReduce, matmul_adam_unfused,
+};
 use super::rng;
 
 /// Elementwise ops over at least this many elements are split over the two parts.
@@ -157,7 +159,7 @@ impl Backend for Cpu {
         self.pool.time_splits(on);
     }
 
-    fn take_split_times(&mut self) -> Option<crate::tensor::backend::SplitTimes> {
+    fn take_split_times(&mut self) -> Option<SplitTimes> {
         self.pool.take_split_times()
     }
 
