@@ -753,7 +753,16 @@ mod tests {
             t.caller_s >= n * 300e-6 && t.worker_s >= n * 600e-6,
             "{t:?}"
         );
-        assert!(t.caller_waited_s > 0.0 && t.late_s >= 0.0, "{t:?}");
+        // The wait is booked on the side that finished first: on a quiet machine the caller (its
+        // part is the shorter), on a busy one possibly the worker (the caller's spin descheduled
+        // past the worker's part). Either way the books close on one clock: the worker's
+        // lateness, part and wait span the run from the post to the later end, so they cover
+        // the caller's part.
+        assert!(t.caller_waited_s + t.worker_waited_s > 0.0, "{t:?}");
+        assert!(
+            t.late_s + t.worker_s + t.worker_waited_s + 1e-9 * n >= t.caller_s,
+            "{t:?}"
+        );
         // Taken: the next read starts from nothing.
         assert_eq!(pool.take_split_times(), Some(SplitTimes::default()));
         pool.time_splits(false);
