@@ -539,7 +539,9 @@ fn bench_profile_says_where_a_step_goes() {
     assert!(text.contains("outside the ops"), "{text}");
     assert!(text.contains("matmul_bias_act"), "{text}");
     // On two threads the split ops' parts are timed: those the worker ran (on a busy host the
-    // caller may have taken them all back, so their number is not asserted).
+    // caller may have taken them all back, so their number is not asserted). The JSON carries
+    // each timed split's fields as numbers; whether the times add up is the profiled-training
+    // and pool tests' job (they come from one clock's saturating differences, never negative).
     let mut two = args;
     (two[3], two[9]) = ("1", "2");
     assert_eq!((two[2], two[8]), ("--agents", "--threads"));
@@ -557,7 +559,7 @@ fn bench_profile_says_where_a_step_goes() {
             "caller_waited_us",
             "worker_waited_us",
         ] {
-            assert!(s[key].as_f64().unwrap() >= 0.0, "{key}: {p}");
+            assert!(s[key].is_f64(), "{key}: {p}");
         }
     }
     assert_eq!(timed.is_empty(), p["split"].is_null(), "{p}");
