@@ -185,18 +185,19 @@ fn stacked_products_give_each_group_its_lone_bits() {
     }
 }
 
-/// On the AVX2 kernels, every element of a thin `op(A)·B` product is one chain of f32 FMAs over
-/// k in order from zero (a forward product's two halves of k each so, then added, where it has
-/// under 64 rows and k of at least 32), then `+ C`
-/// when accumulating: whichever tile computes it. The shapes put elements in the 4 × 16 tiles,
-/// the narrower tiles of the last rows, the row-lane tiles of the last columns (eight rows a
-/// vector, and four vectors a tile for a weight gradient's Aᵀ) and the scalar corner, on one
-/// and two threads. A lane tile that summed in another order would still pass the f64 test
-/// above, and would change what a stacked agent or a different batch trains.
+/// On the AVX2 and AVX-512 kernels, every element of a thin `op(A)·B` product is one chain of
+/// f32 FMAs over k in order from zero (a forward product's two halves of k each so, then added,
+/// where it has under 64 rows and k of at least 32), then `+ C` when accumulating: whichever
+/// tile computes it. The shapes put elements in the 4 × 16 tiles (AVX-512's 8 × 48 and masked
+/// ones), the narrower tiles of the last rows, the row-lane tiles of the last columns (which
+/// AVX-512 takes from AVX2: eight rows a vector; four vectors a tile for a weight gradient's Aᵀ
+/// and a forward product's single column, two for its few, from 32 and 16 rows) and the scalar
+/// corner, on one and two threads. A lane tile that summed in another order would still pass the
+/// f64 test above, and would change what a stacked agent or a different batch trains.
 #[test]
 fn thin_products_sum_every_element_as_one_fma_chain() {
     let mut seed = 900;
-    on_avx2_threads(|be| {
+    on_fma_levels(|be| {
         for &(m, n, k, a_t) in &[
             (8, 1, 256, false),
             (8, 3, 256, false),
@@ -217,6 +218,13 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
             // critic's 1-wide output, an actor's 3-wide one, through the row-lane tiles).
             (256, 1, 256, false),
             (256, 3, 256, false),
+            // Row-lane tiles of four, two and one row vectors (40 = 32 + 8, 56 = 32 + 16 + 8
+            // rows; 48 rows of 2 columns = 2 × 16 + 16), over a k with a tail past its 8 × 8
+            // transposes.
+            (40, 1, 43, false),
+            (56, 1, 43, false),
+            (48, 2, 43, false),
+            (16, 3, 256, false),
             (72, 3, 20, false),
             (100, 5, 9, false),
             (9, 256, 8, true),
@@ -246,12 +254,13 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
 }
 
 /// A critic stack's first layer at batch 8 and 48 (3 groups sharing one input, k under 32), which
-/// the AVX2 path splits by each group's columns, the middle group's among them: every element is
-/// one FMA chain over the whole of k, on one and two threads, with and without accumulating.
+/// the AVX2 and AVX-512 paths split by each group's columns, the middle group's among them: every
+/// element is one FMA chain over the whole of k, on one and two threads, with and without
+/// accumulating.
 #[test]
 fn first_layers_of_a_stack_sum_every_element_as_one_fma_chain() {
     let mut seed = 1900;
-    on_avx2_threads(|be| {
+    on_fma_levels(|be| {
         for &(groups, m, n, k) in &[
             (3, 8, 256, 12),
             (3, 48, 256, 12),
@@ -370,6 +379,19 @@ fn bias_gradients_sum_each_column_in_order_on_any_split() {
                     }
                 }
             }
+        }
+    }
+}
+
+/// Runs `f` on the AVX2 kernels and then the AVX-512 ones, on one and two threads each, at the
+/// levels this CPU has.
+fn on_fma_levels(mut f: impl FnMut(&mut Cpu)) {
+    for simd in [Simd::Avx2, Simd::Avx512] {
+        if Cpu::new().with_simd(simd).simd() != simd {
+            continue;
+        }
+        for threads in [1, 2] {
+            f(&mut Cpu::with_threads(threads).with_simd(simd));
         }
     }
 }
@@ -728,9 +750,9 @@ fn fused_act_backward_gives_the_same_bits() {
                 (3, 8, 256, 256, Act::Relu, false),
                 (2, 8, 36, 256, Act::Tanh, false),
                 (3, 96, 64, 48, Act::Relu, false),
-                // Outer products (k = 1, a critic's 1-wide output layer), which the AVX2 path
-                // takes through the ReLU in one pass: a stack of 3 whose split cuts a group, a
-                // column count with a tail of 5, and adding into C.
+                // Outer products (k = 1, a critic's 1-wide output layer), which the AVX2 and
+                // AVX-512 paths take through the ReLU in one pass: a stack of 3 whose split cuts
+                // a group, a column count with a tail of 5, and adding into C.
                 (3, 8, 256, 1, Act::Relu, false),
                 (2, 13, 37, 1, Act::Relu, false),
                 (3, 8, 256, 1, Act::Relu, true),

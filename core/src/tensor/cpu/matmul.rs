@@ -12,7 +12,9 @@
 //! first layer), split C's rows instead.
 //!
 //! With AVX-512 every product goes to the unpacked kernels (at batch 256 they run about twice as
-//! fast as `matrixmultiply`'s packed AVX2 sgemm on one core); with AVX2 thin products do, and
+//! fast as `matrixmultiply`'s packed AVX2 sgemm on one core), AVX-512's own but for a product's
+//! last few columns and the AVX2 passes named below, which every AVX-512 CPU also runs; with
+//! AVX2 thin products do, and
 //! the rest go to the packed strips of `small_gemm::gemm_panels`; `matrixmultiply` runs them at
 //! the scalar level and on other targets (wasm32).
 
@@ -175,7 +177,16 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
     if simd == Simd::Avx512 {
         // SAFETY: `simd` is capped at the detected level; extents as the caller guarantees.
         unsafe {
-            if s.csb == 1 {
+            if s.csb == 1 && s.n < 16 {
+                // A few columns (a critic's single output, an actor's three): AVX2's row-lane
+                // tiles use every lane, where the 16-lane tile's masked columns use one to three
+                // of sixteen. Each element is the same chain of FMAs over k from zero in both
+                // (then `+ C`), so the bits are AVX-512's as before. A batch-256 stack of three
+                // critics' outputs took 29 µs a call on a Zen 5 core, 16 through the lanes.
+                return super::small_gemm::gemm_nn(
+                    s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
+                );
+            } else if s.csb == 1 {
                 return super::small_gemm512::gemm_nn(
                     s.m, s.n, s.k, s.a, s.rsa, s.csa, s.b, s.rsb, s.c, s.ldc, s.acc,
                 );
@@ -337,14 +348,17 @@ pub fn batched(
     // stack of any size (a stacked agent trains exactly as a lone run of its seed).
     let half = k / 2;
     let halves = k_split && k >= HALVES_MIN_K;
-    // With AVX2, thin forward products over a short k (a network's first layer) split by each
-    // group's columns instead of C's rows: the cut of the layer's output H that the next layer's
-    // halves of k read and that its input gradient (`A·Bᵀ`, by C's columns) writes, so each core
-    // finds its part of H, and later of dH, in its own cache. Cut by rows, each core read half of
-    // H from the other's L2 in both of those products (see `tensor::cpu` on data that crosses).
-    // Every element is one chain over the whole of k either way, so the bits are the same.
+    // With AVX2 or AVX-512, thin forward products over a short k (a network's first layer) split
+    // by each group's columns instead of C's rows: the cut of the layer's output H that the next
+    // layer's halves of k read and that its input gradient (`A·Bᵀ`, by C's columns) writes, so
+    // each core finds its part of H, and later of dH, in its own cache. Cut by rows, each core
+    // read half of H from the other's L2 in both of those products (see `tensor::cpu` on data
+    // that crosses). Every element is one chain over the whole of k either way, so the bits are
+    // the same. (Measured first on a Zen 3, AVX2 only; on a Zen 5 with AVX-512 this split, the
+    // outer product below and the last few columns through AVX2's row lanes ran 1.02–1.03× as a
+    // batch-8 step.)
     #[cfg(target_arch = "x86_64")]
-    let col_split = k_split && !halves && simd == Simd::Avx2;
+    let col_split = k_split && !halves && simd >= Simd::Avx2;
     #[cfg(not(target_arch = "x86_64"))]
     let col_split = false;
     if halves {
@@ -475,12 +489,13 @@ pub fn batched(
         Post::ActBackward(y, act) if !mm.a_t && mm.b_t => Some((y, act)),
         _ => None,
     };
-    // With AVX2, an outer product's input gradient (k = 1: a critic's 1-wide output layer) through
-    // the ReLU below in one pass ([`small_gemm::outer_relu`]).
+    // With AVX2 or AVX-512 (whose CPUs all have AVX2 and FMA: `Simd::detect`), an outer
+    // product's input gradient (k = 1: a critic's 1-wide output layer) through the ReLU below in
+    // one pass ([`small_gemm::outer_relu`]).
     // `outer` holds the activation's output y where it applies.
     #[cfg(target_arch = "x86_64")]
     let outer = act_in_part
-        .filter(|&(_, act)| simd == Simd::Avx2 && k == 1 && act == Act::Relu)
+        .filter(|&(_, act)| simd >= Simd::Avx2 && k == 1 && act == Act::Relu)
         .map(|(y, _)| y);
     #[cfg(not(target_arch = "x86_64"))]
     let outer: Option<&[f32]> = None;
@@ -490,8 +505,9 @@ pub fn batched(
                 #[cfg(target_arch = "x86_64")]
                 if let Some(y) = outer {
                     let (j0, _) = part_rows(p, g, groups, n);
-                    // SAFETY: AVX2 is the detected level; the part's columns j0.. of group g,
-                    // inside the asserted lengths (y laid out like C), written by no other part.
+                    // SAFETY: the detected level is AVX2 or above, so AVX2 and FMA exist; the
+                    // part's columns j0.. of group g, inside the asserted lengths (y laid out
+                    // like C), written by no other part.
                     unsafe {
                         super::small_gemm::outer_relu(
                             sub.m,

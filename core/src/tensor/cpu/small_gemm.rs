@@ -650,12 +650,22 @@ impl Nn {
         // SAFETY (whole body): every tile lies inside the block the caller guarantees.
         unsafe {
             let mut i = 0;
-            // Four row vectors a tile where A's columns are contiguous (a weight gradient's
-            // Aᵀ), so that even one column runs four chains side by side.
-            if self.rsa == 1 {
+            // Several row vectors a tile, so that even one column runs chains side by side
+            // (one alone waits out each FMA's latency): four where A's columns are contiguous
+            // (a weight gradient's Aᵀ), and where its rows are (a forward product's X, each
+            // vector's block transposed), four for one column and two for a few, whose tile of
+            // up to four columns then reads and transposes A once (a large batch's output
+            // layers: a batch-256 critic stack's took 16 µs a call on a Zen 5 core with one).
+            if self.rsa == 1 || (self.csa == 1 && j1 - j0 == 1) {
                 while i + 32 <= rows {
                     self.lanes_over::<4>(i, j0, j1);
                     i += 32;
+                }
+            }
+            if self.csa == 1 {
+                while i + 16 <= rows {
+                    self.lanes_over::<2>(i, j0, j1);
+                    i += 16;
                 }
             }
             while i < rows {
@@ -724,15 +734,20 @@ impl Nn {
                     step(&mut s, kk, a);
                 }
                 kk = k;
-            } else if csa == 1 && R == 1 {
-                // A's rows are contiguous (a forward product's X): eight rows by eight of k at
-                // a time, transposed in registers (a gather costs far more on these cores).
+            } else if csa == 1 {
+                // A's rows are contiguous (a forward product's X): each row vector's eight rows
+                // by eight of k at a time, transposed in registers (a gather costs far more on
+                // these cores).
                 while kk + 8 <= k {
-                    let rows: [__m256; 8] =
-                        std::array::from_fn(|r| _mm256_loadu_ps(ap.add((i + r) * rsa + kk)));
-                    let cols = transpose8(rows);
-                    for (c, col) in cols.into_iter().enumerate() {
-                        step(&mut s, kk + c, std::array::from_fn(|_| col));
+                    let cols: [[__m256; 8]; R] = std::array::from_fn(|v| {
+                        transpose8(std::array::from_fn(|r| {
+                            _mm256_loadu_ps(ap.add((i + 8 * v + r) * rsa + kk))
+                        }))
+                    });
+                    let by_k: [[__m256; R]; 8] =
+                        std::array::from_fn(|c| std::array::from_fn(|v| cols[v][c]));
+                    for (c, a) in by_k.into_iter().enumerate() {
+                        step(&mut s, kk + c, a);
                     }
                     kk += 8;
                 }
