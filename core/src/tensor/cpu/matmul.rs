@@ -12,11 +12,10 @@
 //! first layer), split C's rows instead.
 //!
 //! With AVX-512 every product goes to the unpacked kernels (at batch 256 they run about twice as
-//! fast as `matrixmultiply`'s packed AVX2 sgemm on one core), AVX-512's own but for a product's
-//! last few columns and the AVX2 passes named below, which every AVX-512 CPU also runs; with
-//! AVX2 thin products do, and
-//! the rest go to the packed strips of `small_gemm::gemm_panels`; `matrixmultiply` runs them at
-//! the scalar level and on other targets (wasm32).
+//! fast as `matrixmultiply`'s packed AVX2 sgemm on one core): AVX-512's own, but for a product's
+//! last few columns and the AVX2 passes named below, which every AVX-512 CPU also runs. With AVX2
+//! thin products do, and the rest go to the packed strips of `small_gemm::gemm_panels`;
+//! `matrixmultiply` runs them at the scalar level and on other targets (wasm32).
 
 use super::buf::CpuBuf;
 use super::elementwise;
