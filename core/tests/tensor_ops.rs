@@ -197,7 +197,7 @@ fn stacked_products_give_each_group_its_lone_bits() {
 #[test]
 fn thin_products_sum_every_element_as_one_fma_chain() {
     let mut seed = 900;
-    on_fma_levels(|be| {
+    on_levels(&[Simd::Avx2, Simd::Avx512], |be| {
         for &(m, n, k, a_t) in &[
             (8, 1, 256, false),
             (8, 3, 256, false),
@@ -260,7 +260,7 @@ fn thin_products_sum_every_element_as_one_fma_chain() {
 #[test]
 fn first_layers_of_a_stack_sum_every_element_as_one_fma_chain() {
     let mut seed = 1900;
-    on_fma_levels(|be| {
+    on_levels(&[Simd::Avx2, Simd::Avx512], |be| {
         for &(groups, m, n, k) in &[
             (3, 8, 256, 12),
             (3, 48, 256, 12),
@@ -292,7 +292,7 @@ fn first_layers_of_a_stack_sum_every_element_as_one_fma_chain() {
 #[test]
 fn input_gradients_sum_every_element_as_lanes_then_tail() {
     let mut seed = 2900;
-    on_avx2_threads(|be| {
+    on_levels(&[Simd::Avx2], |be| {
         for &(groups, m, n, k) in &[
             (3, 8, 256, 256),
             (2, 8, 14, 20),
@@ -383,26 +383,12 @@ fn bias_gradients_sum_each_column_in_order_on_any_split() {
     }
 }
 
-/// Runs `f` on the AVX2 kernels and then the AVX-512 ones, on one and two threads each, at the
-/// levels this CPU has.
-fn on_fma_levels(mut f: impl FnMut(&mut Cpu)) {
-    for simd in [Simd::Avx2, Simd::Avx512] {
-        if Cpu::new().with_simd(simd).simd() != simd {
-            continue;
-        }
+/// Runs `f` at each of `levels` this CPU has (the others are skipped), on one and two threads.
+fn on_levels(levels: &[Simd], mut f: impl FnMut(&mut Cpu)) {
+    for &simd in levels.iter().filter(|&&l| l.capped() == l) {
         for threads in [1, 2] {
             f(&mut Cpu::with_threads(threads).with_simd(simd));
         }
-    }
-}
-
-/// Runs `f` on the AVX2 kernels on one and two threads (nothing on a CPU without AVX2).
-fn on_avx2_threads(mut f: impl FnMut(&mut Cpu)) {
-    if Cpu::new().with_simd(Simd::Avx2).simd() != Simd::Avx2 {
-        return;
-    }
-    for threads in [1, 2] {
-        f(&mut Cpu::with_threads(threads).with_simd(Simd::Avx2));
     }
 }
 
@@ -457,7 +443,7 @@ fn assert_fma_chains(be: &mut Cpu, mm: &MatMul, seed: u32, halves: &[(usize, usi
 #[test]
 fn large_products_sum_every_element_as_one_fma_chain() {
     let mut seed = 1900;
-    on_avx2_threads(|be| {
+    on_levels(&[Simd::Avx2], |be| {
         // (m, n, k, a_t, b_t): forward products have m ≥ 64, so their rows are split, not k.
         for &(m, n, k, a_t, b_t) in &[
             (70, 40, 50, false, false),
