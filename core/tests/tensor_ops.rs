@@ -459,16 +459,7 @@ fn large_products_sum_every_element_as_one_fma_chain() {
             (72, 6, 34, false, true),
             (48, 64, 65, false, true),
         ] {
-            for accumulate in [false, true] {
-                seed += 1;
-                let mm = MatMul {
-                    a_t,
-                    b_t,
-                    accumulate,
-                    ..MatMul::new(3, m, n, k)
-                };
-                assert_fma_chains(be, &mm, seed, &[(0, k)]);
-            }
+            assert_stack_chains(be, (m, n, k, a_t, b_t), &mut seed);
         }
         // Past the packing limit (2²⁰ elements): a plain B packed strip by strip, and a
         // transposed A in blocks of 504 rows.
@@ -482,6 +473,49 @@ fn large_products_sum_every_element_as_one_fma_chain() {
         }
     });
 }
+
+/// Big products over a large batch go in chunks that a core done with its own half takes from
+/// the other's: whichever core computes a chunk, and wherever a chunk's rows (or an input
+/// gradient's columns) cross from one member of the stack to the next, every element is still
+/// one chain of FMAs over k, computed once (an element computed twice, or skipped, would show in
+/// the accumulating runs), on one thread and two.
+#[test]
+fn stolen_chunks_sum_every_element_as_one_fma_chain() {
+    let mut seed = 2300;
+    on_levels(&[Simd::Avx2, Simd::Avx512], |be| {
+        // (m, n, k, a_t, b_t), three members each, each past 16 MFLOP with a batch of 64 rows
+        // or more (k for a weight gradient), and sizes that 32-row chunks do not divide.
+        for &(m, n, k, a_t, b_t) in &[
+            (100, 260, 110, false, false),
+            (130, 80, 300, true, false),
+            (96, 150, 200, false, true),
+        ] {
+            assert!(
+                6 * m * n * k >= 16 << 20,
+                "{m}×{n}×{k} is too small to be stolen"
+            );
+            assert_stack_chains(be, (m, n, k, a_t, b_t), &mut seed);
+        }
+    });
+}
+
+/// A stack of three `(m, n, k, a_t, b_t)` products, overwriting and accumulating, each element
+/// checked against one FMA chain over the whole of k.
+fn assert_stack_chains(be: &mut Cpu, (m, n, k, a_t, b_t): Shape, seed: &mut u32) {
+    for accumulate in [false, true] {
+        *seed += 1;
+        let mm = MatMul {
+            a_t,
+            b_t,
+            accumulate,
+            ..MatMul::new(3, m, n, k)
+        };
+        assert_fma_chains(be, &mm, *seed, &[(0, k)]);
+    }
+}
+
+/// `(m, n, k, a_t, b_t)` of a product.
+type Shape = (usize, usize, usize, bool, bool);
 
 /// The backend's own buffers, a network's weights among them, start on a cache line, so a
 /// 16-lane load of a weight row touches one line, not two.
@@ -960,6 +994,8 @@ fn fused_backward_adam_gives_the_same_bits() {
                 // kernel has rows left over from its 4-row tiles.
                 (8, vec![9, 32, 16, 6], 1),
                 (8, vec![5, 2100, 24, 3], 1),
+                // A 64-row batch whose 256-wide products go in stolen chunks.
+                (64, vec![12, 256, 256, 1], 3),
             ] {
                 let mut be = Cpu::with_threads(threads).with_simd(simd);
                 let streams: Vec<(u64, u64)> = (0..6).map(|g| (g as u64, 0)).collect();

@@ -9,7 +9,9 @@
 //! group's thin forward product is summed over two halves of k (the second into a scratch buffer,
 //! added after), so the cut between the cores falls between halves and no sum depends on the
 //! number of groups. Large-batch forward products, and thin ones over a short k (a network's
-//! first layer), split C's rows instead.
+//! first layer), split C's rows instead. From batch 64 up, a big product's two halves go in
+//! chunks, and a core done with its own half takes what is left of the other's ([`Chunks`]): the
+//! cut moves with the cores' speeds, and no element's sum depends on where it falls.
 //!
 //! With AVX-512 every product goes to the unpacked kernels (at batch 256 they run about twice as
 //! fast as `matrixmultiply`'s packed AVX2 sgemm on one core): AVX-512's own, but for a product's
@@ -301,6 +303,91 @@ fn half_part(h: usize, groups: usize) -> usize {
     usize::from(h >= groups)
 }
 
+/// Products of at least this many FLOPs over a minibatch of at least [`ROW_SPLIT`] rows (the
+/// 256-wide layers from batch 64 up) go in chunks that a core done with its own half takes from
+/// the other's ([`Chunks`]). Each core's speed varies with the host from call to call, so with
+/// fixed halves the faster core spun on the slower: about a tenth of a batch-256 step on a Zen 5
+/// (`--profile`'s split line). Thin batches keep the fixed halves: there each core keeps its own
+/// half of every weight in its cache (see the module docs), and chunks taken from the other's
+/// measured 0.95–1.00 at batch 8 on a Zen 3.
+#[cfg(target_arch = "x86_64")]
+const STEAL_FLOPS: u64 = 16 << 20;
+
+/// Rows (or columns) of a product's split dimension one chunk holds: a 256 × 256 layer's chunk
+/// is 4 MFLOP at batch 256, some 20 µs on a core. Chunks of 16 and 64 measured alike within the
+/// noise on a Zen 5 (1.05 and 1.04 over the fixed halves, against 1.07).
+const STEAL_CHUNK: usize = 32;
+
+/// Whether `mm`, whose minibatch has `batch` rows, goes in stolen chunks at this level. Only at
+/// the SIMD levels, whose kernels sum every element of C on its own: `matrixmultiply`'s bits
+/// were not checked against a cut that moves.
+fn stealing(simd: Simd, mm: &MatMul, batch: usize) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        simd >= Simd::Avx2 && batch >= ROW_SPLIT && mm.flops() >= STEAL_FLOPS
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (simd, mm, batch);
+        false
+    }
+}
+
+/// A claim counter on its own cache line: each part's is written by that part alone until the
+/// other, done with its own, starts taking from it.
+#[repr(align(128))]
+struct Counter(std::sync::atomic::AtomicUsize);
+
+/// The two halves of a split dimension `0..total` (cut where [`part_rows`] cuts it), each in
+/// chunks of `size` claimed in order through its own counter. Which core computes a chunk
+/// changes no bit: every row (or column) of C is its own sum whatever sub-product holds it.
+struct Chunks {
+    total: usize,
+    size: usize,
+    next: [Counter; 2],
+}
+
+impl Chunks {
+    fn new(total: usize, size: usize) -> Self {
+        let c = || Counter(std::sync::atomic::AtomicUsize::new(0));
+        Chunks {
+            total,
+            size: size.max(1),
+            next: [c(), c()],
+        }
+    }
+
+    /// Part p's chunks, then whatever is left of the other part's, each as `f(g, (r0, r1))`
+    /// on the pieces of it that fall in group g (`per` rows a group).
+    fn run(&self, p: usize, per: usize, f: &dyn Fn(usize, (usize, usize))) {
+        let split = self.total / 2;
+        for h in [p, 1 - p] {
+            let (lo, hi) = if h == 0 {
+                (0, split)
+            } else {
+                (split, self.total)
+            };
+            loop {
+                let c = self.next[h]
+                    .0
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let s = lo.saturating_add(c.saturating_mul(self.size));
+                if s >= hi {
+                    break;
+                }
+                let e = (s + self.size).min(hi);
+                let mut at = s;
+                while at < e {
+                    let g = at / per;
+                    let end = e.min((g + 1) * per);
+                    f(g, (at - g * per, end - g * per));
+                    at = end;
+                }
+            }
+        }
+    }
+}
+
 /// What [`batched`] does to C once the product is done.
 #[derive(Clone, Copy)]
 pub enum Post<'a> {
@@ -366,28 +453,60 @@ pub fn batched(
     let (ap, bp) = (a.as_ptr() as usize, b.as_ptr() as usize);
     let cp = SendPtr(c.as_mut_ptr());
     let sp = SendPtr(scratch.as_mut_ptr());
-    // Part p's share of group g, or None when it has none.
-    let share = |p: usize, g: usize| -> Option<Sub> {
-        let (cp, sp) = (cp, sp);
-        // SAFETY (whole closure): group offsets and sub-blocks stay inside the asserted lengths.
+    // Group g's whole product.
+    let whole = |g: usize| -> Sub {
+        // SAFETY: group offsets inside the asserted lengths.
         unsafe {
-            let ag = (ap as *const f32).add((g / mm.a_div) * a_sz);
-            let bg = (bp as *const f32).add((g / mm.b_div) * b_sz);
-            let cg = cp.ptr().add(g * c_sz);
-            let whole = Sub {
+            Sub {
                 m,
                 n,
                 k,
-                a: ag,
+                a: (ap as *const f32).add((g / mm.a_div) * a_sz),
                 rsa,
                 csa,
-                b: bg,
+                b: (bp as *const f32).add((g / mm.b_div) * b_sz),
                 rsb,
                 csb,
-                c: cg,
+                c: cp.ptr().add(g * c_sz),
                 ldc: n,
                 acc: mm.accumulate,
-            };
+            }
+        }
+    };
+    // Rows r0..r1 of group g's split dimension (C's rows, or for an input gradient C's columns)
+    // as a sub-product: what a part's share, or a stolen chunk, of the group computes.
+    let rows_of = |g: usize, (r0, r1): (usize, usize)| -> Sub {
+        let whole = whole(g);
+        // SAFETY: sub-blocks of the group inside the asserted lengths.
+        unsafe {
+            match (mm.a_t, mm.b_t) {
+                (false, true) => Sub {
+                    n: r1 - r0,
+                    b: whole.b.add(r0 * k),
+                    c: whole.c.add(r0),
+                    ..whole
+                },
+                (true, false) => Sub {
+                    m: r1 - r0,
+                    a: whole.a.add(r0),
+                    c: whole.c.add(r0 * n),
+                    ..whole
+                },
+                _ => Sub {
+                    m: r1 - r0,
+                    a: whole.a.add(r0 * k),
+                    c: whole.c.add(r0 * n),
+                    ..whole
+                },
+            }
+        }
+    };
+    // Part p's share of group g, or None when it has none.
+    let share = |p: usize, g: usize| -> Option<Sub> {
+        let whole = whole(g);
+        let (ag, bg, cg) = (whole.a, whole.b, whole.c);
+        // SAFETY (whole closure): group offsets and sub-blocks stay inside the asserted lengths.
+        unsafe {
             let nonempty = |(lo, hi): (usize, usize)| (lo < hi).then_some((lo, hi));
             match (mm.a_t, mm.b_t) {
                 (false, false) if halves => {
@@ -422,33 +541,9 @@ pub fn batched(
                         ..whole
                     })
                 }
-                (false, false) => {
-                    let (i0, i1) = part_rows(p, 0, 1, m);
-                    Some(Sub {
-                        m: i1 - i0,
-                        a: ag.add(i0 * k),
-                        c: cg.add(i0 * n),
-                        ..whole
-                    })
-                }
-                (true, false) => {
-                    let (i0, i1) = nonempty(part_rows(p, g, groups, m))?;
-                    Some(Sub {
-                        m: i1 - i0,
-                        a: ag.add(i0),
-                        c: cg.add(i0 * n),
-                        ..whole
-                    })
-                }
-                (false, true) => {
-                    let (j0, j1) = nonempty(part_rows(p, g, groups, n))?;
-                    Some(Sub {
-                        n: j1 - j0,
-                        b: bg.add(j0 * k),
-                        c: cg.add(j0),
-                        ..whole
-                    })
-                }
+                (false, false) => Some(rows_of(g, part_rows(p, 0, 1, m))),
+                (true, false) => Some(rows_of(g, nonempty(part_rows(p, g, groups, m))?)),
+                (false, true) => Some(rows_of(g, nonempty(part_rows(p, g, groups, n))?)),
                 (true, true) => (p == 0).then_some(whole),
             }
         }
@@ -498,7 +593,32 @@ pub fn batched(
         .map(|(y, _)| y);
     #[cfg(not(target_arch = "x86_64"))]
     let outer: Option<&[f32]> = None;
+    // Big products over a large batch in chunks that a core done with its own half takes from
+    // the other's ([`STEAL_FLOPS`]): forward products split by rows, and the gradients.
+    let batch_rows = if mm.a_t { k } else { m };
+    let stolen =
+        stealing(simd, mm, batch_rows) && !k_split && !(mm.a_t && mm.b_t) && outer.is_none();
+    let per = if mm.b_t { n } else { m };
+    let chunks = Chunks::new(groups * per, STEAL_CHUNK);
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
+        if stolen {
+            chunks.run(p, per, &|g, rows| {
+                // SAFETY: the chunk's rows (or columns) of C: only the part that claimed the
+                // chunk writes them.
+                unsafe { run_sub(simd, &rows_of(g, rows)) };
+                if let (Some((y, act)), (r0, r1)) = (act_in_part, rows) {
+                    for r in 0..m {
+                        let at = g * c_sz + r * n;
+                        // SAFETY: columns r0..r1 of group g, the ones this chunk wrote.
+                        let dy = unsafe { cp.slice(at + r0, at + r1) };
+                        elementwise::act_backward(dy, &y[at + r0..at + r1], act);
+                    }
+                } else if forward && bias_act {
+                    finish(g, rows);
+                }
+            });
+            return;
+        }
         for g in 0..groups {
             if let Some(sub) = share(p, g) {
                 #[cfg(target_arch = "x86_64")]
@@ -627,7 +747,8 @@ unsafe impl Sync for Update {}
 /// `soft` the soft update of the target from the new weights, `how` the caller chose by
 /// [`fused_adam`]: split over the weight rows exactly as [`batched`] splits this product, so
 /// each core updates its own half of the parameters and moments, the half a flat Adam pass would
-/// give it, and one hand-off does what the unfused ops do in three.
+/// give it, and one hand-off does what the unfused ops do in three. From batch 64 up the halves
+/// go in stolen chunks of rows, as the product's would ([`STEAL_FLOPS`]).
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::too_many_arguments)]
 pub fn batched_adam(
@@ -659,37 +780,50 @@ pub fn batched_adam(
         soft,
         consts: super::adam::Consts::of(st),
     };
+    // Rows i0..i1 of group g's weights.
+    let rows = |g: usize, (i0, i1): (usize, usize)| {
+        let (m, n, k) = (mm.m, mm.n, mm.k);
+        // SAFETY: `fused_adam` chose `how` for the detected level; rows i0..i1 of group g
+        // lie inside the asserted lengths, and the two parts update disjoint rows.
+        unsafe {
+            match how {
+                FusedAdam::Tile => {
+                    let off = g * m * n + i0 * n;
+                    super::small_gemm512::gemm_nn_adam(
+                        i1 - i0,
+                        n,
+                        k,
+                        (u.a.add((g / mm.a_div) * m * k + i0), 1, m),
+                        (u.b.add(g * k * n), n),
+                        (
+                            u.p.ptr().add(off),
+                            u.m.ptr().add(off),
+                            u.v.ptr().add(off),
+                            n,
+                        ),
+                        &u.consts,
+                        u.soft.map(|(t, tau)| (t.ptr().add(off), tau)),
+                    );
+                }
+                FusedAdam::Blocks => block_rows(&u, mm, g, (i0, i1)),
+            }
+        }
+    };
+    let simd = match how {
+        FusedAdam::Tile => Simd::Avx512,
+        FusedAdam::Blocks => Simd::Avx2,
+    };
+    let stolen = stealing(simd, mm, mm.k);
+    let chunks = Chunks::new(groups * mm.m, STEAL_CHUNK);
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
+        if stolen {
+            chunks.run(p, mm.m, &rows);
+            return;
+        }
         for g in 0..groups {
             let (i0, i1) = part_rows(p, g, groups, mm.m);
-            if i0 >= i1 {
-                continue;
-            }
-            let (m, n, k) = (mm.m, mm.n, mm.k);
-            // SAFETY: `fused_adam` chose `how` for the detected level; rows i0..i1 of group g
-            // lie inside the asserted lengths, and the two parts update disjoint rows.
-            unsafe {
-                match how {
-                    FusedAdam::Tile => {
-                        let off = g * m * n + i0 * n;
-                        super::small_gemm512::gemm_nn_adam(
-                            i1 - i0,
-                            n,
-                            k,
-                            (u.a.add((g / mm.a_div) * m * k + i0), 1, m),
-                            (u.b.add(g * k * n), n),
-                            (
-                                u.p.ptr().add(off),
-                                u.m.ptr().add(off),
-                                u.v.ptr().add(off),
-                                n,
-                            ),
-                            &u.consts,
-                            u.soft.map(|(t, tau)| (t.ptr().add(off), tau)),
-                        );
-                    }
-                    FusedAdam::Blocks => block_rows(&u, mm, g, (i0, i1)),
-                }
+            if i0 < i1 {
+                rows(g, (i0, i1));
             }
         }
     });
