@@ -310,7 +310,6 @@ fn half_part(h: usize, groups: usize) -> usize {
 /// (`--profile`'s split line). Thin batches keep the fixed halves: there each core keeps its own
 /// half of every weight in its cache (see the module docs), and chunks taken from the other's
 /// measured 0.95–1.00 at batch 8 on a Zen 3.
-#[cfg(target_arch = "x86_64")]
 const STEAL_FLOPS: u64 = 16 << 20;
 
 /// Rows (or columns) of a product's split dimension one chunk holds: a 256 × 256 layer's chunk
@@ -318,19 +317,13 @@ const STEAL_FLOPS: u64 = 16 << 20;
 /// noise on a Zen 5 (1.05 and 1.04 over the fixed halves, against 1.07).
 const STEAL_CHUNK: usize = 32;
 
-/// Whether `mm`, whose minibatch has `batch` rows, goes in stolen chunks at this level. Only at
-/// the SIMD levels, whose kernels sum every element of C on its own: `matrixmultiply`'s bits
-/// were not checked against a cut that moves.
-fn stealing(simd: Simd, mm: &MatMul, batch: usize) -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        simd >= Simd::Avx2 && batch >= ROW_SPLIT && mm.flops() >= STEAL_FLOPS
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        let _ = (simd, mm, batch);
-        false
-    }
+/// The chunks of `mm`'s split dimension (`per` rows a group), whose minibatch has `batch` rows,
+/// where it is big enough to go in stolen chunks. The callers take only their SIMD levels' kernels
+/// this way (AVX2 and up, which sum every element of C on its own): `matrixmultiply`'s bits were
+/// not checked against a cut that moves.
+fn stolen_chunks(mm: &MatMul, batch: usize, per: usize) -> Option<Chunks> {
+    (batch >= ROW_SPLIT && mm.flops() >= STEAL_FLOPS)
+        .then(|| Chunks::new(mm.batch * per, STEAL_CHUNK))
 }
 
 /// A claim counter on its own cache line: each part's is written by that part alone until the
@@ -596,23 +589,27 @@ pub fn batched(
     // Big products over a large batch in chunks that a core done with its own half takes from
     // the other's ([`STEAL_FLOPS`]): forward products split by rows, and the gradients.
     let batch_rows = if mm.a_t { k } else { m };
-    let stolen =
-        stealing(simd, mm, batch_rows) && !k_split && !(mm.a_t && mm.b_t) && outer.is_none();
     let per = if mm.b_t { n } else { m };
-    let chunks = Chunks::new(groups * per, STEAL_CHUNK);
+    let chunks = stolen_chunks(mm, batch_rows, per)
+        .filter(|_| simd >= Simd::Avx2 && !k_split && !(mm.a_t && mm.b_t) && outer.is_none());
+    // Columns j0..j1 of group g's input gradient through the activation below, once the caller
+    // (the part or chunk that wrote them) is done with them.
+    let act_cols = |g: usize, (j0, j1): (usize, usize), y: &[f32], act: Act| {
+        for r in 0..m {
+            let at = g * c_sz + r * n;
+            // SAFETY: columns j0..j1 of group g, written by the caller alone.
+            let dy = unsafe { cp.slice(at + j0, at + j1) };
+            elementwise::act_backward(dy, &y[at + j0..at + j1], act);
+        }
+    };
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
-        if stolen {
+        if let Some(chunks) = &chunks {
             chunks.run(p, per, &|g, rows| {
                 // SAFETY: the chunk's rows (or columns) of C: only the part that claimed the
                 // chunk writes them.
                 unsafe { run_sub(simd, &rows_of(g, rows)) };
-                if let (Some((y, act)), (r0, r1)) = (act_in_part, rows) {
-                    for r in 0..m {
-                        let at = g * c_sz + r * n;
-                        // SAFETY: columns r0..r1 of group g, the ones this chunk wrote.
-                        let dy = unsafe { cp.slice(at + r0, at + r1) };
-                        elementwise::act_backward(dy, &y[at + r0..at + r1], act);
-                    }
+                if let Some((y, act)) = act_in_part {
+                    act_cols(g, rows, y, act);
                 } else if forward && bias_act {
                     finish(g, rows);
                 }
@@ -646,14 +643,8 @@ pub fn batched(
         if let Some((y, act)) = act_in_part.filter(|_| outer.is_none()) {
             for g in 0..groups {
                 let (j0, j1) = part_rows(p, g, groups, n);
-                if j0 >= j1 {
-                    continue;
-                }
-                for r in 0..m {
-                    let at = g * c_sz + r * n;
-                    // SAFETY: columns j0..j1 of group g, the ones this part wrote.
-                    let dy = unsafe { cp.slice(at + j0, at + j1) };
-                    elementwise::act_backward(dy, &y[at + j0..at + j1], act);
+                if j0 < j1 {
+                    act_cols(g, (j0, j1), y, act);
                 }
             }
         }
@@ -809,14 +800,10 @@ pub fn batched_adam(
             }
         }
     };
-    let simd = match how {
-        FusedAdam::Tile => Simd::Avx512,
-        FusedAdam::Blocks => Simd::Avx2,
-    };
-    let stolen = stealing(simd, mm, mm.k);
-    let chunks = Chunks::new(groups * mm.m, STEAL_CHUNK);
+    // Both fused updates run at AVX2 or AVX-512 (`fused_adam`), so the chunks need no level check.
+    let chunks = stolen_chunks(mm, mm.k, mm.m);
     pool.run(mm.flops() >= PARALLEL_FLOPS, &|p| {
-        if stolen {
+        if let Some(chunks) = &chunks {
             chunks.run(p, mm.m, &rows);
             return;
         }
