@@ -491,7 +491,7 @@ fn stolen_chunks_sum_every_element_as_one_fma_chain() {
             (96, 150, 200, false, true),
         ] {
             assert!(
-                6 * m * n * k >= 16 << 20,
+                6 * (m * n * k) as u64 >= visor_core::tensor::cpu::STEAL_FLOPS,
                 "{m}×{n}×{k} is too small to be stolen"
             );
             assert_stack_chains(be, (m, n, k, a_t, b_t), &mut seed);

@@ -277,11 +277,15 @@ unsafe fn run_sub(simd: Simd, s: &Sub) {
 /// Which rows of a per-group range of `per` rows fall in part `p` of `groups · per` rows split in
 /// two at the middle: `(from, to)` local to group g, empty when `from >= to`.
 fn part_rows(p: usize, g: usize, groups: usize, per: usize) -> (usize, usize) {
-    let total = groups * per;
-    let split = total / 2;
-    let (lo, hi) = if p == 0 { (0, split) } else { (split, total) };
+    let (lo, hi) = half(p, groups * per);
     let base = g * per;
     (lo.max(base) - base, hi.min(base + per).max(base) - base)
+}
+
+/// Part p's half of `0..total`, cut at the middle.
+fn half(p: usize, total: usize) -> (usize, usize) {
+    let split = total / 2;
+    if p == 0 { (0, split) } else { (split, total) }
 }
 
 /// Panics unless A and B hold every group `mm` reads (`op` names the caller's op).
@@ -303,14 +307,14 @@ fn half_part(h: usize, groups: usize) -> usize {
     usize::from(h >= groups)
 }
 
-/// Products of at least this many FLOPs over a minibatch of at least [`ROW_SPLIT`] rows (the
+/// Products of at least this many FLOPs over a minibatch of at least 64 rows (`ROW_SPLIT`: the
 /// 256-wide layers from batch 64 up) go in chunks that a core done with its own half takes from
-/// the other's ([`Chunks`]). Each core's speed varies with the host from call to call, so with
+/// the other's (`Chunks`). Each core's speed varies with the host from call to call, so with
 /// fixed halves the faster core spun on the slower: about a tenth of a batch-256 step on a Zen 5
 /// (`--profile`'s split line). Thin batches keep the fixed halves: there each core keeps its own
 /// half of every weight in its cache (see the module docs), and chunks taken from the other's
-/// measured 0.95–1.00 at batch 8 on a Zen 3.
-const STEAL_FLOPS: u64 = 16 << 20;
+/// measured 0.95–1.00 at batch 8 on a Zen 3, 0.90–1.03 on a Zen 5.
+pub const STEAL_FLOPS: u64 = 16 << 20;
 
 /// Rows (or columns) of a product's split dimension one chunk holds: a 256 × 256 layer's chunk
 /// is 4 MFLOP at batch 256, some 20 µs on a core. Chunks of 16 and 64 measured alike within the
@@ -322,8 +326,7 @@ const STEAL_CHUNK: usize = 32;
 /// this way (AVX2 and up, which sum every element of C on its own): `matrixmultiply`'s bits were
 /// not checked against a cut that moves.
 fn stolen_chunks(mm: &MatMul, batch: usize, per: usize) -> Option<Chunks> {
-    (batch >= ROW_SPLIT && mm.flops() >= STEAL_FLOPS)
-        .then(|| Chunks::new(mm.batch * per, STEAL_CHUNK))
+    (batch >= ROW_SPLIT && mm.flops() >= STEAL_FLOPS).then(|| Chunks::new(mm.batch * per))
 }
 
 /// A claim counter on its own cache line: each part's is written by that part alone until the
@@ -332,20 +335,18 @@ fn stolen_chunks(mm: &MatMul, batch: usize, per: usize) -> Option<Chunks> {
 struct Counter(std::sync::atomic::AtomicUsize);
 
 /// The two halves of a split dimension `0..total` (cut where [`part_rows`] cuts it), each in
-/// chunks of `size` claimed in order through its own counter. Which core computes a chunk
+/// chunks of [`STEAL_CHUNK`] claimed in order through its own counter. Which core computes a chunk
 /// changes no bit: every row (or column) of C is its own sum whatever sub-product holds it.
 struct Chunks {
     total: usize,
-    size: usize,
     next: [Counter; 2],
 }
 
 impl Chunks {
-    fn new(total: usize, size: usize) -> Self {
+    fn new(total: usize) -> Self {
         let c = || Counter(std::sync::atomic::AtomicUsize::new(0));
         Chunks {
             total,
-            size: size.max(1),
             next: [c(), c()],
         }
     }
@@ -353,22 +354,17 @@ impl Chunks {
     /// Part p's chunks, then whatever is left of the other part's, each as `f(g, (r0, r1))`
     /// on the pieces of it that fall in group g (`per` rows a group).
     fn run(&self, p: usize, per: usize, f: &dyn Fn(usize, (usize, usize))) {
-        let split = self.total / 2;
         for h in [p, 1 - p] {
-            let (lo, hi) = if h == 0 {
-                (0, split)
-            } else {
-                (split, self.total)
-            };
+            let (lo, hi) = half(h, self.total);
             loop {
                 let c = self.next[h]
                     .0
                     .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let s = lo.saturating_add(c.saturating_mul(self.size));
+                let s = lo.saturating_add(c.saturating_mul(STEAL_CHUNK));
                 if s >= hi {
                     break;
                 }
-                let e = (s + self.size).min(hi);
+                let e = (s + STEAL_CHUNK).min(hi);
                 let mut at = s;
                 while at < e {
                     let g = at / per;
@@ -587,11 +583,12 @@ pub fn batched(
     #[cfg(not(target_arch = "x86_64"))]
     let outer: Option<&[f32]> = None;
     // Big products over a large batch in chunks that a core done with its own half takes from
-    // the other's ([`STEAL_FLOPS`]): forward products split by rows, and the gradients.
+    // the other's ([`STEAL_FLOPS`]): forward products split by rows, and the gradients. (A
+    // forward product of ROW_SPLIT rows or more is never split over k.)
     let batch_rows = if mm.a_t { k } else { m };
     let per = if mm.b_t { n } else { m };
     let chunks = stolen_chunks(mm, batch_rows, per)
-        .filter(|_| simd >= Simd::Avx2 && !k_split && !(mm.a_t && mm.b_t) && outer.is_none());
+        .filter(|_| simd >= Simd::Avx2 && !(mm.a_t && mm.b_t) && outer.is_none());
     // Columns j0..j1 of group g's input gradient through the activation below, once the caller
     // (the part or chunk that wrote them) is done with them.
     let act_cols = |g: usize, (j0, j1): (usize, usize), y: &[f32], act: Act| {

@@ -20,6 +20,7 @@ mod pool;
 mod simd;
 
 pub use buf::CpuBuf;
+pub use matmul::STEAL_FLOPS;
 pub use peak::{peak_gflops, stream_gbps};
 pub use pool::SplitStats;
 pub use simd::Simd;
