@@ -463,8 +463,11 @@ pub fn batched(
         }
     };
     // Rows r0..r1 of group g's split dimension (C's rows, or for an input gradient C's columns)
-    // as a sub-product: what a part's share, or a stolen chunk, of the group computes.
+    // as a sub-product: what a part's share, or a stolen chunk, of the group computes. Never
+    // asked of `ᵀA·ᵀB`, which is not split (one part takes each group whole), so the last arm
+    // is the forward product's.
     let rows_of = |g: usize, (r0, r1): (usize, usize)| -> Sub {
+        debug_assert!(!(mm.a_t && mm.b_t), "a ᵀA·ᵀB product is not split by rows");
         let whole = whole(g);
         // SAFETY: sub-blocks of the group inside the asserted lengths.
         unsafe {
