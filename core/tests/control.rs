@@ -183,6 +183,66 @@ fn every_experiment_builds_with_reachable_visible_targets() {
     assert_eq!(eps[0].targets.len(), 50);
 }
 
+/// `static-random` starts where its targets are: calibrated IBVS reaches every one of them on
+/// both presets and the KUKA example, on the reported seed and on two others. Regression: the
+/// puma560's runs started at its home pose, 0.46 m above the workspace, and IBVS stalled at a
+/// joint limit on most targets (mean error 182, final MAE 52 on seed 0). A home pose that
+/// already puts the tool among the targets (the KUKA example's) stays the start.
+#[test]
+fn static_random_starts_where_calibrated_ibvs_reaches_every_target() {
+    let iiwa = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples/kuka_iiwa/rig.toml")
+        .display()
+        .to_string();
+    for arm in ["puma560", "wpr1", iiwa.as_str()] {
+        let rig = Rig::resolve(arm).unwrap();
+        let mut ibvs = Ibvs::new(rig.clone(), IbvsConfig::default());
+        for seed in [0, 7, 5151] {
+            let eps = experiments::episodes(&rig, &Experiment::StaticRandom, seed).unwrap();
+            assert_eq!(eps.len(), 30);
+            for ep in &eps {
+                let e = final_error(&rig, &mut ibvs, ep);
+                assert!(
+                    e < 0.5,
+                    "{arm} seed {seed} {}: IBVS ends {e:.1} off",
+                    ep.label
+                );
+            }
+        }
+        if arm == iiwa {
+            let eps = experiments::episodes(&rig, &Experiment::StaticRandom, 0).unwrap();
+            assert_eq!(eps[0].start_q, rig.arm.home_controlled());
+        }
+    }
+}
+/// A bare URDF's auto view centres the workspace on the home tool point; the iiwa's zero pose
+/// stands straight up at full reach, so the tuned MFAC's lissajous path leaves the reach. The
+/// error names the controller, the arm, the point and what to change, instead of a bare
+/// "lissajous did not converge" under `--controllers`.
+#[test]
+fn mfac_tuning_that_does_not_fit_the_rig_says_what_to_change() {
+    let urdf = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples/kuka_iiwa/model.urdf")
+        .display()
+        .to_string();
+    let rig = Rig::resolve(&urdf).unwrap();
+    let names = ["ibvs".to_string(), "mfac-tuned".to_string()];
+    let Err(e) = visor_core::eval::controller_groups(&names, &[], &rig) else {
+        panic!("mfac-tuned built on a workspace at the edge of reach");
+    };
+    let e = e.to_string();
+    for part in [
+        "mfac-tuned",
+        "lbr_iiwa",
+        "lissajous",
+        "not reachable",
+        "[workspace]",
+    ] {
+        assert!(e.contains(part), "{e}");
+    }
+    assert!(visor_core::eval::controller_groups(&names[..1], &[], &rig).is_ok());
+}
+
 #[test]
 fn bad_experiments_and_csv_files_are_explained() {
     assert!(

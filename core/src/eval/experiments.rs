@@ -25,7 +25,8 @@ pub enum Experiment {
     /// Table 5: start at (440, 254, 870), ten fixed targets, result read at step 50 (wpr1; other
     /// rigs get ten seeded random reachable targets).
     Static,
-    /// Table 6: many random reachable static targets.
+    /// Table 6: many random reachable static targets, from Table 5's start on the wpr1, else
+    /// from the home pose if it puts the tool among the targets, else from the workspace centre.
     StaticRandom,
     /// Figure 8: a near-linear path at about 0.05 m/s, depth-camera noise on.
     TrackingLinear,
@@ -315,15 +316,7 @@ pub fn episodes(rig: &Rig, exp: &Experiment, seed: u64) -> Result<Vec<Episode>> 
             let (start, targets): (Features, Vec<Features>) = if rig.arm.name == "wpr1" {
                 (TABLE5_START, TABLE5_TARGETS.to_vec())
             } else {
-                let start = rig
-                    .observe(
-                        &rig.joints_for_point(&rig.workspace.to_world(&Vector3::zeros()), 1e-4)
-                            .ok_or_else(|| {
-                                Error::config("static", "the workspace centre is not reachable")
-                            })?,
-                    )
-                    .features;
-                (start, random_targets(rig, 10, seed)?)
+                (centre_start(rig, "static")?, random_targets(rig, 10, seed)?)
             };
             static_episodes(rig, start, &targets)
         }
@@ -332,7 +325,13 @@ pub fn episodes(rig: &Rig, exp: &Experiment, seed: u64) -> Result<Vec<Episode>> 
             let start = if rig.arm.name == "wpr1" {
                 TABLE5_START
             } else {
-                rig.observe(&rig.arm.home_controlled()).features
+                let home = rig.arm.home_controlled();
+                let centre = Vector3::from(rig.workspace.centre);
+                if (rig.arm.tool_point(&home) - centre).norm() < TARGET_RADIUS {
+                    rig.observe(&home).features
+                } else {
+                    centre_start(rig, "static-random")?
+                }
             };
             let start = if rig.joints_for_features(&start, 1e-4).is_some() {
                 start
@@ -343,6 +342,17 @@ pub fn episodes(rig: &Rig, exp: &Experiment, seed: u64) -> Result<Vec<Episode>> 
         }
         Experiment::Csv(path) => Ok(vec![csv_episode(rig, path)?]),
     }
+}
+
+/// The features at the workspace centre: where a static run starts on a rig whose home pose
+/// does not already put the tool among the targets. A home pose need not be a working pose: the
+/// puma560's (all zeros, as a URDF's zero pose often is) holds the tool 0.46 m above its
+/// workspace, and from there even calibrated IBVS runs into a joint limit short of most targets.
+fn centre_start(rig: &Rig, what: &str) -> Result<Features> {
+    let q = rig
+        .joints_for_point(&rig.workspace.to_world(&Vector3::zeros()), 1e-4)
+        .ok_or_else(|| Error::config(what, "the workspace centre is not reachable"))?;
+    Ok(rig.observe(&q).features)
 }
 
 fn static_episodes(rig: &Rig, start: Features, targets: &[Features]) -> Result<Vec<Episode>> {
@@ -375,8 +385,12 @@ fn static_episodes(rig: &Rig, start: Features, targets: &[Features]) -> Result<V
         .collect()
 }
 
+/// How far from the workspace centre (m) random static targets lie.
+pub const TARGET_RADIUS: f64 = 0.15;
+
 /// Random static targets: features of random joint vectors within limits, kept when visible
-/// away from the image border, within 0.15 m of the workspace centre (where the arm works).
+/// away from the image border, within [`TARGET_RADIUS`] of the workspace centre (where the arm
+/// works).
 pub fn random_targets(rig: &Rig, count: usize, seed: u64) -> Result<Vec<Features>> {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x0057_471c);
     let lims = rig.arm.controlled_limits();
@@ -398,7 +412,7 @@ pub fn random_targets(rig: &Rig, count: usize, seed: u64) -> Result<Vec<Features
         let pr = rig.camera.project(&p);
         let [u, v, _] = pr.features;
         if pr.visible()
-            && (p - centre).norm() < 0.15
+            && (p - centre).norm() < TARGET_RADIUS
             && u > 0.1 * w
             && u < 0.9 * w
             && v > 0.1 * h

@@ -48,7 +48,21 @@ pub fn controller_groups(
                 instances: vec![Box::new(Mfac::new(MfacConfig::default(), rig.arm.n()))],
             },
             "mfac-tuned" => {
-                let t = tune_mfac_cached(rig)?;
+                // Its tuning runs circle the rig's workspace; on a rig whose workspace sits at the
+                // edge of reach (a bare URDF's auto view of a stretched-out home pose) they cannot
+                // be built, and the error should say what to change.
+                let t = tune_mfac_cached(rig).map_err(|e| {
+                    Error::config(
+                        "mfac-tuned",
+                        format!(
+                            "its tuning runs (the lissajous path and ten static targets around the \
+                             workspace) do not fit arm `{}`: {e}; place the workspace where the \
+                             arm moves freely around it (a rig file's [workspace] centre and \
+                             scale) or leave mfac-tuned out of the controllers",
+                            rig.arm.name
+                        ),
+                    )
+                })?;
                 ControllerGroup {
                     label: "MFAC (tuned)".into(),
                     instances: vec![Box::new(Mfac::labelled(
