@@ -215,6 +215,7 @@ fn static_random_starts_where_calibrated_ibvs_reaches_every_target() {
         }
     }
 }
+
 /// A bare URDF's auto view centres the workspace on the home tool point; the iiwa's zero pose
 /// stands straight up at full reach, so the tuned MFAC's lissajous path leaves the reach. The
 /// error names the controller, the arm, the point and what to change, instead of a bare
