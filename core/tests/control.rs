@@ -30,6 +30,15 @@ fn static_episode(rig: &Rig, steps: usize) -> Episode {
     }
 }
 
+/// A file under `examples/`, as `--arm` takes it.
+fn example(rel: &str) -> String {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../examples")
+        .join(rel)
+        .display()
+        .to_string()
+}
+
 fn final_error(rig: &Rig, c: &mut dyn Controller, ep: &Episode) -> f64 {
     let tr = run_episode(rig, &EnvConfig::default(), c, ep, 0).unwrap();
     let m = run_metrics(&tr.features, &tr.targets, &tr.lost, 5.0);
@@ -190,10 +199,7 @@ fn every_experiment_builds_with_reachable_visible_targets() {
 /// already puts the tool among the targets (the KUKA example's) stays the start.
 #[test]
 fn static_random_starts_where_calibrated_ibvs_reaches_every_target() {
-    let iiwa = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../examples/kuka_iiwa/rig.toml")
-        .display()
-        .to_string();
+    let iiwa = example("kuka_iiwa/rig.toml");
     for arm in ["puma560", "wpr1", iiwa.as_str()] {
         let rig = Rig::resolve(arm).unwrap();
         let mut ibvs = Ibvs::new(rig.clone(), IbvsConfig::default());
@@ -222,10 +228,7 @@ fn static_random_starts_where_calibrated_ibvs_reaches_every_target() {
 /// "lissajous did not converge" under `--controllers`.
 #[test]
 fn mfac_tuning_that_does_not_fit_the_rig_says_what_to_change() {
-    let urdf = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../examples/kuka_iiwa/model.urdf")
-        .display()
-        .to_string();
+    let urdf = example("kuka_iiwa/model.urdf");
     let rig = Rig::resolve(&urdf).unwrap();
     let names = ["ibvs".to_string(), "mfac-tuned".to_string()];
     let Err(e) = visor_core::eval::controller_groups(&names, &[], &rig) else {

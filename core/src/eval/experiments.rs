@@ -326,8 +326,7 @@ pub fn episodes(rig: &Rig, exp: &Experiment, seed: u64) -> Result<Vec<Episode>> 
                 TABLE5_START
             } else {
                 let home = rig.arm.home_controlled();
-                let centre = Vector3::from(rig.workspace.centre);
-                if (rig.arm.tool_point(&home) - centre).norm() < TARGET_RADIUS {
+                if (rig.arm.tool_point(&home) - centre(rig)).norm() < TARGET_RADIUS {
                     rig.observe(&home).features
                 } else {
                     centre_start(rig, "static-random")?
@@ -350,9 +349,14 @@ pub fn episodes(rig: &Rig, exp: &Experiment, seed: u64) -> Result<Vec<Episode>> 
 /// workspace, and from there even calibrated IBVS runs into a joint limit short of most targets.
 fn centre_start(rig: &Rig, what: &str) -> Result<Features> {
     let q = rig
-        .joints_for_point(&rig.workspace.to_world(&Vector3::zeros()), 1e-4)
+        .joints_for_point(&centre(rig), 1e-4)
         .ok_or_else(|| Error::config(what, "the workspace centre is not reachable"))?;
     Ok(rig.observe(&q).features)
+}
+
+/// The workspace centre in the world frame: the middle of the random static targets.
+fn centre(rig: &Rig) -> Vector3<f64> {
+    Vector3::from(rig.workspace.centre)
 }
 
 fn static_episodes(rig: &Rig, start: Features, targets: &[Features]) -> Result<Vec<Episode>> {
@@ -394,7 +398,7 @@ pub const TARGET_RADIUS: f64 = 0.15;
 pub fn random_targets(rig: &Rig, count: usize, seed: u64) -> Result<Vec<Features>> {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ 0x0057_471c);
     let lims = rig.arm.controlled_limits();
-    let centre = Vector3::from(rig.workspace.centre);
+    let centre = centre(rig);
     let (w, h) = (
         rig.camera.intrinsics.width as f64,
         rig.camera.intrinsics.height as f64,
