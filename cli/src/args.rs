@@ -158,6 +158,10 @@ pub struct EvalArgs {
     /// Noise seeds per policy for the noisy experiments.
     #[arg(long, default_value_t = 3)]
     pub seeds: usize,
+    /// The depth camera's noise: as each experiment has it (on for tracking-linear and
+    /// tracking-complex, off elsewhere), or on or off for every experiment.
+    #[arg(long, value_enum, default_value_t = NoiseArg::Experiment)]
+    pub noise: NoiseArg,
     /// Seed of the random targets (static-random, and static on rigs without Table 5): pick
     /// another than the default 0 to evaluate on targets the reported tables do not use.
     #[arg(long, default_value_t = 0)]
@@ -168,6 +172,14 @@ pub struct EvalArgs {
     /// Print the results as JSON instead of the table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `visor eval --noise`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum NoiseArg {
+    Experiment,
+    On,
+    Off,
 }
 
 #[derive(Args, Debug)]

@@ -148,6 +148,67 @@ fn eval_writes_results_json_csv_and_figures() {
     );
 }
 
+/// `--noise on` scores a noise-free experiment with the camera noise (and its noise seeds), `off`
+/// a noisy one without, and the label says which; the default keeps each experiment's own.
+#[test]
+fn eval_noise_turns_the_camera_noise_on_and_off() {
+    let d = scratch("eval-noise");
+    let run = |exp: &str, noise: Option<&str>| {
+        let out = d.join(format!("{exp}-{}", noise.unwrap_or("default")));
+        let mut args = vec![
+            "eval",
+            "--controllers",
+            "ibvs",
+            "--experiment",
+            exp,
+            "--seeds",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ];
+        if let Some(n) = noise {
+            args.extend(["--noise", n]);
+        }
+        let o = visor(&args);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+        v[0].clone()
+    };
+    let plain = run("circle", None);
+    let noisy = run("circle", Some("on"));
+    assert_eq!(plain["experiment"], "circle");
+    assert_eq!(plain["noise"], false);
+    assert_eq!(plain["controllers"][0]["runs"], 1);
+    assert_eq!(noisy["experiment"], "circle (noise on)");
+    assert_eq!(noisy["noise"], true);
+    assert_eq!(noisy["controllers"][0]["runs"], 2, "one run per noise seed");
+    let err = |v: &serde_json::Value| v["controllers"][0]["mean_error"]["mean"].as_f64().unwrap();
+    assert!(
+        err(&noisy) > err(&plain),
+        "noise on {} against off {}",
+        err(&noisy),
+        err(&plain)
+    );
+    let quiet = run("tracking-linear", Some("off"));
+    assert_eq!(quiet["experiment"], "tracking-linear (noise off)");
+    assert_eq!(quiet["noise"], false);
+    assert_eq!(quiet["controllers"][0]["runs"], 1);
+    assert_eq!(run("tracking-linear", Some("experiment"))["noise"], true);
+    visor_err(
+        &[
+            "eval",
+            "--experiment",
+            "circle",
+            "--noise",
+            "loud",
+            "--out",
+            d.join("x").to_str().unwrap(),
+        ],
+        &["--noise", "loud"],
+    );
+}
+
 #[test]
 fn reproduce_quick_runs_end_to_end() {
     let d = scratch("repro");

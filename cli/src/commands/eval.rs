@@ -6,10 +6,10 @@ use std::path::Path;
 use anyhow::{Context, bail};
 use visor_core::Rig;
 use visor_core::algo::load_policy;
-use visor_core::eval::{Experiment, ExperimentResult, controller_groups, evaluate};
+use visor_core::eval::{Experiment, ExperimentResult, controller_groups, evaluate_with_noise};
 use visor_core::fsutil::atomic_write;
 
-use crate::args::EvalArgs;
+use crate::args::{EvalArgs, NoiseArg};
 use crate::figures::experiment_figures;
 
 /// A Table-4-like text table.
@@ -116,8 +116,13 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let mut results = Vec::new();
     for e in &exps {
         let mut gs = controller_groups(&a.controllers, &policies, &rig).context("--controllers")?;
+        let noise = match a.noise {
+            NoiseArg::Experiment => e.noisy(),
+            NoiseArg::On => true,
+            NoiseArg::Off => false,
+        };
         results.push(
-            evaluate(&rig, e, &mut gs, a.seeds, a.targets_seed)
+            evaluate_with_noise(&rig, e, &mut gs, a.seeds, a.targets_seed, noise)
                 .with_context(|| format!("experiment {}", e.name()))?,
         );
     }

@@ -12,7 +12,8 @@ pub use experiments::{Episode, Experiment};
 pub use groups::{CONTROLLERS, controller_groups};
 pub use metrics::{RunMetrics, run_metrics};
 pub use runner::{
-    ControllerGroup, ControllerResult, ExperimentResult, Trace, evaluate, evaluate_one, run_episode,
+    ControllerGroup, ControllerResult, ExperimentResult, Trace, evaluate, evaluate_one,
+    evaluate_with_noise, run_episode,
 };
 pub use stats::{Estimate, estimate, t975};
 pub use tune::{

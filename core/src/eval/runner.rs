@@ -141,13 +141,27 @@ pub fn evaluate(
     seeds: usize,
     episode_seed: u64,
 ) -> Result<ExperimentResult> {
+    evaluate_with_noise(rig, exp, groups, seeds, episode_seed, exp.noisy())
+}
+
+/// [`evaluate`] with the camera noise on or off whatever the experiment's own setting: a path is
+/// worth scoring both ways, since noise is where a learned inverse model and a calibrated law
+/// part (`visor eval --noise`). An overridden setting is named in the result's experiment label.
+pub fn evaluate_with_noise(
+    rig: &Rig,
+    exp: &Experiment,
+    groups: &mut [ControllerGroup],
+    seeds: usize,
+    episode_seed: u64,
+    noise: bool,
+) -> Result<ExperimentResult> {
     let eps = episodes(rig, exp, episode_seed)?;
     let env_cfg = EnvConfig {
-        noise: exp.noisy(),
+        noise,
         ..EnvConfig::default()
     };
     let thr = exp.threshold();
-    let noise_seeds = if exp.noisy() { seeds.max(1) } else { 1 };
+    let noise_seeds = if noise { seeds.max(1) } else { 1 };
     let mut results = Vec::new();
     for g in groups.iter_mut() {
         let mut per_run = Vec::new();
@@ -203,10 +217,15 @@ pub fn evaluate(
             per_run,
         });
     }
+    let experiment = match (noise, exp.noisy()) {
+        (true, false) => format!("{} (noise on)", exp.name()),
+        (false, true) => format!("{} (noise off)", exp.name()),
+        _ => exp.name(),
+    };
     Ok(ExperimentResult {
-        experiment: exp.name(),
+        experiment,
         arm: rig.arm.name.clone(),
-        noise: exp.noisy(),
+        noise,
         episodes: eps.len(),
         steps_per_episode: eps.first().map_or(0, |e| e.targets.len()),
         convergence_threshold: thr,
