@@ -408,30 +408,33 @@ fn a_trained_policy_beats_the_zero_controller() {
     );
 }
 
-/// A policy that always pushes joint 1 the same way walks off any static target; the step guard
-/// returns the arm to the best pose it reached, so the error ends where it was best (plus the
-/// tolerance) instead of growing. Moving targets are left to the policy.
-#[test]
-fn the_step_guard_keeps_a_bad_policy_from_walking_off_a_static_target() {
-    use visor_core::algo::{DenseLayer, InputMap, Normalizer, Policy, TrainConfig};
-    use visor_core::control::{GuardConfig, PolicyController};
-    let rig = Rig::preset("puma560").unwrap();
-    let constant = Policy {
+/// A hand-made puma560 policy with one hidden unit, `relu(w1 · x + b1)`, and the action
+/// `0.05 · tanh(w2 · h + b2)`: its action is known in closed form.
+fn one_unit_policy(
+    rig: &Rig,
+    w1: Vec<f32>,
+    b1: f32,
+    w2: [f32; 3],
+    b2: [f32; 3],
+    input: visor_core::algo::InputMap,
+) -> visor_core::algo::Policy {
+    use visor_core::algo::{DenseLayer, Normalizer, Policy, TrainConfig};
+    let p = Policy {
         layers: vec![
             DenseLayer {
                 inp: 9,
                 out: 1,
-                weight: vec![0.0; 9],
-                bias: vec![0.0],
+                weight: w1,
+                bias: vec![b1],
             },
             DenseLayer {
                 inp: 1,
                 out: 3,
-                weight: vec![0.0; 3],
-                bias: vec![0.5, 0.0, 0.0],
+                weight: w2.to_vec(),
+                bias: b2.to_vec(),
             },
         ],
-        input: InputMap::RAW,
+        input,
         norm: Normalizer::identity(9),
         action_bound: 0.05,
         rig: rig.spec(),
@@ -441,7 +444,26 @@ fn the_step_guard_keeps_a_bad_policy_from_walking_off_a_static_target() {
         },
         step: 0,
     };
-    constant.validate().unwrap();
+    p.validate().unwrap();
+    p
+}
+
+/// A policy that always pushes joint 1 the same way walks off any static target; the step guard
+/// returns the arm to the best pose it reached, so the error ends where it was best (plus the
+/// tolerance) instead of growing. Moving targets are left to the policy.
+#[test]
+fn the_step_guard_keeps_a_bad_policy_from_walking_off_a_static_target() {
+    use visor_core::algo::InputMap;
+    use visor_core::control::{GuardConfig, PolicyController};
+    let rig = Rig::preset("puma560").unwrap();
+    let constant = one_unit_policy(
+        &rig,
+        vec![0.0; 9],
+        0.0,
+        [0.0; 3],
+        [0.5, 0.0, 0.0],
+        InputMap::RAW,
+    );
     let ep = static_episode(&rig, 40);
     let start = rig.observe(&ep.start_q).features;
     let goal = ep.targets[0];
@@ -589,42 +611,160 @@ fn mfac_probing_estimates_the_jacobian_either_way() {
     }
 }
 
-/// Integral action on moving targets: on the tuning paths of both rigs (noise off), the bundled
-/// policies track with a smaller mean error with it than without, and with camera noise on it
-/// does not make tracking worse by more than a tenth.
-#[test]
-fn moving_integral_action_removes_the_tracking_bias() {
-    use visor_core::algo::load_policy;
-    use visor_core::control::{GuardConfig, PolicyController};
+/// The bundled policy on a rig's lissajous tuning path with `guard`, mean feature error averaged
+/// over `seeds` noise draws (one run when noise is off).
+fn lissajous_error(
+    p: &visor_core::algo::Policy,
+    guard: &visor_core::control::GuardConfig,
+    noise: bool,
+    seeds: u64,
+) -> f64 {
+    use visor_core::control::PolicyController;
     use visor_core::eval::Experiment;
     use visor_core::eval::experiments::episodes;
-    for arm in ["puma560", "wpr1"] {
-        let p = load_policy(
-            &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join(format!("../web/policies/{arm}_mnmd3bc.safetensors")),
-        )
-        .unwrap();
-        let rig = Rig::from_spec(p.rig.clone()).unwrap();
-        let ep = &episodes(&rig, &Experiment::Lissajous, 0).unwrap()[0];
-        let mean = |gain: f64, noise: bool| {
-            let guard = GuardConfig {
-                moving_integral_gain: gain,
-                ..GuardConfig::default()
-            };
-            let env = EnvConfig {
-                noise,
-                ..EnvConfig::default()
-            };
-            let mut c = PolicyController::new(p.clone()).with_guard(guard);
-            let tr = run_episode(&rig, &env, &mut c, ep, 3).unwrap();
+    let rig = Rig::from_spec(p.rig.clone()).unwrap();
+    let ep = &episodes(&rig, &Experiment::Lissajous, 0).unwrap()[0];
+    let env = EnvConfig {
+        noise,
+        ..EnvConfig::default()
+    };
+    let runs = if noise { seeds } else { 1 };
+    let mut c = PolicyController::new(p.clone()).with_guard(guard.clone());
+    (0..runs)
+        .map(|seed| {
+            let tr = run_episode(&rig, &env, &mut c, ep, 3 + seed).unwrap();
             run_metrics(&tr.features, &tr.targets, &tr.lost, 10.0).mean_error
+        })
+        .sum::<f64>()
+        / runs as f64
+}
+
+/// [`lissajous_error`] with the default guard and with `without`: ((clean, clean without),
+/// (noisy, noisy without)), the noisy ones over 4 noise draws.
+fn default_against(
+    p: &visor_core::algo::Policy,
+    without: visor_core::control::GuardConfig,
+) -> ((f64, f64), (f64, f64)) {
+    let with = visor_core::control::GuardConfig::default();
+    (
+        (
+            lissajous_error(p, &with, false, 1),
+            lissajous_error(p, &without, false, 1),
+        ),
+        (
+            lissajous_error(p, &with, true, 4),
+            lissajous_error(p, &without, true, 4),
+        ),
+    )
+}
+
+fn bundled_policy(arm: &str) -> visor_core::algo::Policy {
+    visor_core::algo::load_policy(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join(format!("../web/policies/{arm}_mnmd3bc.safetensors")),
+    )
+    .unwrap()
+}
+
+/// Integral action on moving targets: on the tuning paths of both rigs (noise off), the bundled
+/// policies track with a smaller mean error with it than without, and with camera noise on it
+/// does not make tracking worse.
+#[test]
+fn moving_integral_action_removes_the_tracking_bias() {
+    use visor_core::control::GuardConfig;
+    for arm in ["puma560", "wpr1"] {
+        let without = GuardConfig {
+            moving_integral_gain: 0.0,
+            ..GuardConfig::default()
         };
-        let (off, on) = (mean(0.0, false), mean(0.1, false));
-        assert!(on < 0.9 * off, "{arm}: {on:.3} with, {off:.3} without");
-        let (off, on) = (mean(0.0, true), mean(0.1, true));
+        let ((on, off), (noisy_on, noisy_off)) = default_against(&bundled_policy(arm), without);
+        assert!(on < 0.7 * off, "{arm}: {on:.3} with, {off:.3} without");
         assert!(
-            on < 1.1 * off,
-            "{arm}, noise: {on:.3} with, {off:.3} without"
+            noisy_on < noisy_off,
+            "{arm}, noise: {noisy_on:.3} with, {noisy_off:.3} without"
+        );
+    }
+}
+
+/// A moving-target integral that has pushed the residual beyond `integral_radius` is not left
+/// frozen there: it decays by `moving_integral_leak` a step (with the leak at 1 it would hold its
+/// shift for good). Read through a policy whose first action is a monotone function of the error
+/// it is handed, so the integral's shift shows in the action.
+#[test]
+fn moving_integral_leaks_away_beyond_the_radius() {
+    use visor_core::algo::{InputMap, StateEncoding};
+    use visor_core::control::{Controller, GuardConfig, PolicyController};
+    let rig = Rig::preset("puma560").unwrap();
+    // action 0 = 0.05 · tanh(0.01 · e_u): e_u is the u error handed to the network.
+    let mut w1 = vec![0.0; 9];
+    w1[3] = 1.0;
+    let input = InputMap {
+        encoding: StateEncoding::Error,
+        error_clip: 30.0,
+    };
+    let probe = one_unit_policy(&rig, w1, 100.0, [0.01, 0.0, 0.0], [-1.0, 0.0, 0.0], input);
+    // The target moves 1 px a step in u. For 20 steps the arm lands 2 px short of each target
+    // (within the radius: summed), then 8 px short for 30 (beyond it: nothing summed).
+    let shifts = |guard: GuardConfig| {
+        let mut c = PolicyController::new(probe.clone()).with_guard(guard);
+        c.reset();
+        let mut dq = [0.0; 3];
+        let mut out = Vec::new();
+        for k in 0..50 {
+            let short = if k < 20 { 2.0 } else { 8.0 };
+            let target = 500.0 + k as f64;
+            let f = target - 1.0 - short;
+            c.act(
+                &[f, 300.0, 1000.0, target, 300.0, 1000.0, 0.0, 0.0, 0.0],
+                &mut dq,
+            );
+            let handed = 100.0 * (dq[0] / 0.05).atanh();
+            out.push(handed - (target - f));
+        }
+        out
+    };
+    let g = GuardConfig::default();
+    let leaky = shifts(g.clone());
+    let frozen = shifts(GuardConfig {
+        moving_integral_leak: 1.0,
+        ..g.clone()
+    });
+    // 19 summed steps of 2 px: a shift of 0.3 · 38 = 11.4 px.
+    let full = g.moving_integral_gain * 38.0;
+    assert!((frozen[20] - full).abs() < 0.05, "{}", frozen[20]);
+    assert!((frozen[49] - full).abs() < 0.05, "{}", frozen[49]);
+    assert!(
+        (leaky[20] - full * g.moving_integral_leak).abs() < 0.05,
+        "{}",
+        leaky[20]
+    );
+    let left = full * g.moving_integral_leak.powi(30);
+    assert!(
+        (leaky[49] - left).abs() < 0.05 && left < 1.0,
+        "after 30 steps beyond the radius: {} (expected {left})",
+        leaky[49]
+    );
+}
+
+/// Noise weighting of the moving residual: with camera noise on it lowers the tracking error of
+/// the bundled policies on both rigs' tuning paths, and with noise off (no jitter to weigh) it
+/// leaves the error within 2%.
+#[test]
+fn noise_weighting_lowers_noisy_tracking_and_leaves_clean_tracking() {
+    use visor_core::control::GuardConfig;
+    for arm in ["puma560", "wpr1"] {
+        let without = GuardConfig {
+            residual_noise_scale: 0.0,
+            ..GuardConfig::default()
+        };
+        let ((on, off), (noisy_on, noisy_off)) = default_against(&bundled_policy(arm), without);
+        assert!(
+            noisy_on < 0.95 * noisy_off,
+            "{arm}, noise: {noisy_on:.3} weighted, {noisy_off:.3} not"
+        );
+        assert!(
+            (on - off).abs() < 0.02 * off,
+            "{arm}, no noise: {on:.3} weighted, {off:.3} not"
         );
     }
 }

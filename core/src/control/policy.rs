@@ -27,15 +27,41 @@
 //!   term of a PI loop (clamped to the error clip against wind-up). With both, same targets:
 //!   mean error 10.53, MAE at step 50 0.09; κ ∈ {0.2, 0.3, 0.5} and radius 5 or 10 px gave
 //!   10.53–10.63.
-//! - **Integral action on moving targets** (`moving_integral_gain`, 0.1). Along a path the
+//! - **Integral action on moving targets** (`moving_integral_gain`, 0.3). Along a path the
 //!   inverse model's bias varies slowly, so the same PI term removes it; what it sums is where
 //!   each step landed against the target it was given (the error before a step also holds the
-//!   target's next move, and summing that made tracking several times worse). Chosen on the
-//!   tuning paths (lissajous, `bench/study/*.csv`) with this build's policies: without noise
-//!   gains 0.1 / 0.2 / 0.5 took the puma560's lissajous from 1.35 to 0.74 / 0.57 / 0.36 and the
-//!   wpr1's zigzag from 1.29 to 0.65 / 0.49 / 0.35; with camera noise on, 0.1 still helped on all
-//!   five paths (wpr1 zigzag 1.94 → 1.80) where 0.2 was even and 0.5 worse (2.31), as the sum
-//!   integrates the noise too.
+//!   target's next move, and summing that made tracking several times worse). It sums only
+//!   within `integral_radius`; beyond it the sum decays by `moving_integral_leak` (0.9) a step
+//!   instead of staying frozen, since a sum that has pushed the residual out of the radius would
+//!   otherwise hold the arm off the path for good (seen once in 32 policies on tracking-complex:
+//!   10 px off for 170 steps; on the tuning paths the leak, 0.5 to 1, changed the mean error by
+//!   under 2%).
+//! - **Noise weighting of the moving residual** (`residual_noise_scale`, 8). The error handed to
+//!   the policy on a moving target is the target's own move `f*_k − f*_{k−1}`, which is exact
+//!   (targets carry no camera noise), plus the residual `r_k = f*_{k−1} − f_k`, which holds all of
+//!   the measurement's noise. A one-step inverse model answers the residual in full, so it
+//!   passes the noise on into the next step. Within `integral_radius` the residual's
+//!   proportional part is weighted by `1 / (1 + σ̂² / scale)`, where `σ̂²` is the noise variance
+//!   estimated from successive residuals (half the mean square of `r_k − r_{k−1}`, smoothed
+//!   over about ten steps). Without noise `σ̂²` stays near 0 and the weight near 1; with the
+//!   depth camera's noise on the puma560's circle (σ̂² about 5) it is about 0.6, and the
+//!   integral term still removes the bias.
+//!
+//!   The gain and scale were chosen together on the tuning paths alone: lissajous on both rigs,
+//!   `bench/study/*.csv`, and those CSVs at twice the speed, each with noise off and on, over
+//!   the 32 policies of two `visor reproduce` runs (AVX-512 and AVX2 kernels; 3 noise draws).
+//!   Against the previous gain 0.1 without weighting or leak, the mean errors were:
+//!
+//!   | condition | wpr1 | puma560 |
+//!   |---|---|---|
+//!   | without noise | 0.91 → 0.58 | 0.85 → 0.52 |
+//!   | with noise | 1.91 → 1.66 | 1.88 → 1.69 |
+//!   | twice the speed, without noise | 1.66 → 1.23 | 3.10 → 2.89 |
+//!   | twice the speed, with noise | 2.39 → 2.15 | 3.78 → 3.87 |
+//!
+//!   Gain 0.3 without weighting made noisy tracking worse (wpr1 2.06, puma560 2.02). A scale of
+//!   4 did a little better with noise at normal speed (1.60 and 1.66) but worse on the fast
+//!   noisy puma560 path (4.03), a scale of 12 the other way round (1.71 and 1.73, 3.82).
 
 use serde::{Deserialize, Serialize};
 
@@ -64,6 +90,13 @@ pub struct GuardConfig {
     /// step), with its own gain; 0 turns it off. It removes the inverse model's slowly varying
     /// bias along a path, the way a PI loop tracks.
     pub moving_integral_gain: f64,
+    /// The share of the moving-target integral kept each step while the residual is beyond
+    /// `integral_radius` (where nothing is summed); 1 freezes it there, as on static targets.
+    pub moving_integral_leak: f64,
+    /// Noise weighting of a moving target's residual: the measurement-noise variance (feature
+    /// units squared, estimated from the residual's jitter) at which the residual's proportional
+    /// part is halved; 0 turns it off. See the module docs.
+    pub residual_noise_scale: f64,
 }
 
 impl Default for GuardConfig {
@@ -76,10 +109,16 @@ impl Default for GuardConfig {
             extrapolate: true,
             integral_gain: 0.3,
             integral_radius: 5.0,
-            moving_integral_gain: 0.1,
+            moving_integral_gain: 0.3,
+            moving_integral_leak: 0.9,
+            residual_noise_scale: 8.0,
         }
     }
 }
+
+/// Smoothing of the noise estimate (about ten steps); 0.8 and 0.95 measured the same on the
+/// tuning paths.
+const JITTER_DECAY: f64 = 0.9;
 
 /// What the guard remembers: the target, and the best error and pose reached for it.
 #[derive(Clone, Debug)]
@@ -103,6 +142,10 @@ pub struct PolicyController {
     /// Steps spent on the current target (0 on a new one: a moving target is always at 0).
     static_steps: usize,
     integral: [f64; 3],
+    /// The last moving-target residual within `integral_radius`, and the running estimate of the
+    /// measurement noise's variance drawn from successive residuals.
+    last_residual: Option<[f64; 3]>,
+    jitter: f64,
     /// The state with the integral-shifted target (reused, so a step allocates nothing).
     shifted: Vec<f64>,
 }
@@ -124,6 +167,8 @@ impl PolicyController {
             actor,
             static_steps: 0,
             integral: [0.0; 3],
+            last_residual: None,
+            jitter: 0.0,
             shifted: Vec::new(),
         }
     }
@@ -190,6 +235,8 @@ impl Controller for PolicyController {
     fn reset(&mut self) {
         self.static_steps = 0;
         self.integral = [0.0; 3];
+        self.last_residual = None;
+        self.jitter = 0.0;
         self.best = None;
         self.just_undone = false;
         self.scale = 1.0;
@@ -213,10 +260,10 @@ impl Controller for PolicyController {
         let g = &self.guard;
         // Static target: its own gain from the second step on. Moving target (a step of at most
         // the clip): the moving gain. A jump or the first step: start over.
-        let gain = match moved {
-            _ if self.static_steps > 0 => g.integral_gain,
-            Some(d) if d > 0.0 && d <= clip => g.moving_integral_gain,
-            _ => 0.0,
+        let (gain, moving) = match moved {
+            _ if self.static_steps > 0 => (g.integral_gain, false),
+            Some(d) if d > 0.0 && d <= clip => (g.moving_integral_gain, true),
+            _ => (0.0, false),
         };
         // What the integral sums is where the last step landed against the target it was given
         // (on a static target, the error itself): before a step on a moving target the error
@@ -236,14 +283,33 @@ impl Controller for PolicyController {
             if clip.is_finite() && shift > clip {
                 self.integral.iter_mut().for_each(|v| *v *= clip / shift);
             }
+        } else if moving {
+            // A sum that has pushed the residual out of the radius would otherwise stay frozen
+            // there, holding the arm off the path for good.
+            let leak = g.moving_integral_leak;
+            self.integral.iter_mut().for_each(|v| *v *= leak);
         }
-        if self.integral == [0.0; 3] {
+        // The residual's proportional weight: 1 unless a noise estimate says otherwise.
+        let mut weight = 1.0;
+        if moving && landed_norm < g.integral_radius {
+            if let Some(last) = self.last_residual {
+                let d2: f64 = (0..3).map(|c| (landed[c] - last[c]).powi(2)).sum();
+                self.jitter = JITTER_DECAY * self.jitter + (1.0 - JITTER_DECAY) * d2 / 2.0;
+            }
+            self.last_residual = Some(landed);
+            if g.residual_noise_scale > 0.0 {
+                weight = 1.0 / (1.0 + self.jitter / g.residual_noise_scale);
+            }
+        } else {
+            self.last_residual = None;
+        }
+        if self.integral == [0.0; 3] && weight == 1.0 {
             self.actor.act(&self.policy, s, dq, self.scale);
         } else {
             self.shifted.clear();
             self.shifted.extend_from_slice(s);
-            for c in 0..3 {
-                self.shifted[3 + c] += gain * self.integral[c];
+            for (c, (i, r)) in self.integral.iter().zip(landed).enumerate() {
+                self.shifted[3 + c] += gain * i - (1.0 - weight) * r;
             }
             self.actor.act(&self.policy, &self.shifted, dq, self.scale);
         }
