@@ -39,6 +39,15 @@ fn example(rel: &str) -> String {
         .to_string()
 }
 
+/// The bundled (browser) MN-MD3+BC policy of a preset rig.
+fn bundled_policy(arm: &str) -> visor_core::algo::Policy {
+    visor_core::algo::load_policy(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join(format!("../web/policies/{arm}_mnmd3bc.safetensors")),
+    )
+    .unwrap()
+}
+
 fn final_error(rig: &Rig, c: &mut dyn Controller, ep: &Episode) -> f64 {
     let tr = run_episode(rig, &EnvConfig::default(), c, ep, 0).unwrap();
     let m = run_metrics(&tr.features, &tr.targets, &tr.lost, 5.0);
@@ -502,15 +511,10 @@ fn the_step_guard_keeps_a_bad_policy_from_walking_off_a_static_target() {
 /// does not grow, and with the aids off the controller is the bare policy plus the guard.
 #[test]
 fn static_aids_remove_the_last_pixels_on_table5() {
-    use visor_core::algo::load_policy;
     use visor_core::control::{GuardConfig, PolicyController};
     use visor_core::eval::Experiment;
     use visor_core::eval::experiments::episodes;
-    let p = load_policy(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../web/policies/wpr1_mnmd3bc.safetensors"),
-    )
-    .unwrap();
+    let p = bundled_policy("wpr1");
     let rig = Rig::from_spec(p.rig.clone()).unwrap();
     let eps = episodes(&rig, &Experiment::Static, 0).unwrap();
     let score = |c: &mut PolicyController| {
@@ -656,14 +660,6 @@ fn default_against(
             lissajous_error(p, &without, true, 4),
         ),
     )
-}
-
-fn bundled_policy(arm: &str) -> visor_core::algo::Policy {
-    visor_core::algo::load_policy(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join(format!("../web/policies/{arm}_mnmd3bc.safetensors")),
-    )
-    .unwrap()
 }
 
 /// Integral action on moving targets: on the tuning paths of both rigs (noise off), the bundled

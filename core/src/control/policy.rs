@@ -272,10 +272,10 @@ impl Controller for PolicyController {
             Some(p) => [p[0] - s[0], p[1] - s[1], p[2] - s[2]],
             None => e,
         };
-        let landed_norm = feature_distance(&[0.0; 3], &landed);
+        let near = feature_distance(&[0.0; 3], &landed) < g.integral_radius;
         if gain <= 0.0 {
             self.integral = [0.0; 3];
-        } else if landed_norm < g.integral_radius {
+        } else if near {
             for (i, v) in self.integral.iter_mut().zip(landed) {
                 *i += v;
             }
@@ -291,7 +291,7 @@ impl Controller for PolicyController {
         }
         // The residual's proportional weight: 1 unless a noise estimate says otherwise.
         let mut weight = 1.0;
-        if moving && landed_norm < g.integral_radius {
+        if moving && near {
             if let Some(last) = self.last_residual {
                 let d2: f64 = (0..3).map(|c| (landed[c] - last[c]).powi(2)).sum();
                 self.jitter = JITTER_DECAY * self.jitter + (1.0 - JITTER_DECAY) * d2 / 2.0;
