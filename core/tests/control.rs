@@ -457,6 +457,19 @@ fn one_unit_policy(
     p
 }
 
+/// The first layer of a [`one_unit_policy`] whose hidden unit reads the u error handed to the
+/// network (`relu(e_u)`, the error input clipped at `clip`): the probe of the moving-target aids.
+fn u_error_unit(clip: f32) -> (Vec<f32>, visor_core::algo::InputMap) {
+    use visor_core::algo::{InputMap, StateEncoding};
+    let mut w1 = vec![0.0; 9];
+    w1[3] = 1.0;
+    let input = InputMap {
+        encoding: StateEncoding::Error,
+        error_clip: clip,
+    };
+    (w1, input)
+}
+
 /// A policy that always pushes joint 1 the same way walks off any static target; the step guard
 /// returns the arm to the best pose it reached, so the error ends where it was best (plus the
 /// tolerance) instead of growing. Moving targets are left to the policy.
@@ -688,16 +701,10 @@ fn moving_integral_action_removes_the_tracking_bias() {
 /// it is handed, so the integral's shift shows in the action.
 #[test]
 fn moving_integral_leaks_away_beyond_the_radius() {
-    use visor_core::algo::{InputMap, StateEncoding};
     use visor_core::control::{Controller, GuardConfig, PolicyController};
     let rig = Rig::preset("puma560").unwrap();
     // action 0 = 0.05 · tanh(0.01 · e_u): e_u is the u error handed to the network.
-    let mut w1 = vec![0.0; 9];
-    w1[3] = 1.0;
-    let input = InputMap {
-        encoding: StateEncoding::Error,
-        error_clip: 30.0,
-    };
+    let (w1, input) = u_error_unit(30.0);
     let probe = one_unit_policy(&rig, w1, 100.0, [0.01, 0.0, 0.0], [-1.0, 0.0, 0.0], input);
     // The target moves 1 px a step in u. For 20 steps the arm lands 2 px short of each target
     // (within the radius: summed), then 8 px short for 30 (beyond it: nothing summed).
@@ -763,4 +770,127 @@ fn noise_weighting_lowers_noisy_tracking_and_leaves_clean_tracking() {
             "{arm}, no noise: {on:.3} weighted, {off:.3} not"
         );
     }
+}
+
+/// A moving target far behind the arm (beyond `moving_query_radius`): at twice its speed (every
+/// second target), the puma560's figure-of-eight tuning path (`bench/study/`) is tracked by the
+/// bundled policy with at least 10% less error through the nearer query than with the direct
+/// answer alone, and the wpr1's loop no worse; on the lissajous tuning path at its own speed,
+/// where the arm keeps up, the two are within 1% on both rigs.
+#[test]
+fn a_far_moving_target_is_approached_through_a_nearer_query() {
+    use visor_core::control::{GuardConfig, PolicyController};
+    use visor_core::eval::experiments::{csv_episode, episodes};
+    let study = |f: &str| {
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../bench/study")
+            .join(f)
+    };
+    for (arm, path, gain) in [
+        ("puma560", "puma560_eight.csv", 0.9),
+        ("wpr1", "wpr1_loop.csv", 1.0),
+    ] {
+        let p = bundled_policy(arm);
+        let rig = Rig::from_spec(p.rig.clone()).unwrap();
+        let error = |ep: &Episode, guard: GuardConfig| {
+            let mut c = PolicyController::new(p.clone()).with_guard(guard);
+            let tr = run_episode(&rig, &EnvConfig::default(), &mut c, ep, 0).unwrap();
+            run_metrics(&tr.features, &tr.targets, &tr.lost, 10.0).mean_error
+        };
+        let direct = GuardConfig {
+            moving_query_radius: 0.0,
+            ..GuardConfig::default()
+        };
+        let lissajous = episodes(&rig, &Experiment::Lissajous, 0).unwrap().remove(0);
+        let (with, without) = (
+            error(&lissajous, GuardConfig::default()),
+            error(&lissajous, direct.clone()),
+        );
+        assert!(
+            (with - without).abs() < 0.01 * without,
+            "{arm}, lissajous: {with:.3} with the query, {without:.3} without"
+        );
+        let mut fast = csv_episode(&rig, &study(path)).unwrap();
+        fast.targets = fast.targets.iter().step_by(2).copied().collect();
+        fast.target_points = fast.target_points.iter().step_by(2).copied().collect();
+        let (with, without) = (error(&fast, GuardConfig::default()), error(&fast, direct));
+        assert!(
+            with <= gain * without,
+            "{arm}, {path} at twice its speed: {with:.3} with the query, {without:.3} without"
+        );
+    }
+}
+
+/// The nearer query's step is taken only where it agrees with the direct answer and where,
+/// scaled up to the whole error, it stays within `moving_query_max_stretch` times the action
+/// bound. Read through a policy whose action is `0.05 · tanh(w · e_u + b)` per joint: with
+/// `b = 0` the two answers agree, and the step is the answer for the target at the radius,
+/// scaled by `‖e‖ / radius`; with `b = −2` the answer at 15 px points the other way than at
+/// 30 px, and the direct one is kept; 60 px behind, the scaled step would need four times the
+/// bound, and the direct one is kept too.
+#[test]
+fn the_nearer_query_is_taken_only_where_it_agrees_and_reaches() {
+    use visor_core::control::{Controller, GuardConfig, PolicyController};
+    let rig = Rig::preset("puma560").unwrap();
+    let (w1, input) = u_error_unit(100.0);
+    // The target moves 1 px a step in u; at the second step it is `behind` px ahead of the arm.
+    let second_step = |w: [f32; 3], b: [f32; 3], behind: f64, guard: GuardConfig| {
+        let p = one_unit_policy(&rig, w1.clone(), 0.0, w, b, input);
+        let mut c = PolicyController::new(p).with_guard(guard);
+        let mut dq = [0.0; 3];
+        for (k, target) in [499.0, 500.0].into_iter().enumerate() {
+            let f = if k == 0 { target } else { target - behind };
+            c.act(
+                &[f, 300.0, 1000.0, target, 300.0, 1000.0, 0.0, 0.0, 0.0],
+                &mut dq,
+            );
+        }
+        dq
+    };
+    let g = GuardConfig::default();
+    let r = g.moving_query_radius;
+    assert_eq!((r, g.moving_query_max_stretch), (15.0, 2.0));
+    let act = |w: f32, b: f32, e: f64| 0.05 * (w as f64 * e + b as f64).tanh();
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
+    let direct = GuardConfig {
+        moving_query_radius: 0.0,
+        ..g.clone()
+    };
+    let one = |w: f32, b: f32| ([w, 0.0, 0.0], [b, 0.0, 0.0]);
+    // Agreeing: the step for 15 px, doubled; without the query, the direct answer for 30 px.
+    let (w, b) = one(0.01, 0.0);
+    let agree = second_step(w, b, 30.0, g.clone())[0];
+    assert!(close(agree, 2.0 * act(0.01, 0.0, r)), "{agree}");
+    let plain = second_step(w, b, 30.0, direct)[0];
+    assert!(close(plain, act(0.01, 0.0, 30.0)), "{plain}");
+    // Disagreeing: the answer at 15 px is negative, at 30 px positive; the direct one is kept,
+    // where accepting any direction would have taken the wrong-way step.
+    let (w, b) = one(0.1, -2.0);
+    let kept = second_step(w, b, 30.0, g.clone())[0];
+    assert!(close(kept, act(0.1, -2.0, 30.0)) && kept > 0.0, "{kept}");
+    let any = GuardConfig {
+        moving_query_agreement: -1.0,
+        ..g.clone()
+    };
+    assert!(second_step(w, b, 30.0, any)[0] < 0.0);
+    // Too far: joint 1 moves 0.05 · tanh(0.1 · e_u), joint 2 a constant 0.05 · tanh(0.5). The
+    // answer at 15 px, scaled by 60 / 15, would need 0.045 · 4 = 0.18 rad (more than twice the
+    // bound): the direct answer is kept. Allowed to stretch further, the step is the nearer
+    // answer scaled to the bound, and joint 2 shows the difference.
+    let (w, b) = ([0.1, 0.0, 0.0], [0.0, 0.5, 0.0]);
+    let far = second_step(w, b, 60.0, g.clone());
+    assert!(close(far[0], act(0.1, 0.0, 60.0)), "{far:?}");
+    assert!(close(far[1], act(0.0, 0.5, 0.0)), "{far:?}");
+    let stretched = second_step(
+        w,
+        b,
+        60.0,
+        GuardConfig {
+            moving_query_max_stretch: 10.0,
+            ..g
+        },
+    );
+    let k = 0.05 / act(0.1, 0.0, r);
+    assert!(close(stretched[0], 0.05), "{stretched:?}");
+    assert!(close(stretched[1], k * act(0.0, 0.5, 0.0)), "{stretched:?}");
 }

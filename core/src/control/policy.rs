@@ -12,7 +12,7 @@
 //! geometrically. This uses only what an uncalibrated controller measures. Moving targets are
 //! left alone: there the error moves with the target.
 //!
-//! Two more aids, from measured features only:
+//! More aids, from measured features only:
 //! - **Extrapolation.** A target beyond the data's one-step reach reaches the network clipped to
 //!   that reach (the error clip), so the policy takes the step it would take toward the nearer,
 //!   intermediate target. The whole step is scaled by `‖f* − f‖ / clip`, as far as the action
@@ -62,6 +62,30 @@
 //!   Gain 0.3 without weighting made noisy tracking worse (wpr1 2.06, puma560 2.02). A scale of
 //!   4 did a little better with noise at normal speed (1.60 and 1.66) but worse on the fast
 //!   noisy puma560 path (4.03), a scale of 12 the other way round (1.71 and 1.73, 3.82).
+//! - **A nearer query for a far moving target** (`moving_query_radius` 15,
+//!   `moving_query_agreement` 0.8, `moving_query_max_stretch` 2). The error clip is the data's
+//!   99th-percentile reach (27 px on the wpr1, 53 on the puma560), where recorded moves are
+//!   sparse, and the policy's answer out there is its least reliable: on tracking-complex,
+//!   where the target turns and speeds up, policies removed a quarter of a 17 px error a step
+//!   while the target drew away. So a moving target further than 15 feature units is approached
+//!   through the step the policy takes toward the intermediate target 15 units away in the same
+//!   direction, scaled up to the whole error as far as the action bound allows (as the
+//!   extrapolation beyond the clip does). A policy biased at short range can answer that nearer
+//!   target the wrong way (one TD3+BC seed then ran off tracking-complex), so the step is taken
+//!   only while its direction agrees with the direct answer (cosine at least 0.8), and only
+//!   while, scaled up, it needs at most twice the bound: an arm further behind takes the direct
+//!   answer (always taking the nearer one was 12% worse on the puma560's lissajous path at
+//!   three times its speed, 30 px behind on average). Static targets are left as they were.
+//!
+//!   The radius was chosen on the tuning paths above (normal and twice the speed, noise off and
+//!   on, the same 32 policies): the geometric mean of the eight conditions was 1.495 without the
+//!   query, and 1.620, 1.469, 1.438, 1.460 and 1.481 at radii 10, 12, 15, 18 and 22. At 15 it
+//!   moves the fast puma560 path most (2.89 → 2.55, and 3.87 → 3.41 with noise), the wpr1's
+//!   fast paths by 1–3%, and the others by under 1%; on lissajous at twice its speed the mean
+//!   error fell from 5.92 to 5.19 (puma560) and 2.18 to 2.07 (wpr1), though 4 of the 20
+//!   puma560 policies did worse (by 2–15%) and 3 of the 12 wpr1 ones (by 1–4%). An agreement
+//!   of 0.5 to 0.95 measured the same on
+//!   the tuning paths; the stretch of 2 was chosen on lissajous at three times its speed.
 
 use serde::{Deserialize, Serialize};
 
@@ -97,6 +121,17 @@ pub struct GuardConfig {
     /// units squared, estimated from the residual's jitter) at which the residual's proportional
     /// part is halved; 0 turns it off. See the module docs.
     pub residual_noise_scale: f64,
+    /// A moving target further than this (feature units) is approached through the step the
+    /// policy takes toward the intermediate target at this distance in the same direction,
+    /// scaled up to the whole error as far as the action bound allows; 0 turns it off. See the
+    /// module docs.
+    pub moving_query_radius: f64,
+    /// That step is taken only while its direction agrees with the policy's direct answer (the
+    /// cosine between the two joint steps at least this); otherwise the direct answer is.
+    pub moving_query_agreement: f64,
+    /// ... and only while, scaled up to the whole error, it needs at most this many times the
+    /// action bound: an arm further behind than that takes the direct answer.
+    pub moving_query_max_stretch: f64,
 }
 
 impl Default for GuardConfig {
@@ -112,6 +147,9 @@ impl Default for GuardConfig {
             moving_integral_gain: 0.3,
             moving_integral_leak: 0.9,
             residual_noise_scale: 8.0,
+            moving_query_radius: 15.0,
+            moving_query_agreement: 0.8,
+            moving_query_max_stretch: 2.0,
         }
     }
 }
@@ -146,8 +184,10 @@ pub struct PolicyController {
     /// measurement noise's variance drawn from successive residuals.
     last_residual: Option<[f64; 3]>,
     jitter: f64,
-    /// The state with the integral-shifted target (reused, so a step allocates nothing).
+    /// The state with the integral-shifted target, and the step toward an intermediate target
+    /// (both reused, so a step allocates nothing).
     shifted: Vec<f64>,
+    nearer: Vec<f64>,
 }
 
 impl PolicyController {
@@ -170,6 +210,7 @@ impl PolicyController {
             last_residual: None,
             jitter: 0.0,
             shifted: Vec::new(),
+            nearer: Vec::new(),
         }
     }
 }
@@ -179,6 +220,47 @@ impl PolicyController {
     pub fn with_guard(mut self, guard: GuardConfig) -> Self {
         self.guard = guard;
         self
+    }
+
+    /// Scales the step by `ratio`, as far as the action bound (at the guard's scale) allows.
+    fn extrapolate(&self, dq: &mut [f64], ratio: f64) {
+        let amax = dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let room = self.policy.action_bound as f64 * self.scale;
+        if amax > 0.0 {
+            let k = ratio.min(room / amax).max(1.0);
+            dq.iter_mut().for_each(|v| *v *= k);
+        }
+    }
+
+    /// A moving target `norm` away along `e`: the step toward the intermediate target at
+    /// `moving_query_radius`, scaled up to the whole error, replaces the direct answer in `dq`
+    /// when the two agree in direction. The integral and the noise weighting act within
+    /// `integral_radius` of the path and are left out this far from it.
+    fn nearer_step(&mut self, s: &[f64], e: &[f64; 3], norm: f64, dq: &mut [f64]) {
+        let radius = self.guard.moving_query_radius;
+        self.shifted.clear();
+        self.shifted.extend_from_slice(s);
+        for c in 0..3 {
+            self.shifted[3 + c] = s[c] + e[c] * radius / norm;
+        }
+        self.nearer.resize(dq.len(), 0.0);
+        self.actor
+            .act(&self.policy, &self.shifted, &mut self.nearer, self.scale);
+        let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
+        for (a, b) in self.nearer.iter().zip(dq.iter()) {
+            ab += a * b;
+            aa += a * a;
+            bb += b * b;
+        }
+        let amax = self.nearer.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let room = self.policy.action_bound as f64 * self.scale;
+        let g = &self.guard;
+        let within_reach = amax * norm / radius <= g.moving_query_max_stretch * room;
+        if within_reach && aa > 0.0 && bb > 0.0 && ab >= g.moving_query_agreement * (aa * bb).sqrt()
+        {
+            dq.copy_from_slice(&self.nearer);
+            self.extrapolate(dq, norm / radius);
+        }
     }
 
     /// The guard's decision before the policy acts: `true` when `dq` already holds the return
@@ -315,12 +397,11 @@ impl Controller for PolicyController {
         }
         // Moving targets too: a target further than the clip means the arm is far behind it.
         if g.extrapolate && clip.is_finite() && norm > clip {
-            let amax = dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            let room = self.policy.action_bound as f64 * self.scale;
-            if amax > 0.0 {
-                let k = (norm / clip).min(room / amax).max(1.0);
-                dq.iter_mut().for_each(|v| *v *= k);
-            }
+            self.extrapolate(dq, norm / clip);
+        }
+        let radius = g.moving_query_radius;
+        if moving && g.extrapolate && radius > 0.0 && norm > radius {
+            self.nearer_step(s, &e, norm, dq);
         }
     }
 }
