@@ -256,6 +256,18 @@ fn reproduce_quick_runs_end_to_end() {
     assert!(out.join("data/wpr1_exact.visor").exists());
     assert!(out.join("data/puma560_literal.visor").exists());
     assert!(out.join("mfac_tuning.json").exists());
+    // The literal recipe's label holds a comma: quoted, so the row keeps its 15 columns.
+    let csv = std::fs::read_to_string(out.join("results.csv")).unwrap();
+    let literal: Vec<&str> = csv
+        .lines()
+        .filter(|l| l.contains("literal recipe"))
+        .collect();
+    assert_eq!(literal.len(), 2, "{csv}");
+    for line in literal {
+        assert!(line.contains(",\"MN-MD3+BC, literal recipe\","), "{line}");
+        let unquoted: String = line.split('"').step_by(2).collect();
+        assert_eq!(unquoted.matches(',').count(), 14, "{line}");
+    }
 
     // Zero seeds or steps are refused before anything is collected, naming the flag.
     let bad = d.join("bad");

@@ -54,32 +54,7 @@ pub fn write_outputs(results: &[ExperimentResult], out: &Path) -> anyhow::Result
         &out.join("results.json"),
         serde_json::to_string_pretty(results)?.as_bytes(),
     )?;
-    let mut csv = String::from(
-        "experiment,arm,controller,runs,mean_error,mean_error_ci95,variance,variance_ci95,convergence_steps,convergence_ci95,err_u,err_v,err_depth,final_mae,feature_losses\n",
-    );
-    for r in results {
-        for c in &r.controllers {
-            let _ = writeln!(
-                csv,
-                "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                r.experiment,
-                r.arm,
-                c.controller,
-                c.runs,
-                c.mean_error.mean,
-                c.mean_error.ci95,
-                c.error_variance.mean,
-                c.error_variance.ci95,
-                c.convergence_steps.mean,
-                c.convergence_steps.ci95,
-                c.component_error[0].mean,
-                c.component_error[1].mean,
-                c.component_error[2].mean,
-                c.final_mae.mean,
-                c.feature_losses
-            );
-        }
-    }
+    let csv = visor_core::eval::results_csv(results);
     atomic_write(&out.join("results.csv"), csv.as_bytes())?;
     for r in results {
         experiment_figures(r, &out.join("figures"))?;

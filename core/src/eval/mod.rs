@@ -1,5 +1,6 @@
 //! Experiments, metrics and statistics (the paper's §4).
 
+mod csv;
 pub mod diagnose;
 pub mod experiments;
 mod groups;
@@ -8,6 +9,7 @@ mod runner;
 mod stats;
 mod tune;
 
+pub use csv::{RESULTS_CSV_HEADER, csv_field, results_csv};
 pub use experiments::{Episode, Experiment};
 pub use groups::{CONTROLLERS, controller_groups};
 pub use metrics::{RunMetrics, run_metrics};
