@@ -83,9 +83,9 @@
 //!   moves the fast puma560 path most (2.89 → 2.55, and 3.87 → 3.41 with noise), the wpr1's
 //!   fast paths by 1–3%, and the others by under 1%; on lissajous at twice its speed the mean
 //!   error fell from 5.92 to 5.19 (puma560) and 2.18 to 2.07 (wpr1), though 4 of the 20
-//!   puma560 policies did worse (by 2–15%) and 3 of the 12 wpr1 ones (by 1–4%). An agreement
-//!   of 0.5 to 0.95 measured the same on
-//!   the tuning paths; the stretch of 2 was chosen on lissajous at three times its speed.
+//!   puma560 policies did worse (by 2–15%) and 3 of the 12 wpr1 ones (by 1–4%). Agreements of
+//!   0.5 to 0.95 measured the same on the tuning paths (0.8 is the one that kept the TD3+BC seed
+//!   on tracking-complex); the stretch of 2 was chosen on lissajous at three times its speed.
 
 use serde::{Deserialize, Serialize};
 
@@ -123,14 +123,14 @@ pub struct GuardConfig {
     pub residual_noise_scale: f64,
     /// A moving target further than this (feature units) is approached through the step the
     /// policy takes toward the intermediate target at this distance in the same direction,
-    /// scaled up to the whole error as far as the action bound allows; 0 turns it off. See the
-    /// module docs.
+    /// scaled up to the whole error as far as the action bound allows (with `extrapolate` on);
+    /// 0 turns it off. See the module docs.
     pub moving_query_radius: f64,
     /// That step is taken only while its direction agrees with the policy's direct answer (the
     /// cosine between the two joint steps at least this); otherwise the direct answer is.
     pub moving_query_agreement: f64,
-    /// ... and only while, scaled up to the whole error, it needs at most this many times the
-    /// action bound: an arm further behind than that takes the direct answer.
+    /// The nearer step is also taken only while, scaled up to the whole error, it needs at most
+    /// this many times the action bound: an arm further behind takes the direct answer.
     pub moving_query_max_stretch: f64,
 }
 
@@ -234,8 +234,9 @@ impl PolicyController {
 
     /// A moving target `norm` away along `e`: the step toward the intermediate target at
     /// `moving_query_radius`, scaled up to the whole error, replaces the direct answer in `dq`
-    /// when the two agree in direction. The integral and the noise weighting act within
-    /// `integral_radius` of the path and are left out this far from it.
+    /// when the two agree in direction and the scaled step is within reach (see
+    /// [`GuardConfig::moving_query_max_stretch`]). The integral and the noise weighting act
+    /// within `integral_radius` of the path and are left out this far from it.
     fn nearer_step(&mut self, s: &[f64], e: &[f64; 3], norm: f64, dq: &mut [f64]) {
         let radius = self.guard.moving_query_radius;
         self.shifted.clear();

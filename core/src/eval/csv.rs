@@ -75,6 +75,7 @@ mod tests {
 
     #[test]
     fn labels_with_commas_and_quotes_keep_their_columns() {
+        assert_eq!(RESULTS_CSV_HEADER.split(',').count(), 15);
         for s in [
             "MN-MD3+BC",
             "MN-MD3+BC, literal recipe",
@@ -82,7 +83,6 @@ mod tests {
         ] {
             assert_eq!(read_line(&csv_field(s)), [s]);
         }
-        let header = RESULTS_CSV_HEADER.split(',').count();
         let row = format!(
             "{},puma560,{},3",
             csv_field("spiral (literal recipe)"),
@@ -91,6 +91,5 @@ mod tests {
         let fields = read_line(&row);
         assert_eq!(fields[2], "MN-MD3+BC, literal recipe");
         assert_eq!(fields.len(), 4);
-        assert_eq!(header, 15);
     }
 }
