@@ -81,9 +81,10 @@
 //!   on, the same 32 policies): the geometric mean of the eight conditions was 1.495 without the
 //!   query, and 1.620, 1.469, 1.438, 1.460 and 1.481 at radii 10, 12, 15, 18 and 22. At 15 it
 //!   moves the fast puma560 path most (2.89 → 2.55, and 3.87 → 3.41 with noise), the wpr1's
-//!   fast paths by 1–3%, and the others by under 1%; on lissajous at twice its speed the mean
-//!   error fell from 5.92 to 5.19 (puma560) and 2.18 to 2.07 (wpr1), though 4 of the 20
-//!   puma560 policies did worse (by 2–15%) and 3 of the 12 wpr1 ones (by 1–4%). Agreements of
+//!   paths by 0.2–3% (0.575 → 0.566 at their own speed, 1.232 → 1.199 at twice it, without
+//!   noise), and the puma560's at its own speed not at all; on lissajous at twice its speed
+//!   the mean error fell from 5.92 to 5.19 (puma560) and 2.18 to 2.07 (wpr1), though 4 of the
+//!   20 puma560 policies did worse (by 2–15%) and 3 of the 12 wpr1 ones (by 1–4%). Agreements of
 //!   0.5 to 0.95 measured the same on the tuning paths (0.8 is the one that kept the TD3+BC seed
 //!   on tracking-complex); the stretch of 2 was chosen on lissajous at three times its speed.
 
