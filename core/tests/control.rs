@@ -30,21 +30,23 @@ fn static_episode(rig: &Rig, steps: usize) -> Episode {
     }
 }
 
+/// A file of the repository, by its path from the root.
+fn repo_path(rel: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(rel)
+}
+
 /// A file under `examples/`, as `--arm` takes it.
 fn example(rel: &str) -> String {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../examples")
-        .join(rel)
-        .display()
-        .to_string()
+    repo_path(&format!("examples/{rel}")).display().to_string()
 }
 
 /// The bundled (browser) MN-MD3+BC policy of a preset rig.
 fn bundled_policy(arm: &str) -> visor_core::algo::Policy {
-    visor_core::algo::load_policy(
-        &std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join(format!("../web/policies/{arm}_mnmd3bc.safetensors")),
-    )
+    visor_core::algo::load_policy(&repo_path(&format!(
+        "web/policies/{arm}_mnmd3bc.safetensors"
+    )))
     .unwrap()
 }
 
@@ -628,19 +630,17 @@ fn mfac_probing_estimates_the_jacobian_either_way() {
     }
 }
 
-/// The bundled policy on a rig's lissajous tuning path with `guard`, mean feature error averaged
-/// over `seeds` noise draws (one run when noise is off).
-fn lissajous_error(
+/// The policy on `ep` with `guard`, mean feature error averaged over `seeds` noise draws (one
+/// run when noise is off).
+fn episode_error(
     p: &visor_core::algo::Policy,
     guard: &visor_core::control::GuardConfig,
+    ep: &Episode,
     noise: bool,
     seeds: u64,
 ) -> f64 {
     use visor_core::control::PolicyController;
-    use visor_core::eval::Experiment;
-    use visor_core::eval::experiments::episodes;
     let rig = Rig::from_spec(p.rig.clone()).unwrap();
-    let ep = &episodes(&rig, &Experiment::Lissajous, 0).unwrap()[0];
     let env = EnvConfig {
         noise,
         ..EnvConfig::default()
@@ -654,6 +654,20 @@ fn lissajous_error(
         })
         .sum::<f64>()
         / runs as f64
+}
+
+/// [`episode_error`] on the policy's rig's lissajous tuning path.
+fn lissajous_error(
+    p: &visor_core::algo::Policy,
+    guard: &visor_core::control::GuardConfig,
+    noise: bool,
+    seeds: u64,
+) -> f64 {
+    use visor_core::eval::Experiment;
+    use visor_core::eval::experiments::episodes;
+    let rig = Rig::from_spec(p.rig.clone()).unwrap();
+    let ep = &episodes(&rig, &Experiment::Lissajous, 0).unwrap()[0];
+    episode_error(p, guard, ep, noise, seeds)
 }
 
 /// [`lissajous_error`] with the default guard and with `without`: ((clean, clean without),
@@ -779,44 +793,39 @@ fn noise_weighting_lowers_noisy_tracking_and_leaves_clean_tracking() {
 /// where the arm keeps up, the two are within 1% on both rigs.
 #[test]
 fn a_far_moving_target_is_approached_through_a_nearer_query() {
-    use visor_core::control::{GuardConfig, PolicyController};
-    use visor_core::eval::experiments::{csv_episode, episodes};
-    let study = |f: &str| {
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../bench/study")
-            .join(f)
-    };
+    use visor_core::control::GuardConfig;
+    use visor_core::eval::experiments::csv_episode;
     for (arm, path, gain) in [
         ("puma560", "puma560_eight.csv", 0.9),
         ("wpr1", "wpr1_loop.csv", 1.0),
     ] {
         let p = bundled_policy(arm);
         let rig = Rig::from_spec(p.rig.clone()).unwrap();
-        let error = |ep: &Episode, guard: GuardConfig| {
-            let mut c = PolicyController::new(p.clone()).with_guard(guard);
-            let tr = run_episode(&rig, &EnvConfig::default(), &mut c, ep, 0).unwrap();
-            run_metrics(&tr.features, &tr.targets, &tr.lost, 10.0).mean_error
-        };
-        let direct = GuardConfig {
-            moving_query_radius: 0.0,
-            ..GuardConfig::default()
-        };
-        let lissajous = episodes(&rig, &Experiment::Lissajous, 0).unwrap().remove(0);
-        let (with, without) = (
-            error(&lissajous, GuardConfig::default()),
-            error(&lissajous, direct.clone()),
+        let (with, direct) = (
+            GuardConfig::default(),
+            GuardConfig {
+                moving_query_radius: 0.0,
+                ..GuardConfig::default()
+            },
+        );
+        let (on, off) = (
+            lissajous_error(&p, &with, false, 1),
+            lissajous_error(&p, &direct, false, 1),
         );
         assert!(
-            (with - without).abs() < 0.01 * without,
-            "{arm}, lissajous: {with:.3} with the query, {without:.3} without"
+            (on - off).abs() < 0.01 * off,
+            "{arm}, lissajous: {on:.3} with the query, {off:.3} without"
         );
-        let mut fast = csv_episode(&rig, &study(path)).unwrap();
+        let mut fast = csv_episode(&rig, &repo_path(&format!("bench/study/{path}"))).unwrap();
         fast.targets = fast.targets.iter().step_by(2).copied().collect();
         fast.target_points = fast.target_points.iter().step_by(2).copied().collect();
-        let (with, without) = (error(&fast, GuardConfig::default()), error(&fast, direct));
+        let (on, off) = (
+            episode_error(&p, &with, &fast, false, 1),
+            episode_error(&p, &direct, &fast, false, 1),
+        );
         assert!(
-            with <= gain * without,
-            "{arm}, {path} at twice its speed: {with:.3} with the query, {without:.3} without"
+            on <= gain * off,
+            "{arm}, {path} at twice its speed: {on:.3} with the query, {off:.3} without"
         );
     }
 }
