@@ -709,44 +709,60 @@ fn moving_integral_action_removes_the_tracking_bias() {
     }
 }
 
-/// A moving-target integral that has pushed the residual beyond `integral_radius` is not left
-/// frozen there: it decays by `moving_integral_leak` a step (with the leak at 1 it would hold its
-/// shift for good). Read through a policy whose first action is a monotone function of the error
-/// it is handed, so the integral's shift shows in the action.
+/// The shift the moving-target integral adds to the u error handed to `probe`, a policy whose
+/// joint-1 action is `0.05 · tanh(0.01 · e_u)` (see [`u_error_unit`]), step by step: the target
+/// moves 1 px a step in u and the arm lands `short(k)` px short of the target it was given.
+fn integral_shifts(
+    probe: &visor_core::algo::Policy,
+    guard: visor_core::control::GuardConfig,
+    steps: usize,
+    short: impl Fn(usize) -> f64,
+) -> Vec<f64> {
+    use visor_core::control::{Controller, PolicyController};
+    let mut c = PolicyController::new(probe.clone()).with_guard(guard);
+    c.reset();
+    let mut dq = [0.0; 3];
+    let mut out = Vec::new();
+    for k in 0..steps {
+        let target = 500.0 + k as f64;
+        let f = target - 1.0 - short(k);
+        c.act(
+            &[f, 300.0, 1000.0, target, 300.0, 1000.0, 0.0, 0.0, 0.0],
+            &mut dq,
+        );
+        let handed = 100.0 * (dq[0] / 0.05).atanh();
+        out.push(handed - (target - f));
+    }
+    out
+}
+
+/// A moving-target integral that has pushed the residual beyond `moving_integral_radius` is not
+/// left frozen there: it decays by `moving_integral_leak` a step (with the leak at 1 it would
+/// hold its shift for good). Read through a policy whose first action is a monotone function of
+/// the error it is handed, so the integral's shift shows in the action.
 #[test]
 fn moving_integral_leaks_away_beyond_the_radius() {
-    use visor_core::control::{Controller, GuardConfig, PolicyController};
+    use visor_core::control::GuardConfig;
     let rig = Rig::preset("puma560").unwrap();
     // action 0 = 0.05 · tanh(0.01 · e_u): e_u is the u error handed to the network.
     let (w1, input) = u_error_unit(30.0);
     let probe = one_unit_policy(&rig, w1, 100.0, [0.01, 0.0, 0.0], [-1.0, 0.0, 0.0], input);
-    // The target moves 1 px a step in u. For 20 steps the arm lands 2 px short of each target
-    // (within the radius: summed), then 8 px short for 30 (beyond it: nothing summed).
-    let shifts = |guard: GuardConfig| {
-        let mut c = PolicyController::new(probe.clone()).with_guard(guard);
-        c.reset();
-        let mut dq = [0.0; 3];
-        let mut out = Vec::new();
-        for k in 0..50 {
-            let short = if k < 20 { 2.0 } else { 8.0 };
-            let target = 500.0 + k as f64;
-            let f = target - 1.0 - short;
-            c.act(
-                &[f, 300.0, 1000.0, target, 300.0, 1000.0, 0.0, 0.0, 0.0],
-                &mut dq,
-            );
-            let handed = 100.0 * (dq[0] / 0.05).atanh();
-            out.push(handed - (target - f));
-        }
-        out
-    };
+    // For 20 steps the arm lands 2 px short of each target (within the radius: summed), then
+    // 12 px short for 30 (beyond it: nothing summed).
+    let short = |k: usize| if k < 20 { 2.0 } else { 12.0 };
     let g = GuardConfig::default();
-    let leaky = shifts(g.clone());
-    let frozen = shifts(GuardConfig {
-        moving_integral_leak: 1.0,
-        ..g.clone()
-    });
-    // 19 summed steps of 2 px: a shift of 0.3 · 38 = 11.4 px.
+    assert!(2.0 < g.moving_integral_radius && g.moving_integral_radius < 12.0);
+    let leaky = integral_shifts(&probe, g.clone(), 50, short);
+    let frozen = integral_shifts(
+        &probe,
+        GuardConfig {
+            moving_integral_leak: 1.0,
+            ..g.clone()
+        },
+        50,
+        short,
+    );
+    // 19 summed steps of 2 px: a shift of 0.4 · 38 = 15.2 px (no jitter, so no noise weight).
     let full = g.moving_integral_gain * 38.0;
     assert!((frozen[20] - full).abs() < 0.05, "{}", frozen[20]);
     assert!((frozen[49] - full).abs() < 0.05, "{}", frozen[49]);
@@ -761,6 +777,75 @@ fn moving_integral_leaks_away_beyond_the_radius() {
         "after 30 steps beyond the radius: {} (expected {left})",
         leaky[49]
     );
+}
+
+/// Conditional integration: after a step that used at least `moving_integral_saturation` of the
+/// action bound the moving-target integral sums nothing. The probe's second joint moves a
+/// constant `0.05 · tanh(b)`: at `b = 2` (0.048 rad, 96% of the bound) every step is saturated
+/// and the shift stays 0; at `b = 0.5` (46%) the same residuals are summed.
+#[test]
+fn a_saturated_step_adds_nothing_to_the_moving_integral() {
+    use visor_core::control::GuardConfig;
+    let rig = Rig::preset("puma560").unwrap();
+    let g = GuardConfig::default();
+    assert_eq!(g.moving_integral_saturation, 0.95);
+    let shifts = |b: f32, guard: GuardConfig| {
+        let (w1, input) = u_error_unit(30.0);
+        let probe = one_unit_policy(&rig, w1, 100.0, [0.01, 0.0, 0.0], [-1.0, b, 0.0], input);
+        integral_shifts(&probe, guard, 20, |_| 2.0)
+    };
+    let full = g.moving_integral_gain * 38.0;
+    let free = shifts(0.5, g.clone());
+    assert!((free[19] - full).abs() < 0.05, "{}", free[19]);
+    let saturated = shifts(2.0, g.clone());
+    assert!(saturated.iter().all(|v| v.abs() < 1e-4), "{saturated:?}");
+    let always = GuardConfig {
+        moving_integral_saturation: 2.0,
+        ..g
+    };
+    let summed = shifts(2.0, always);
+    assert!((summed[19] - full).abs() < 0.05, "{}", summed[19]);
+}
+
+/// Conditional integration on the tuning paths: at twice its speed the puma560's
+/// figure-of-eight (`bench/study/`) leaves the bundled policy's arm behind far enough to
+/// saturate, and summing regardless winds the integral up (measured 1.93 → 3.37 without noise,
+/// 2.91 → 3.28 with it); on the lissajous tuning paths at their own speed, where the arm keeps
+/// up, the two agree within 1% on both rigs.
+#[test]
+fn conditional_integration_keeps_a_fast_path_from_winding_up() {
+    use visor_core::control::GuardConfig;
+    use visor_core::eval::experiments::csv_episode;
+    let always = GuardConfig {
+        moving_integral_saturation: 2.0,
+        ..GuardConfig::default()
+    };
+    for arm in ["puma560", "wpr1"] {
+        let p = bundled_policy(arm);
+        let (on, off) = (
+            lissajous_error(&p, &GuardConfig::default(), false, 1),
+            lissajous_error(&p, &always, false, 1),
+        );
+        assert!(
+            (on - off).abs() < 0.01 * off,
+            "{arm}, lissajous: {on:.3} conditional, {off:.3} always"
+        );
+    }
+    let p = bundled_policy("puma560");
+    let rig = Rig::from_spec(p.rig.clone()).unwrap();
+    let mut fast = csv_episode(&rig, &repo_path("bench/study/puma560_eight.csv")).unwrap();
+    fast.targets = fast.targets.iter().step_by(2).copied().collect();
+    fast.target_points = fast.target_points.iter().step_by(2).copied().collect();
+    for (noise, gain) in [(false, 0.7), (true, 1.0)] {
+        let (on, off) = (
+            episode_error(&p, &GuardConfig::default(), &fast, noise, 4),
+            episode_error(&p, &always, &fast, noise, 4),
+        );
+        assert!(
+            on < gain * off,
+            "noise {noise}: {on:.3} conditional, {off:.3} always"
+        );
+    }
 }
 
 /// Noise weighting of the moving residual: with camera noise on it lowers the tracking error of

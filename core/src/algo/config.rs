@@ -14,6 +14,16 @@ pub enum Algo {
     Td3bc,
 }
 
+impl Algo {
+    /// The name tables, figures and the controller's label use.
+    pub fn label(self) -> &'static str {
+        match self {
+            Algo::Mnmd3bc => "MN-MD3+BC",
+            Algo::Td3bc => "TD3+BC",
+        }
+    }
+}
+
 /// How the M target critics combine into the TD target.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

@@ -27,11 +27,14 @@
 //!   term of a PI loop (clamped to the error clip against wind-up). With both, same targets:
 //!   mean error 10.53, MAE at step 50 0.09; κ ∈ {0.2, 0.3, 0.5} and radius 5 or 10 px gave
 //!   10.53–10.63.
-//! - **Integral action on moving targets** (`moving_integral_gain`, 0.3). Along a path the
+//! - **Integral action on moving targets** (`moving_integral_gain`, 0.4). Along a path the
 //!   inverse model's bias varies slowly, so the same PI term removes it; what it sums is where
 //!   each step landed against the target it was given (the error before a step also holds the
 //!   target's next move, and summing that made tracking several times worse). It sums only
-//!   within `integral_radius`; beyond it the sum decays by `moving_integral_leak` (0.9) a step
+//!   within `moving_integral_radius` (8) and only after a step that used under
+//!   `moving_integral_saturation` (95%) of the action bound: conditional integration, since an
+//!   arm that lags at full speed lags for want of speed, not for bias, and summing that lag
+//!   winds the sum up. Beyond the radius the sum decays by `moving_integral_leak` (0.9) a step
 //!   instead of staying frozen, since a sum that has pushed the residual out of the radius would
 //!   otherwise hold the arm off the path for good (seen once in 32 policies on tracking-complex:
 //!   10 px off for 170 steps; on the tuning paths the leak, 0.5 to 1, changed the mean error by
@@ -45,7 +48,9 @@
 //!   estimated from successive residuals (half the mean square of `r_k − r_{k−1}`, smoothed
 //!   over about ten steps). Without noise `σ̂²` stays near 0 and the weight near 1; with the
 //!   depth camera's noise on the puma560's circle (σ̂² about 5) it is about 0.6, and the
-//!   integral term still removes the bias.
+//!   integral term still removes the bias. The same weight scales the moving integral's gain
+//!   (at any distance): the sum integrates the noise too, so a gain that pays without noise
+//!   (0.4) costs with it, where the weight brings it to about 0.24.
 //!
 //!   The gain and scale were chosen together on the tuning paths alone: lissajous on both rigs,
 //!   `bench/study/*.csv`, and those CSVs at twice the speed, each with noise off and on, over
@@ -62,6 +67,25 @@
 //!   Gain 0.3 without weighting made noisy tracking worse (wpr1 2.06, puma560 2.02). A scale of
 //!   4 did a little better with noise at normal speed (1.60 and 1.66) but worse on the fast
 //!   noisy puma560 path (4.03), a scale of 12 the other way round (1.71 and 1.73, 3.82).
+//!
+//!   The radius 8, the conditional integration and the gain 0.4 under the noise weight came
+//!   later (with the nearer query below in place), on the same tuning paths and policies. The
+//!   geometric mean of the eight conditions went from 1.438 (gain 0.3, radius 5, always
+//!   summing) to 1.317, every condition lower:
+//!
+//!   | condition | wpr1 | puma560 |
+//!   |---|---|---|
+//!   | without noise | 0.566 → 0.463 | 0.523 → 0.451 |
+//!   | with noise | 1.654 → 1.611 | 1.692 → 1.677 |
+//!   | twice the speed, without noise | 1.199 → 0.991 | 2.547 → 2.417 |
+//!   | twice the speed, with noise | 2.121 → 2.052 | 3.411 → 3.261 |
+//!
+//!   Without the conditional integration the wider radius winds up on the fast puma560 path
+//!   (2.42 → 3.66; score 1.418), and with it radii 6, 10 and 12 scored 1.319, 1.323 and 1.326.
+//!   A gain of 0.5 under the weight scored 1.280 but made both noisy paths at their own speed
+//!   worse than before (1.666, 1.728); 0.4 without the weight, 1.339, the same way (1.746,
+//!   1.822); 0.3 under it 1.380. Saturation shares of 0.8, 0.9 and 0.99 scored 1.316, 1.310
+//!   and 1.321, leaks of 0.5 and 1 1.314 and 1.319.
 //! - **A nearer query for a far moving target** (`moving_query_radius` 15,
 //!   `moving_query_agreement` 0.8, `moving_query_max_stretch` 2). The error clip is the data's
 //!   99th-percentile reach (27 px on the wpr1, 53 on the puma560), where recorded moves are
@@ -91,7 +115,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::Controller;
-use crate::algo::{Algo, FastActor, Policy};
+use crate::algo::{FastActor, Policy};
 use crate::camera::feature_distance;
 
 /// The static-target step guard (see the module docs).
@@ -112,15 +136,23 @@ pub struct GuardConfig {
     pub integral_gain: f64,
     pub integral_radius: f64,
     /// The same integral action on a moving target (one that moves by at most the error clip a
-    /// step), with its own gain; 0 turns it off. It removes the inverse model's slowly varying
-    /// bias along a path, the way a PI loop tracks.
+    /// step), with its own gain (scaled by the noise weight, see `residual_noise_scale`); 0
+    /// turns it off. It removes the inverse model's slowly varying bias along a path, the way a
+    /// PI loop tracks.
     pub moving_integral_gain: f64,
+    /// The residual radius (feature units) within which the moving-target integral sums.
+    pub moving_integral_radius: f64,
+    /// Conditional integration: after a step that used at least this share of the action bound
+    /// the moving-target integral sums nothing (a saturated arm lags for want of speed, not for
+    /// bias, and summing that lag winds the integral up); above 1 it always sums.
+    pub moving_integral_saturation: f64,
     /// The share of the moving-target integral kept each step while the residual is beyond
-    /// `integral_radius` (where nothing is summed); 1 freezes it there, as on static targets.
+    /// `moving_integral_radius` (where nothing is summed); 1 freezes it there, as on static
+    /// targets.
     pub moving_integral_leak: f64,
     /// Noise weighting of a moving target's residual: the measurement-noise variance (feature
     /// units squared, estimated from the residual's jitter) at which the residual's proportional
-    /// part is halved; 0 turns it off. See the module docs.
+    /// part and the moving-target integral gain are halved; 0 turns it off. See the module docs.
     pub residual_noise_scale: f64,
     /// A moving target further than this (feature units) is approached through the step the
     /// policy takes toward the intermediate target at this distance in the same direction,
@@ -145,7 +177,9 @@ impl Default for GuardConfig {
             extrapolate: true,
             integral_gain: 0.3,
             integral_radius: 5.0,
-            moving_integral_gain: 0.3,
+            moving_integral_gain: 0.4,
+            moving_integral_radius: 8.0,
+            moving_integral_saturation: 0.95,
             moving_integral_leak: 0.9,
             residual_noise_scale: 8.0,
             moving_query_radius: 15.0,
@@ -189,14 +223,13 @@ pub struct PolicyController {
     /// (both reused, so a step allocates nothing).
     shifted: Vec<f64>,
     nearer: Vec<f64>,
+    /// Whether the last step used at least `moving_integral_saturation` of the action bound.
+    saturated: bool,
 }
 
 impl PolicyController {
     pub fn new(policy: Policy) -> Self {
-        let label = match policy.config.algo {
-            Algo::Mnmd3bc => "MN-MD3+BC",
-            Algo::Td3bc => "TD3+BC",
-        };
+        let label = policy.config.algo.label();
         let actor = FastActor::new(&policy);
         PolicyController {
             label: label.into(),
@@ -212,6 +245,7 @@ impl PolicyController {
             jitter: 0.0,
             shifted: Vec::new(),
             nearer: Vec::new(),
+            saturated: false,
         }
     }
 }
@@ -324,6 +358,7 @@ impl Controller for PolicyController {
         self.best = None;
         self.just_undone = false;
         self.scale = 1.0;
+        self.saturated = false;
     }
     fn act(&mut self, s: &[f64], dq: &mut [f64]) {
         // The previous step's target: the guard's record holds it until `guard_step` moves it on
@@ -356,10 +391,16 @@ impl Controller for PolicyController {
             Some(p) => [p[0] - s[0], p[1] - s[1], p[2] - s[2]],
             None => e,
         };
-        let near = feature_distance(&[0.0; 3], &landed) < g.integral_radius;
+        let residual = feature_distance(&[0.0; 3], &landed);
+        let near = residual < g.integral_radius;
+        let summing = if moving {
+            residual < g.moving_integral_radius && !std::mem::take(&mut self.saturated)
+        } else {
+            near
+        };
         if gain <= 0.0 {
             self.integral = [0.0; 3];
-        } else if near {
+        } else if summing {
             for (i, v) in self.integral.iter_mut().zip(landed) {
                 *i += v;
             }
@@ -367,26 +408,34 @@ impl Controller for PolicyController {
             if clip.is_finite() && shift > clip {
                 self.integral.iter_mut().for_each(|v| *v *= clip / shift);
             }
-        } else if moving {
+        } else if moving && residual >= g.moving_integral_radius {
             // A sum that has pushed the residual out of the radius would otherwise stay frozen
             // there, holding the arm off the path for good.
             let leak = g.moving_integral_leak;
             self.integral.iter_mut().for_each(|v| *v *= leak);
         }
-        // The residual's proportional weight: 1 unless a noise estimate says otherwise.
-        let mut weight = 1.0;
-        if moving && near {
-            if let Some(last) = self.last_residual {
-                let d2: f64 = (0..3).map(|c| (landed[c] - last[c]).powi(2)).sum();
-                self.jitter = JITTER_DECAY * self.jitter + (1.0 - JITTER_DECAY) * d2 / 2.0;
+        // The noise weight, from the noise estimate (drawn from residuals within
+        // `integral_radius`), scales the moving integral's gain; the residual's proportional
+        // part is weighted by it within that radius only.
+        let mut noise_weight = 1.0;
+        if moving {
+            if near {
+                if let Some(last) = self.last_residual {
+                    let d2: f64 = (0..3).map(|c| (landed[c] - last[c]).powi(2)).sum();
+                    self.jitter = JITTER_DECAY * self.jitter + (1.0 - JITTER_DECAY) * d2 / 2.0;
+                }
+                self.last_residual = Some(landed);
+            } else {
+                self.last_residual = None;
             }
-            self.last_residual = Some(landed);
             if g.residual_noise_scale > 0.0 {
-                weight = 1.0 / (1.0 + self.jitter / g.residual_noise_scale);
+                noise_weight = 1.0 / (1.0 + self.jitter / g.residual_noise_scale);
             }
         } else {
             self.last_residual = None;
         }
+        let weight = if moving && near { noise_weight } else { 1.0 };
+        let gain = if moving { gain * noise_weight } else { gain };
         if self.integral == [0.0; 3] && weight == 1.0 {
             self.actor.act(&self.policy, s, dq, self.scale);
         } else {
@@ -405,5 +454,8 @@ impl Controller for PolicyController {
         if moving && g.extrapolate && radius > 0.0 && norm > radius {
             self.nearer_step(s, &e, norm, dq);
         }
+        let amax = dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let bound = self.policy.action_bound as f64 * self.scale;
+        self.saturated = amax >= self.guard.moving_integral_saturation * bound;
     }
 }
