@@ -514,6 +514,20 @@ pub enum InspectCommand {
         #[arg(long, default_value_t = 0)]
         targets_seed: u64,
     },
+    /// What a policy file holds (algorithm, rig, input map, tensors for loading it elsewhere)
+    /// and how it does as a one-step inverse model on its rig beside calibrated IBVS.
+    Policy {
+        file: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+        /// Cases per distance bin of the one-step test (0 skips it).
+        #[arg(long, default_value_t = 200)]
+        cases: usize,
+        /// Seed of the one-step test's cases (11 gives `visor reproduce`'s report figures).
+        #[arg(long, default_value_t = 11)]
+        seed: u64,
+    },
     /// Summary of a dataset file (.visor or .npz).
     Dataset {
         file: PathBuf,

@@ -69,6 +69,74 @@ fn dataset_then_inspect() {
     );
 }
 
+/// `visor inspect policy` on a bundled policy: what it names matches the file itself (the
+/// safetensors header's tensor names and shapes, read here independently), and its one-step
+/// test is the report's (the same cases: a learned step removes a good share of a near error,
+/// as calibrated IBVS's does).
+#[test]
+fn inspect_policy_names_what_the_file_holds() {
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../web/policies/wpr1_mnmd3bc.safetensors");
+    let path = file.to_str().unwrap();
+    let o = visor_ok(&["inspect", "policy", path, "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    let p = &v["policy"];
+    assert_eq!(p["algorithm"], "MN-MD3+BC");
+    assert_eq!(p["critics"], 3);
+    assert_eq!(p["arm"], "wpr1");
+    assert_eq!(p["encoding"], "error");
+    assert_eq!(p["widths"], serde_json::json!([12, 256, 256, 6]));
+    // The header, as any safetensors reader sees it: 8 bytes of length, then JSON.
+    let bytes = std::fs::read(&file).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let tensors = p["tensors"].as_array().unwrap();
+    assert_eq!(tensors.len(), header.as_object().unwrap().len() - 1);
+    let mut actor_elements = 0;
+    for t in tensors {
+        let name = t["name"].as_str().unwrap();
+        assert_eq!(t["shape"], header[name]["shape"], "{name}");
+        if name.starts_with("actor.") {
+            actor_elements += t["shape"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|d| d.as_u64().unwrap())
+                .product::<u64>();
+        }
+    }
+    assert_eq!(p["parameters"], actor_elements);
+    let clip: f64 = header["__metadata__"]["error_clip"]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((p["error_clip"].as_f64().unwrap() - clip).abs() < 1e-4);
+    assert_eq!(p["obs_std"].as_array().unwrap().len(), 12);
+    let t = &v["one_step"];
+    assert_eq!(
+        (t["cases"].as_u64(), t["seed"].as_u64()),
+        (Some(200), Some(11))
+    );
+    let near = |who: &str| t[who][0]["removed"]["mean"].as_f64().unwrap();
+    assert_eq!(t["policy"][0]["bin"], "near");
+    assert!(near("policy") > 0.4 && near("ibvs") > 0.7, "{t}");
+    // The text form says the same; `--cases 0` skips the test.
+    let text = stdout(&visor_ok(&["inspect", "policy", path]));
+    for needle in [
+        "MN-MD3+BC",
+        "target mean",
+        "wpr1",
+        "actor.0.weight [256, 12]",
+        "near",
+    ] {
+        assert!(text.contains(needle), "{needle}: {text}");
+    }
+    let o = visor_ok(&["inspect", "policy", path, "--json", "--cases", "0"]);
+    let v: serde_json::Value = serde_json::from_str(&stdout(&o)).unwrap();
+    assert!(v["one_step"].is_null());
+}
+
 #[test]
 fn bad_input_gives_one_clear_line_and_exit_2() {
     let d = scratch("bad");
@@ -87,11 +155,19 @@ fn bad_input_gives_one_clear_line_and_exit_2() {
         &["inspect", "dataset", missing.to_str().unwrap()],
         &["nope.visor"],
     );
+    visor_err(
+        &["inspect", "policy", missing.to_str().unwrap()],
+        &["nope.visor"],
+    );
     let junk = d.join("junk.visor");
     std::fs::write(&junk, b"VISORDS\0\x01\0\0\0\xff\xff\0\0{}").unwrap();
     visor_err(
         &["inspect", "dataset", junk.to_str().unwrap()],
         &["truncated"],
+    );
+    visor_err(
+        &["inspect", "policy", junk.to_str().unwrap()],
+        &["junk.visor", "not a readable safetensors file"],
     );
     let out = d.join("x.visor");
     visor_err(

@@ -7,6 +7,7 @@ mod encoding;
 mod policy;
 pub mod run;
 pub mod side_by_side;
+mod summary;
 mod trainer;
 
 pub use checkpoint::{
@@ -16,6 +17,7 @@ pub use cohort::{Cohort, STACK_BYTES, cohort_stacks, stack_limit};
 pub use config::{ActorQ, Algo, BcWeight, TargetReduce, TrainConfig};
 pub use encoding::{InputMap, StateEncoding};
 pub use policy::{DenseLayer, FastActor, Policy, mlp_forward};
+pub use summary::{PolicySummary, TensorInfo};
 pub use trainer::{
     Normalizer, StepStats, TrainData, TrainMemory, Trainer, step_traffic, train_memory,
 };

@@ -12,8 +12,9 @@ use rand::{RngExt, SeedableRng};
 use serde::Serialize;
 
 use super::stats::{Estimate, estimate};
+use crate::algo::Policy;
 use crate::camera::feature_distance;
-use crate::control::Controller;
+use crate::control::{Controller, Ibvs, IbvsConfig, PolicyController};
 use crate::dataset::random_visible_joints;
 use crate::env::{EnvConfig, ServoEnv};
 use crate::error::Result;
@@ -94,4 +95,28 @@ pub fn one_step(
         });
     }
     Ok(out)
+}
+
+/// A policy's one-step test on the rig it was trained for, beside calibrated IBVS's on the same
+/// cases: what `visor inspect policy` reports.
+#[derive(Clone, Debug, Serialize)]
+pub struct PolicyOneStep {
+    pub cases: usize,
+    pub seed: u64,
+    pub policy: Vec<StepBin>,
+    pub ibvs: Vec<StepBin>,
+}
+
+/// [`one_step`] of `policy` (the whole learned controller) and of IBVS on the policy's own rig.
+/// With `visor reproduce`'s 200 cases and seed 11 it gives the report's figures.
+pub fn policy_one_step(policy: &Policy, cases: usize, seed: u64) -> Result<PolicyOneStep> {
+    let rig = Rig::from_spec(policy.rig.clone())?;
+    let mut ctrl = PolicyController::new(policy.clone());
+    let mut ibvs = Ibvs::new(rig.clone(), IbvsConfig::default());
+    Ok(PolicyOneStep {
+        cases,
+        seed,
+        policy: one_step(&rig, &mut ctrl, cases, seed)?,
+        ibvs: one_step(&rig, &mut ibvs, cases, seed)?,
+    })
 }
