@@ -14,7 +14,7 @@ const here = path.dirname(fileURLToPath(import.meta.url));
 const repo = path.resolve(here, '..', '..');
 const visorBin = process.env.VISOR_BIN || path.join(repo, 'target', 'debug', 'visor');
 // Documented threshold: MN-MD3+BC's mean error over the last 50 of 400 circle steps on the
-// puma560, with the bundled policy (1.42 ± 0.21 over the full circle in `visor reproduce`, 0.89
+// puma560, with the bundled policy (1.26 ± 0.18 over the full circle in `visor reproduce`, 0.80
 // over those 50 steps in the page).
 const CIRCLE_THRESHOLD = 4;
 
