@@ -445,8 +445,11 @@ print("ok")
 
 /// The whole path on someone else's arm and simulator: visor builds the iiwa from PyBullet's
 /// URDF, trains on data from its own simulator and on data recorded in PyBullet (through
-/// `visor dataset import`), and drives PyBullet's iiwa through `visor serve-policy`; PyBullet's
-/// forward kinematics agrees with visor's, and the closed loop tracks in PyBullet as in visor.
+/// `visor dataset import`), and drives PyBullet's iiwa through `visor serve-policy --controller`;
+/// PyBullet's forward kinematics agrees with visor's, and the closed loop tracks in PyBullet as
+/// the same controller does in visor's simulator. (The bare policy, served without
+/// `--controller`, is not the controller `visor eval` runs, so its PyBullet error said nothing
+/// against visor's.)
 #[test]
 fn mn_md3_bc_drives_a_kuka_iiwa_in_pybullet() {
     if !python_with("pybullet, numpy") {
@@ -465,6 +468,7 @@ fn mn_md3_bc_drives_a_kuka_iiwa_in_pybullet() {
             "50",
             "--experiments",
             "circle,static-random",
+            "--controller",
         ])
         .output()
         .unwrap();
@@ -490,9 +494,11 @@ fn mn_md3_bc_drives_a_kuka_iiwa_in_pybullet() {
             "{exp}: a run ended further than it started"
         );
         // The physics engine's position control lags a little; the closed loop must stay close
-        // to what visor's kinematic simulator predicts, and within 3× calibrated IBVS.
+        // to what visor's kinematic simulator predicts for the same controller (measured within
+        // 3%: circle 1.04 against 1.07, static-random 4.33 against 4.22), and within 3×
+        // calibrated IBVS.
         assert!(
-            pyb <= 1.5 * own + 1.0,
+            pyb <= 1.2 * own + 0.3,
             "{exp}: PyBullet {pyb} vs visor {own}"
         );
         assert!(pyb <= 3.0 * ibvs, "{exp}: PyBullet {pyb} vs IBVS {ibvs}");

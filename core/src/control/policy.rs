@@ -394,7 +394,7 @@ impl Controller for PolicyController {
         let residual = feature_distance(&[0.0; 3], &landed);
         let near = residual < g.integral_radius;
         let summing = if moving {
-            residual < g.moving_integral_radius && !std::mem::take(&mut self.saturated)
+            residual < g.moving_integral_radius && !self.saturated
         } else {
             near
         };
