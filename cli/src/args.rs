@@ -517,6 +517,7 @@ pub enum InspectCommand {
     /// What a policy file holds (algorithm, rig, input map, tensors for loading it elsewhere)
     /// and how it does as a one-step inverse model on its rig beside calibrated IBVS.
     Policy {
+        /// A policy file (.safetensors) written by `visor train` or `visor reproduce`.
         file: PathBuf,
         /// Print JSON.
         #[arg(long)]
