@@ -385,7 +385,20 @@ fn policy_round_trip_and_bad_files() {
     // A checkpoint is not a policy.
     let ck = tmp("ck.safetensors");
     tr.save_checkpoint(&mut be, &rig, &ck).unwrap();
-    assert!(err(&std::fs::read(&ck).unwrap()).contains("`kind` is checkpoint, expected policy"));
+    let e = err(&std::fs::read(&ck).unwrap());
+    assert!(
+        e.contains("`kind` is checkpoint, expected policy") && e.contains("visor train --resume"),
+        "{e}"
+    );
+    // Nor is a policy a checkpoint: resuming from one says which file to use.
+    let e = tr
+        .load_checkpoint(&mut be, &rig, &p)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`kind` is policy, expected checkpoint") && e.contains(".ckpt.safetensors"),
+        "{e}"
+    );
     // A checkpoint for another arm or another config is refused on resume.
     let wpr1 = RigSpec::preset("wpr1").unwrap();
     let e = tr

@@ -539,9 +539,25 @@ fn expect_meta(meta: &HashMap<String, String>, key: &str, want: &str, path: &Pat
         Some(v) if v == want => Ok(()),
         Some(v) => Err(Error::bad_file(
             path,
-            format!("`{key}` is {v}, expected {want}"),
+            format!("`{key}` is {v}, expected {want}{}", kind_hint(key, v, want)),
         )),
         None => Err(Error::bad_file(path, format!("metadata lacks `{key}`"))),
+    }
+}
+
+/// What to use instead when a policy and a checkpoint are mistaken for each other: both are
+/// `.safetensors` files written by the same run, so the mix-up is easy.
+fn kind_hint(key: &str, got: &str, want: &str) -> &'static str {
+    match (key, got, want) {
+        ("kind", "checkpoint", "policy") => {
+            " (a training checkpoint, for `visor train --resume`; the policy is the `--out` file \
+             of the same run)"
+        }
+        ("kind", "policy", "checkpoint") => {
+            " (a policy file holds the actor alone; resume from the run's `--checkpoint` file, \
+             by default the `--out` path with `.ckpt.safetensors`)"
+        }
+        _ => "",
     }
 }
 
