@@ -523,10 +523,11 @@ pub enum InspectCommand {
         #[arg(long)]
         json: bool,
         /// Cases per distance bin of the one-step test (0 skips it).
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = visor_core::eval::diagnose::ONE_STEP_CASES)]
         cases: usize,
-        /// Seed of the one-step test's cases (11 gives `visor reproduce`'s report figures).
-        #[arg(long, default_value_t = 11)]
+        /// Seed of the one-step test's cases (the default gives `visor reproduce`'s report
+        /// figures).
+        #[arg(long, default_value_t = visor_core::eval::diagnose::ONE_STEP_SEED)]
         seed: u64,
     },
     /// Summary of a dataset file (.visor or .npz).

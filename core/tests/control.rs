@@ -670,6 +670,16 @@ fn lissajous_error(
     episode_error(p, guard, ep, noise, seeds)
 }
 
+/// A `bench/study/` tuning path at twice its speed (every second target).
+fn twice_as_fast(rig: &Rig, file: &str) -> Episode {
+    let mut ep =
+        visor_core::eval::experiments::csv_episode(rig, &repo_path(&format!("bench/study/{file}")))
+            .unwrap();
+    ep.targets = ep.targets.iter().step_by(2).copied().collect();
+    ep.target_points = ep.target_points.iter().step_by(2).copied().collect();
+    ep
+}
+
 /// [`lissajous_error`] with the default guard and with `without`: ((clean, clean without),
 /// (noisy, noisy without)), the noisy ones over 4 noise draws.
 fn default_against(
@@ -815,7 +825,6 @@ fn a_saturated_step_adds_nothing_to_the_moving_integral() {
 #[test]
 fn conditional_integration_keeps_a_fast_path_from_winding_up() {
     use visor_core::control::GuardConfig;
-    use visor_core::eval::experiments::csv_episode;
     let always = GuardConfig {
         moving_integral_saturation: 2.0,
         ..GuardConfig::default()
@@ -833,9 +842,7 @@ fn conditional_integration_keeps_a_fast_path_from_winding_up() {
     }
     let p = bundled_policy("puma560");
     let rig = Rig::from_spec(p.rig.clone()).unwrap();
-    let mut fast = csv_episode(&rig, &repo_path("bench/study/puma560_eight.csv")).unwrap();
-    fast.targets = fast.targets.iter().step_by(2).copied().collect();
-    fast.target_points = fast.target_points.iter().step_by(2).copied().collect();
+    let fast = twice_as_fast(&rig, "puma560_eight.csv");
     for (noise, gain) in [(false, 0.7), (true, 1.0)] {
         let (on, off) = (
             episode_error(&p, &GuardConfig::default(), &fast, noise, 4),
@@ -879,7 +886,6 @@ fn noise_weighting_lowers_noisy_tracking_and_leaves_clean_tracking() {
 #[test]
 fn a_far_moving_target_is_approached_through_a_nearer_query() {
     use visor_core::control::GuardConfig;
-    use visor_core::eval::experiments::csv_episode;
     for (arm, path, gain) in [
         ("puma560", "puma560_eight.csv", 0.9),
         ("wpr1", "wpr1_loop.csv", 1.0),
@@ -901,9 +907,7 @@ fn a_far_moving_target_is_approached_through_a_nearer_query() {
             (on - off).abs() < 0.01 * off,
             "{arm}, lissajous: {on:.3} with the query, {off:.3} without"
         );
-        let mut fast = csv_episode(&rig, &repo_path(&format!("bench/study/{path}"))).unwrap();
-        fast.targets = fast.targets.iter().step_by(2).copied().collect();
-        fast.target_points = fast.target_points.iter().step_by(2).copied().collect();
+        let fast = twice_as_fast(&rig, path);
         let (on, off) = (
             episode_error(&p, &with, &fast, false, 1),
             episode_error(&p, &direct, &fast, false, 1),

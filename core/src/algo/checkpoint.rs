@@ -594,24 +594,35 @@ fn tensor_f32(st: &SafeTensors<'_>, name: &str, shape: &[usize], path: &Path) ->
     Ok(v)
 }
 
+/// A policy file's tensors in the order the network uses them: name (`actor.{2l}.weight` in
+/// PyTorch's `[out, in]`, `actor.{2l}.bias`, `obs_mean`, `obs_std`), shape and values. The one
+/// place the file's layout is written down, for the writer and for `visor inspect policy`.
+pub fn policy_tensors(p: &Policy) -> Vec<(String, Vec<usize>, &[f32])> {
+    let mut t = Vec::new();
+    for (l, layer) in p.layers.iter().enumerate() {
+        t.push((
+            format!("actor.{}.weight", 2 * l),
+            vec![layer.out, layer.inp],
+            &layer.weight[..],
+        ));
+        t.push((
+            format!("actor.{}.bias", 2 * l),
+            vec![layer.out],
+            &layer.bias[..],
+        ));
+    }
+    t.push(("obs_mean".into(), vec![p.state_dim()], &p.norm.mean[..]));
+    t.push(("obs_std".into(), vec![p.state_dim()], &p.norm.std[..]));
+    t
+}
+
 /// Serialises a policy (actor + normalisation) to safetensors bytes.
 pub fn policy_to_bytes(p: &Policy) -> Result<Vec<u8>> {
     p.validate()?;
-    let mut t = Vec::new();
-    for (l, layer) in p.layers.iter().enumerate() {
-        t.push(named(
-            format!("actor.{}.weight", 2 * l),
-            vec![layer.out, layer.inp],
-            &layer.weight,
-        ));
-        t.push(named(
-            format!("actor.{}.bias", 2 * l),
-            vec![layer.out],
-            &layer.bias,
-        ));
-    }
-    t.push(named("obs_mean".into(), vec![p.state_dim()], &p.norm.mean));
-    t.push(named("obs_std".into(), vec![p.state_dim()], &p.norm.std));
+    let t: Vec<Named> = policy_tensors(p)
+        .into_iter()
+        .map(|(name, shape, v)| named(name, shape, v))
+        .collect();
     let mut meta = base_meta(
         "policy",
         &p.config,

@@ -5,6 +5,7 @@
 
 use serde::Serialize;
 
+use super::checkpoint::policy_tensors;
 use super::config::TrainConfig;
 use super::encoding::StateEncoding;
 use super::policy::Policy;
@@ -50,23 +51,10 @@ pub struct PolicySummary {
 
 impl PolicySummary {
     pub fn of(p: &Policy) -> Self {
-        let mut tensors = Vec::new();
-        for (l, layer) in p.layers.iter().enumerate() {
-            tensors.push(TensorInfo {
-                name: format!("actor.{}.weight", 2 * l),
-                shape: vec![layer.out, layer.inp],
-            });
-            tensors.push(TensorInfo {
-                name: format!("actor.{}.bias", 2 * l),
-                shape: vec![layer.out],
-            });
-        }
-        for name in ["obs_mean", "obs_std"] {
-            tensors.push(TensorInfo {
-                name: name.into(),
-                shape: vec![p.state_dim()],
-            });
-        }
+        let tensors = policy_tensors(p)
+            .into_iter()
+            .map(|(name, shape, _)| TensorInfo { name, shape })
+            .collect();
         let mut widths = vec![p.state_dim()];
         widths.extend(p.layers.iter().map(|l| l.out));
         PolicySummary {

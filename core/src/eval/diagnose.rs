@@ -20,6 +20,11 @@ use crate::env::{EnvConfig, ServoEnv};
 use crate::error::Result;
 use crate::rig::Rig;
 
+/// The one-step test's cases per bin and seed in `visor reproduce`'s report (and the defaults of
+/// `visor inspect policy`, so that it prints the report's figures for the same file).
+pub const ONE_STEP_CASES: usize = 200;
+pub const ONE_STEP_SEED: u64 = 11;
+
 /// The distance bins, in multiples of the action bound per joint.
 pub const BINS: [(&str, f64, f64); 3] = [("near", 0.2, 1.0), ("mid", 1.0, 3.0), ("far", 3.0, 8.0)];
 
@@ -108,7 +113,7 @@ pub struct PolicyOneStep {
 }
 
 /// [`one_step`] of `policy` (the whole learned controller) and of IBVS on the policy's own rig.
-/// With `visor reproduce`'s 200 cases and seed 11 it gives the report's figures.
+/// With [`ONE_STEP_CASES`] and [`ONE_STEP_SEED`] it gives the report's figures.
 pub fn policy_one_step(policy: &Policy, cases: usize, seed: u64) -> Result<PolicyOneStep> {
     let rig = Rig::from_spec(policy.rig.clone())?;
     let mut ctrl = PolicyController::new(policy.clone());

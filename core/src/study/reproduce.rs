@@ -13,7 +13,7 @@ use crate::control::{Controller, Ibvs, IbvsConfig, PolicyController};
 use crate::dataset::{self, CollectConfig, Dataset, Format, RecombineConfig};
 use crate::env::EnvConfig;
 use crate::error::Result;
-use crate::eval::diagnose::{StepBin, one_step};
+use crate::eval::diagnose::{ONE_STEP_CASES, ONE_STEP_SEED, StepBin, one_step};
 use crate::eval::{
     ControllerResult, Estimate, Experiment, ExperimentResult, MfacTuning, controller_groups,
     evaluate, tune_mfac_cached,
@@ -255,12 +255,20 @@ pub fn run_reproduce(
                 if let Some(p) = pick(ds).into_iter().find(|p| p.config.algo == algo) {
                     let mut c = PolicyController::new(p);
                     let label = format!("{}, {tag}", c.name());
-                    one.push((arm.clone(), label, one_step(rig, &mut c, 200, 11)?));
+                    one.push((
+                        arm.clone(),
+                        label,
+                        one_step(rig, &mut c, ONE_STEP_CASES, ONE_STEP_SEED)?,
+                    ));
                 }
             }
         }
         let mut ibvs = Ibvs::new(rig.clone(), IbvsConfig::default());
-        one.push((arm, ibvs.name(), one_step(rig, &mut ibvs, 200, 11)?));
+        one.push((
+            arm,
+            ibvs.name(),
+            one_step(rig, &mut ibvs, ONE_STEP_CASES, ONE_STEP_SEED)?,
+        ));
         progress.advance(1);
     }
     timings.push((
